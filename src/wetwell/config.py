@@ -1,0 +1,401 @@
+"""The station file: schema, loading and validation.
+
+A station is described in YAML (see ``stations/default.yaml``); this module is
+the only place that reads it. Everything below takes a :class:`Station` and
+derives pump counts, levels and time steps from it — nothing hard-codes them.
+
+Validation happens once, here. Errors name the file, the field, the value and
+the rule that was broken.
+"""
+
+from __future__ import annotations
+
+from functools import cached_property
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from wetwell.errors import ConfigError
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+# ---------------------------------------------------------------- pumps
+
+
+class VfdDrive(_Strict):
+    """Variable-frequency drive: speed set between ``min_freq_hz`` and ``max_freq_hz``."""
+
+    kind: Literal["vfd"] = "vfd"
+    rated_freq_hz: float = Field(50.0, gt=0)
+    min_freq_hz: float = Field(35.0, gt=0)
+    max_freq_hz: float = Field(50.0, gt=0)
+
+    @model_validator(mode="after")
+    def _check(self) -> VfdDrive:
+        if not self.min_freq_hz < self.max_freq_hz:
+            raise ValueError(
+                f"min_freq_hz ({self.min_freq_hz}) must be below max_freq_hz ({self.max_freq_hz})"
+            )
+        return self
+
+
+class FixedSpeedDrive(_Strict):
+    """Soft starter: the pump runs at rated speed or not at all."""
+
+    kind: Literal["fixed"] = "fixed"
+    rated_freq_hz: float = Field(50.0, gt=0)
+
+    @property
+    def min_freq_hz(self) -> float:
+        return self.rated_freq_hz
+
+    @property
+    def max_freq_hz(self) -> float:
+        return self.rated_freq_hz
+
+
+class PumpCurve(_Strict):
+    """Head versus flow at rated speed, ``H = shutoff_head_m - k_s2_m5 * q**2`` (q in [m³/s]).
+
+    Either give the two coefficients, or datasheet ``points`` as ``[[flow_m3s, head_m], ...]``
+    to which the quadratic is fitted by least squares.
+    """
+
+    shutoff_head_m: float | None = Field(None, gt=0)
+    k_s2_m5: float | None = Field(None, gt=0)
+    points: list[tuple[float, float]] | None = None
+
+    @model_validator(mode="after")
+    def _check(self) -> PumpCurve:
+        if self.points is None and (self.shutoff_head_m is None or self.k_s2_m5 is None):
+            raise ValueError("give shutoff_head_m and k_s2_m5, or datasheet points [[flow_m3s, head_m], ...]")
+        if self.points is not None:
+            if len(self.points) < 2:
+                raise ValueError(f"points needs at least 2 (flow_m3s, head_m) pairs, got {len(self.points)}")
+            flows = [p[0] for p in self.points]
+            heads = [p[1] for p in self.points]
+            if any(b <= a for a, b in zip(flows, flows[1:], strict=False)):
+                raise ValueError(f"points: flows must be strictly increasing, got {flows}")
+            if any(b >= a for a, b in zip(heads, heads[1:], strict=False)):
+                raise ValueError(f"points: heads must fall as flow rises, got {heads}")
+        return self
+
+    @cached_property
+    def coefficients(self) -> tuple[float, float]:
+        """(shutoff head [m], k [s²/m⁵]) of the quadratic at rated speed."""
+        if self.points is None:
+            assert self.shutoff_head_m is not None and self.k_s2_m5 is not None
+            return float(self.shutoff_head_m), float(self.k_s2_m5)
+        q = np.array([p[0] for p in self.points])
+        h = np.array([p[1] for p in self.points])
+        design = np.column_stack([np.ones_like(q), -(q**2)])
+        (h0, k), *_ = np.linalg.lstsq(design, h, rcond=None)
+        return float(h0), float(k)
+
+
+class EfficiencyCurve(_Strict):
+    """Pump (hydraulic) efficiency, a parabola through the best-efficiency point at rated speed.
+
+    ``eta(q) = bep_efficiency * (1 - ((q - q_bep) / q_bep)**2)`` with ``q_bep`` scaled by the
+    speed ratio (affinity), floored at ``min_efficiency`` so power stays finite.
+    """
+
+    bep_flow_m3s: float = Field(gt=0)
+    bep_efficiency: float = Field(gt=0, le=1)
+    min_efficiency: float = Field(0.2, gt=0, le=1)
+
+
+class Pump(_Strict):
+    name: str
+    rated_power_kw: float = Field(gt=0)
+    drive: VfdDrive | FixedSpeedDrive = Field(discriminator="kind")
+    curve: PumpCurve
+    efficiency: EfficiencyCurve
+    motor_drive_efficiency: float = Field(gt=0, le=1)
+
+
+# ---------------------------------------------------------------- tank, main, levels
+
+
+class Tank(_Strict):
+    """The wet well: a constant plan area, or a level→volume table for non-prismatic wells."""
+
+    plan_area_m2: float | None = Field(None, gt=0)
+    level_m: list[float] | None = None
+    volume_m3: list[float] | None = None
+
+    @model_validator(mode="after")
+    def _check(self) -> Tank:
+        table = self.level_m is not None or self.volume_m3 is not None
+        if (self.plan_area_m2 is None) == (not table):
+            raise ValueError("give either plan_area_m2 or a level_m/volume_m3 table, not both or neither")
+        if table:
+            if self.level_m is None or self.volume_m3 is None or len(self.level_m) != len(self.volume_m3):
+                raise ValueError("level_m and volume_m3 must both be given with the same length")
+            if len(self.level_m) < 2:
+                raise ValueError("the level→volume table needs at least 2 rows")
+            for name, seq in (("level_m", self.level_m), ("volume_m3", self.volume_m3)):
+                if any(b <= a for a, b in zip(seq, seq[1:], strict=False)):
+                    raise ValueError(f"{name} must be strictly increasing, got {seq}")
+            if self.volume_m3[0] < 0:
+                raise ValueError(f"volume_m3 must not be negative, got {self.volume_m3[0]}")
+        return self
+
+
+class RisingMain(_Strict):
+    """System curve ``H = discharge_elevation_m - level_m + friction_s2_m5 * Q**2`` (Q in [m³/s])."""
+
+    discharge_elevation_m: float = Field(gt=0)
+    friction_s2_m5: float = Field(ge=0)
+
+
+class Levels(_Strict):
+    """Tank levels [m] above the floor (DIGEST §1, §6)."""
+
+    bottom_m: float = 2.5
+    band_low_m: float = 3.0
+    band_high_m: float = 7.2
+    setpoint_m: float = 6.0
+    setpoint_tolerance_frac: float = Field(0.10, ge=0, lt=1)
+    alarm_m: float = 7.2
+    overflow_m: float = 8.0
+
+    @model_validator(mode="after")
+    def _check(self) -> Levels:
+        order = [
+            ("bottom_m", self.bottom_m),
+            ("band_low_m", self.band_low_m),
+            ("setpoint_m", self.setpoint_m),
+            ("alarm_m", self.alarm_m),
+            ("overflow_m", self.overflow_m),
+        ]
+        for (na, a), (nb, b) in zip(order, order[1:], strict=False):
+            if not a < b:
+                raise ValueError(f"{na} ({a}) must be below {nb} ({b})")
+        if self.bottom_m < 0:
+            raise ValueError(f"bottom_m must not be negative, got {self.bottom_m}")
+        if not self.band_low_m < self.band_high_m <= self.overflow_m:
+            raise ValueError(
+                f"band_high_m ({self.band_high_m}) must lie above band_low_m ({self.band_low_m}) "
+                f"and not above overflow_m ({self.overflow_m})"
+            )
+        return self
+
+
+class Bypass(_Strict):
+    """Above the alarm level a share of the intake goes straight to the outfall."""
+
+    share: float = Field(0.5, ge=0, le=1)
+
+
+class Control(_Strict):
+    step_s: float = Field(120.0, gt=0, description="control step [s]")
+    physics_substeps: int = Field(2, ge=1, description="physics integration steps per control step")
+
+
+class RuleTuning(_Strict):
+    """Tuning of today's rule control (DIGEST §2)."""
+
+    kp_hz_per_m: float = Field(12.0, ge=0)
+    ki_hz_per_m_s: float = Field(0.02, ge=0)
+    start_delay_s: float = Field(120.0, ge=0, description="time at max frequency before the next pump starts")
+    stop_delay_s: float = Field(240.0, ge=0, description="time at min frequency before a pump stops")
+
+
+# ---------------------------------------------------------------- SCADA column map
+
+
+class Column(_Strict):
+    column: str
+    unit: str | None = None
+
+
+class TimestampColumn(_Strict):
+    column: str = "timestamp"
+    timezone: str = Field("UTC", description="zone of naive timestamps, e.g. Europe/Lisbon")
+    format: str | None = Field(None, description="strftime format; None lets the parser infer ISO 8601")
+
+
+class ScadaMap(_Strict):
+    """How a utility's export names and scales each canonical signal.
+
+    Keys of ``columns`` are canonical names (``level_m``, ``inflow_m3h``, ``outflow_m3h``,
+    ``pump<N>_power_kw``, ``pump<N>_freq_hz``, ``pump<N>_online``); missing keys map to
+    themselves in canonical units, so the virtual station's own output needs no map.
+    """
+
+    timestamp: TimestampColumn = TimestampColumn()
+    columns: dict[str, Column] = Field(default_factory=dict)
+    gap_tolerance_s: float = Field(600.0, gt=0, description="longest gap bridged by resampling")
+
+
+# ---------------------------------------------------------------- virtual station only
+
+
+class IntakeModel(_Strict):
+    """Parameters of the stochastic intake generator (``station/intake.py``)."""
+
+    dry_weather_mean_m3h: float = Field(6500.0, gt=0)
+    daily_amplitude_frac: float = Field(0.30, ge=0, lt=1)
+    weekend_factor: float = Field(0.93, gt=0)
+    winter_factor: float = Field(1.12, gt=0, description="infiltration uplift of the dry-weather flow in winter")
+    storms_per_day_winter: float = Field(0.35, ge=0)
+    storms_per_day_summer: float = Field(0.08, ge=0)
+    storm_peak_mean_m3h: float = Field(4000.0, ge=0)
+    fast_response_h: float = Field(1.0, gt=0)
+    slow_response_h: float = Field(24.0, gt=0)
+    slow_share: float = Field(0.45, ge=0, le=1)
+    wet_spell_boost: float = Field(2.5, ge=1, description="storm-rate multiplier during a wet spell")
+    wet_spell_days_mean: float = Field(10.0, gt=0)
+    wet_spells_per_year: float = Field(3.0, ge=0)
+    noise_frac: float = Field(0.03, ge=0, description="multiplicative short-term variability")
+    max_m3h: float = Field(18000.0, gt=0)
+
+
+class RecorderModel(_Strict):
+    """How the SCADA historian samples (``station/scada.py``); shares of sampling intervals."""
+
+    interval_min: list[float] = Field(default_factory=lambda: [2, 3, 4, 5])
+    interval_share: list[float] = Field(default_factory=lambda: [0.689, 0.161, 0.040, 0.025])
+    long_interval_min: tuple[float, float] = (6.0, 20.0)
+    level_noise_m: float = Field(0.01, ge=0)
+    flow_noise_frac: float = Field(0.015, ge=0)
+    power_noise_kw: float = Field(0.5, ge=0)
+    outages_per_year: float = Field(12.0, ge=0)
+    outage_hours_mean: float = Field(6.0, gt=0)
+
+    @model_validator(mode="after")
+    def _check(self) -> RecorderModel:
+        if len(self.interval_min) != len(self.interval_share):
+            raise ValueError("interval_min and interval_share must have the same length")
+        if sum(self.interval_share) > 1:
+            raise ValueError(f"interval_share sums to {sum(self.interval_share):.3f} > 1")
+        return self
+
+
+class MaintenanceModel(_Strict):
+    outages_per_pump_per_year: float = Field(3.0, ge=0)
+    duration_days_mean: float = Field(2.0, gt=0)
+
+
+class Virtual(_Strict):
+    """What only the virtual station needs: intake, historian, maintenance."""
+
+    initial_level_m: float | None = None
+    intake: IntakeModel = IntakeModel()
+    recorder: RecorderModel = RecorderModel()
+    maintenance: MaintenanceModel = MaintenanceModel()
+
+
+# ---------------------------------------------------------------- the station
+
+
+class Station(_Strict):
+    """A pumping station, as its file describes it."""
+
+    name: str = "station"
+    pumps: list[Pump] = Field(min_length=1)
+    tank: Tank
+    rising_main: RisingMain
+    levels: Levels = Levels()
+    bypass: Bypass = Bypass()
+    control: Control = Control()
+    rules: RuleTuning = RuleTuning()
+    scada: ScadaMap = ScadaMap()
+    virtual: Virtual = Virtual()
+
+    @model_validator(mode="after")
+    def _check(self) -> Station:
+        names = [p.name for p in self.pumps]
+        if len(set(names)) != len(names):
+            raise ValueError(f"pump names must be unique, got {names}")
+        if self.tank.level_m is not None and self.tank.level_m[-1] < self.levels.overflow_m:
+            raise ValueError(
+                f"tank.level_m table ends at {self.tank.level_m[-1]} m, below levels.overflow_m "
+                f"({self.levels.overflow_m} m); extend the table to the overflow level"
+            )
+        if self.control.step_s / self.control.physics_substeps > 600:
+            raise ValueError("physics step (control.step_s / physics_substeps) above 600 s is too coarse")
+        return self
+
+    # Derived values: properties, never stored state.
+    @property
+    def n_pumps(self) -> int:
+        return len(self.pumps)
+
+    @property
+    def installed_power_kw(self) -> float:
+        return float(sum(p.rated_power_kw for p in self.pumps))
+
+    @property
+    def step_s(self) -> float:
+        return self.control.step_s
+
+    @property
+    def physics_dt_s(self) -> float:
+        return self.control.step_s / self.control.physics_substeps
+
+    @property
+    def is_vfd(self) -> np.ndarray:
+        """(n_pumps,) bool: True where the pump has a variable-frequency drive."""
+        return np.array([p.drive.kind == "vfd" for p in self.pumps])
+
+    def pump_columns(self, i: int) -> tuple[str, str, str]:
+        """Canonical column names of pump ``i`` (0-based): power, frequency, online."""
+        n = i + 1
+        return f"pump{n}_power_kw", f"pump{n}_freq_hz", f"pump{n}_online"
+
+    @property
+    def canonical_columns(self) -> list[str]:
+        cols = ["level_m", "inflow_m3h", "outflow_m3h"]
+        for i in range(self.n_pumps):
+            cols.extend(self.pump_columns(i))
+        return cols
+
+
+def _format_validation_error(path: str, err: ValidationError) -> str:
+    lines = [f"{path}: invalid station file ({err.error_count()} problem(s))"]
+    for e in err.errors():
+        loc = ".".join(str(x) for x in e["loc"]) or "(top level)"
+        value = e.get("input")
+        shown = repr(value) if not isinstance(value, dict | list) else type(value).__name__
+        msg = e["msg"].removeprefix("Value error, ")
+        if e["type"] == "extra_forbidden":
+            msg = "unknown key; check its spelling against docs/glossary.md"
+        lines.append(f"  - {loc} = {shown}: {msg}")
+    return "\n".join(lines)
+
+
+def station_from_dict(data: dict[str, Any], source: str = "<dict>") -> Station:
+    """Validate a station given as a mapping; ``source`` names it in errors."""
+    try:
+        return Station.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(_format_validation_error(source, err)) from None
+
+
+def load_station(path: str | Path) -> Station:
+    """Read and validate a station file [YAML]."""
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"{p}: station file not found; the built-in one is stations/default.yaml")
+    try:
+        data = yaml.safe_load(p.read_text())
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{p}: not valid YAML: {err}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{p}: expected a mapping of station fields at the top level, got {type(data).__name__}")
+    # Top-level keys that start with "_" hold YAML anchors (shared pump definitions) only.
+    data = {k: v for k, v in data.items() if not str(k).startswith("_")}
+    return station_from_dict(data, str(p))
+
+
+def default_station_path() -> Path:
+    """The built-in station file shipped inside the package."""
+    return Path(__file__).parent / "stations" / "default.yaml"

@@ -1,0 +1,1 @@
+"""Controllers behind one protocol: today's rules, PPO, the perfect-information optimum."""

@@ -1,0 +1,1 @@
+"""PPO with a Beta policy and truncated GAE (DIGEST §6, Appendix B)."""

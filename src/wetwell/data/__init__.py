@@ -1,0 +1,1 @@
+"""A utility's SCADA history: ingest, quality report, resampling, episodes."""

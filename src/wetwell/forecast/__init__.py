@@ -1,0 +1,1 @@
+"""Probabilistic multi-step forecasts of the wastewater intake (DIGEST §3)."""

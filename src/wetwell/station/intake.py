@@ -1,0 +1,165 @@
+"""Wastewater intake: a stochastic generator, or a series read from a file.
+
+The generator adds, on a uniform time grid:
+
+* dry-weather flow with a daily shape (night low, morning peak, evening shoulder), a
+  weekend factor and a seasonal infiltration uplift (wetter winter);
+* storms arriving as a Poisson process whose rate follows the season and rises during
+  long wet spells; each storm's effective rainfall passes through two linear reservoirs
+  (a fast surface response and a slow infiltration response) — the classic
+  rainfall–runoff cascade (e.g. Nash, 1957);
+* short-term multiplicative variability (an AR(1) process).
+
+All functions are pure and vectorised; randomness comes from the ``numpy.random.Generator``
+passed in.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+import pandas as pd
+from scipy.signal import lfilter
+
+from wetwell.config import IntakeModel
+from wetwell.errors import DataError
+
+FloatArray = npt.NDArray[np.float64]
+
+_WINTER_PEAK_DOY = 15.0  # mid-January: the wettest time of the (northern) year
+
+
+def daily_shape(hour_of_day: npt.ArrayLike, amplitude_frac: float) -> FloatArray:
+    """Dry-weather diurnal factor, mean 1 over a day [-].
+
+    A two-harmonic profile: minimum around 04:00, main peak late morning, a shoulder in
+    the evening (the usual shape of domestic sewage reaching a plant).
+    """
+    h = np.asarray(hour_of_day, dtype=float)
+    w = 2.0 * np.pi / 24.0
+    shape = 0.8 * np.cos(w * (h - 11.5)) + 0.35 * np.cos(2 * w * (h - 9.0))
+    return 1.0 + amplitude_frac * shape / 1.0
+
+
+def seasonal_phase(day_of_year: npt.ArrayLike) -> FloatArray:
+    """1 at mid-winter, 0 at mid-summer [-]."""
+    d = np.asarray(day_of_year, dtype=float)
+    return 0.5 * (1.0 + np.cos(2.0 * np.pi * (d - _WINTER_PEAK_DOY) / 365.25))
+
+
+def linear_reservoir(inflow: FloatArray, dt_s: float, k_h: float) -> FloatArray:
+    """Outflow of a linear reservoir of time constant ``k_h`` [h] fed by ``inflow``.
+
+    Exact discretisation for piecewise-constant input: ``Q[n] = a Q[n-1] + (1 - a) I[n]``,
+    ``a = exp(-dt / k)``. Volume is conserved (the filter's DC gain is 1).
+    """
+    a = float(np.exp(-dt_s / (k_h * 3600.0)))
+    out: FloatArray = lfilter([1.0 - a], [1.0, -a], inflow)
+    return out
+
+
+def _wet_spell_mask(n: int, dt_s: float, season: FloatArray, m: IntakeModel, rng: np.random.Generator) -> FloatArray:
+    """1 inside a wet spell, 0 outside. Spells start more often in winter."""
+    mask = np.zeros(n)
+    years = n * dt_s / (365.25 * 86400.0)
+    n_spells = rng.poisson(m.wet_spells_per_year * years)
+    if n_spells == 0:
+        return mask
+    weights = season**2 + 1e-3
+    starts = rng.choice(n, size=n_spells, p=weights / weights.sum())
+    lengths = rng.exponential(m.wet_spell_days_mean * 86400.0 / dt_s, size=n_spells).astype(int) + 1
+    for s, ln in zip(starts, lengths, strict=True):
+        mask[s : s + ln] = 1.0
+    return mask
+
+
+def generate_intake(
+    model: IntakeModel,
+    start: pd.Timestamp,
+    n_steps: int,
+    dt_s: float,
+    rng: np.random.Generator,
+) -> pd.DataFrame:
+    """Synthetic intake on a uniform grid.
+
+    Returns a frame indexed by UTC time with columns ``inflow_m3h`` (the total) and its
+    parts ``dry_weather_m3h`` and ``storm_m3h`` [m³/h].
+    """
+    if n_steps <= 0:
+        raise ValueError(f"n_steps must be positive, got {n_steps}")
+    start = pd.Timestamp(start)
+    start = start.tz_localize("UTC") if start.tzinfo is None else start.tz_convert("UTC")
+    index = pd.date_range(start, periods=n_steps, freq=pd.Timedelta(seconds=dt_s))
+    hour = index.hour.to_numpy() + index.minute.to_numpy() / 60.0
+    season = seasonal_phase(index.dayofyear.to_numpy())
+    weekend = index.dayofweek.to_numpy() >= 5
+
+    dry = (
+        model.dry_weather_mean_m3h
+        * daily_shape(hour, model.daily_amplitude_frac)
+        * np.where(weekend, model.weekend_factor, 1.0)
+        * (1.0 + (model.winter_factor - 1.0) * season)
+    )
+
+    # Storms: Poisson arrivals with a seasonal, wet-spell-modulated rate.
+    wet = _wet_spell_mask(n_steps, dt_s, season, model, rng)
+    rate_per_day = model.storms_per_day_summer + (model.storms_per_day_winter - model.storms_per_day_summer) * season
+    rate_per_day = rate_per_day * (1.0 + (model.wet_spell_boost - 1.0) * wet)
+    p_start = np.clip(rate_per_day * dt_s / 86400.0, 0.0, 1.0)
+    starts = np.flatnonzero(rng.random(n_steps) < p_start)
+    rain = np.zeros(n_steps)  # effective rainfall reaching the sewer [m³/h]
+    if starts.size:
+        duration_steps = np.maximum(1, (rng.gamma(2.0, 1.5, starts.size) * 3600.0 / dt_s).astype(int))
+        # Peak of the fast response above dry weather, heavy-tailed (lognormal, cv ≈ 0.9).
+        peak = model.storm_peak_mean_m3h * rng.lognormal(-0.35, 0.8, starts.size)
+        duration_h = duration_steps * dt_s / 3600.0
+        # Rain intensity that makes the fast reservoir reach `peak` at the end of the pulse.
+        reach = 1.0 - np.exp(-duration_h / model.fast_response_h)
+        intensity = peak / np.maximum(reach * (1.0 - model.slow_share), 1e-6)
+        delta = np.zeros(n_steps + 1)
+        np.add.at(delta, starts, intensity)
+        np.add.at(delta, np.minimum(starts + duration_steps, n_steps), -intensity)
+        rain = np.cumsum(delta)[:n_steps]
+    fast = linear_reservoir(rain * (1.0 - model.slow_share), dt_s, model.fast_response_h)
+    slow = linear_reservoir(rain * model.slow_share, dt_s, model.slow_response_h)
+    storm = fast + slow
+
+    # Short-term variability: AR(1) with a 10-minute correlation time.
+    phi = float(np.exp(-dt_s / 600.0))
+    eps = rng.normal(0.0, model.noise_frac * np.sqrt(1.0 - phi**2), n_steps)
+    ar: FloatArray = lfilter([1.0], [1.0, -phi], eps)
+    total = np.clip((dry + storm) * (1.0 + ar), 0.05 * model.dry_weather_mean_m3h, model.max_m3h)
+    return pd.DataFrame(
+        {"inflow_m3h": total, "dry_weather_m3h": dry, "storm_m3h": storm},
+        index=pd.DatetimeIndex(index, name="timestamp"),
+    )
+
+
+def read_intake(path: str | Path, column: str = "inflow_m3h") -> pd.Series:
+    """A measured intake series [m³/h] from CSV or Parquet with a ``timestamp`` column.
+
+    Naive timestamps are taken as UTC. The series is sorted; duplicate times are an error
+    (resolve them with ``wetwell ingest`` first).
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise DataError(f"{p}: intake file not found")
+    frame = pd.read_parquet(p) if p.suffix.lower() in {".parquet", ".pq"} else pd.read_csv(p)
+    for needed in ("timestamp", column):
+        if needed not in frame.columns:
+            raise DataError(
+                f"{p}: no column {needed!r} (found {list(frame.columns)[:8]}); the intake file needs "
+                f"'timestamp' and {column!r} [m³/h]"
+            )
+    ts = pd.to_datetime(frame["timestamp"], utc=True, errors="coerce")
+    if ts.isna().any():
+        rows = np.flatnonzero(ts.isna().to_numpy())[:5].tolist()
+        raise DataError(f"{p}: column 'timestamp' has unparseable values at rows {rows}; use ISO 8601")
+    values = pd.to_numeric(frame[column], errors="coerce")
+    series = pd.Series(values.to_numpy(dtype=float), index=pd.DatetimeIndex(ts, name="timestamp"), name="inflow_m3h")
+    series = series.sort_index()
+    if series.index.has_duplicates:
+        raise DataError(f"{p}: duplicate timestamps; run `wetwell ingest` to resolve them first")
+    return series

@@ -1,0 +1,352 @@
+"""The safety supervisor: one safety layer around every controller.
+
+:class:`SafetySupervisor` wraps any :class:`~wetwell.control.base.Controller` (PPO, an
+optimiser, today's rules) together with a *fallback* controller (today's rule control,
+DIGEST §2) and guarantees two things, whatever the inputs:
+
+1. **Hard limits.** Every command it returns is finite and inside the drive limits of the
+   station file: power set-points in [0, 1] of rated power, frequencies either 0 (stopped)
+   or within ``[min_freq_hz, max_freq_hz]``, fixed-speed pumps either stopped or at rated
+   speed, pumps that are not online stopped, and the policy's changes per step limited
+   (``max_delta_frac``, ``max_delta_hz``).
+2. **Fallback.** The fallback's command is used instead of the policy's whenever a sensor
+   is invalid, the level is at or above ``guard_level_m`` (a guard below the alarm level,
+   7.2 m in the paper), the policy raises, is slower than ``max_act_s``, returns a
+   malformed command, or the forecasts it needs are unavailable. The policy gets control
+   back only after ``recovery_steps`` consecutive clean steps, and the level guard releases
+   only ``guard_release_m`` below the guard (hysteresis, so the two do not chatter).
+
+The fallback runs on every step, even while the policy is in charge, so its internal state
+(PI integrator, pump staging) stays warm and the switch is bumpless. Each step's
+:class:`Decision` records what was proposed, what was sent, and every reason.
+
+Nothing here knows about OPC UA; the service (``wetwell.service``) feeds it observations
+and a list of invalid sensors.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from wetwell.config import Station
+from wetwell.control.base import Controller, FloatArray, Observation, PumpCommand
+from wetwell.errors import ConfigError
+
+#: Reasons recorded in :attr:`Decision.reasons` (a prefix, then ``:detail``).
+REASON_SENSOR = "sensor_invalid"
+REASON_GUARD = "level_guard"
+REASON_POLICY_ERROR = "policy_error"
+REASON_POLICY_SLOW = "policy_slow"
+REASON_POLICY_OUTPUT = "policy_bad_output"
+REASON_FORECAST = "forecast_unavailable"
+REASON_RECOVERING = "recovering"
+REASON_FALLBACK_ERROR = "fallback_error"
+REASON_CONNECTION = "connection_lost"
+
+
+class SafetyLimits(BaseModel):
+    """Limits and fallback triggers of the supervisor (the ``safety:`` block of a tag map)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    guard_level_m: float = Field(
+        default=7.0, gt=0, description="at or above this level [m] the fallback takes over"
+    )
+    guard_release_m: float = Field(
+        0.3, ge=0, description="the guard releases this far [m] below guard_level_m"
+    )
+    max_delta_frac: float = Field(
+        default=0.5, gt=0, le=1, description="largest policy power change per step [-]"
+    )
+    max_delta_hz: float = Field(
+        default=10.0, gt=0, description="largest policy frequency change per step [Hz]"
+    )
+    max_act_s: float = Field(default=1.0, gt=0, description="a policy slower than this [s] is overruled")
+    recovery_steps: int = Field(
+        default=2, ge=1, description="clean steps before the policy gets control back"
+    )
+
+    def check_against(self, station: Station) -> None:
+        """The guard must lie below the station's alarm level (DIGEST §1: 7.2 m)."""
+        if not self.guard_level_m < station.levels.alarm_m:
+            raise ConfigError(
+                f"safety.guard_level_m = {self.guard_level_m} m is not below the alarm level "
+                f"levels.alarm_m = {station.levels.alarm_m} m of station {station.name!r}; "
+                f"set it a few decimetres lower (e.g. {station.levels.alarm_m - 0.2:.1f})"
+            )
+        if not self.guard_level_m - self.guard_release_m > station.levels.bottom_m:
+            raise ConfigError(
+                f"safety.guard_release_m = {self.guard_release_m} m puts the release level below the "
+                f"bottom level {station.levels.bottom_m} m; use a smaller release"
+            )
+
+
+@dataclass(frozen=True)
+class Decision:
+    """What the supervisor decided on one step.
+
+    ``proposed`` is the policy's raw command (``None`` when it raised or was not asked);
+    ``command`` is what may be written; ``fallback`` is True when ``command`` came from the
+    fallback controller; ``reasons`` lists every trigger (empty when the policy ran clean);
+    ``limited`` lists the hard limits that changed the command; ``act_s`` is the policy's
+    compute time [s].
+    """
+
+    step: int
+    proposed: PumpCommand | None
+    command: PumpCommand
+    fallback: bool
+    reasons: tuple[str, ...]
+    limited: tuple[str, ...] = ()
+    act_s: float = 0.0
+    fallback_command: PumpCommand | None = field(default=None, repr=False)
+
+
+class SafetySupervisor:
+    """A controller that wraps ``primary`` with hard limits and a ``fallback`` controller.
+
+    It implements the :class:`~wetwell.control.base.Controller` protocol itself
+    (``act`` returns the supervised command), so it drops into any closed loop; the service
+    calls :meth:`decide` to pass invalid sensors and forecast availability and to get the
+    full :class:`Decision`.
+    """
+
+    def __init__(self, primary: Controller, fallback: Controller, limits: SafetyLimits | None = None) -> None:
+        self.primary = primary
+        self.fallback = fallback
+        self.limits = limits if limits is not None else SafetyLimits.model_validate({})
+        self._station: Station | None = None
+        self.last: Decision | None = None
+
+    # ------------------------------------------------------------------ protocol
+    def reset(self, station: Station) -> None:
+        self.limits.check_against(station)
+        self._station = station
+        self.primary.reset(station)
+        if self.fallback is not self.primary:
+            self.fallback.reset(station)
+        self._is_vfd = station.is_vfd
+        self._min_hz = np.array([p.drive.min_freq_hz for p in station.pumps], dtype=float)
+        self._max_hz = np.array([p.drive.max_freq_hz for p in station.pumps], dtype=float)
+        self._rated_hz = np.array([p.drive.rated_freq_hz for p in station.pumps], dtype=float)
+        self._rated_kw = np.array([p.rated_power_kw for p in station.pumps], dtype=float)
+        self._stop_frac = float(getattr(station.control, "power_stop_frac", 0.0))
+        self._in_fallback = True  # until the policy has shown recovery_steps clean steps
+        self._clean_steps = self.limits.recovery_steps  # a clean start hands over at once
+        self._guard_on = False
+        self._last_sent: PumpCommand | None = None
+        self._last_fallback: PumpCommand | None = None
+        self.last = None
+
+    def act(self, obs: Observation) -> PumpCommand:
+        return self.decide(obs).command
+
+    @property
+    def last_safe_command(self) -> PumpCommand | None:
+        """The fallback controller's latest command after hard limits (what shutdown leaves)."""
+        return self._last_fallback
+
+    # ------------------------------------------------------------------ decision
+    def decide(
+        self,
+        obs: Observation,
+        invalid: Sequence[str] = (),
+        forecast_ok: bool = True,
+    ) -> Decision:
+        """Supervise one step.
+
+        ``invalid`` names the sensors the caller found invalid (their values in ``obs`` are
+        substitutes, e.g. the last valid reading); ``forecast_ok`` is False when the policy
+        needs forecasts that are not available this step.
+        """
+        station = self._require_station()
+        lim = self.limits
+        reasons: list[str] = [f"{REASON_SENSOR}:{name}" for name in invalid]
+        if not math.isfinite(obs.level_m) and not any(r.endswith(":level_m") for r in reasons):
+            reasons.append(f"{REASON_SENSOR}:level_m")
+        if not forecast_ok:
+            reasons.append(REASON_FORECAST)
+
+        # Level guard with hysteresis (a NaN level keeps the guard as it was).
+        if math.isfinite(obs.level_m):
+            if obs.level_m >= lim.guard_level_m:
+                self._guard_on = True
+            elif obs.level_m < lim.guard_level_m - lim.guard_release_m:
+                self._guard_on = False
+        if self._guard_on:
+            reasons.append(f"{REASON_GUARD}:{obs.level_m:.3f}m")
+
+        # The fallback runs every step so its state stays warm.
+        fb_limited: list[str] = []
+        try:
+            fb_raw = self.fallback.act(obs)
+            fb_cmd = self._limit(fb_raw, obs, rate_limit=False, notes=fb_limited)
+        except Exception as err:  # the rule control itself failed: hold the last safe command
+            reasons.append(f"{REASON_FALLBACK_ERROR}:{type(err).__name__}: {err}")
+            fb_cmd = self._hold(obs)
+        self._last_fallback = fb_cmd
+
+        # The policy: every failure is a reason, never an exception.
+        proposed: PumpCommand | None = None
+        act_s = 0.0
+        if self.primary is not self.fallback:
+            t0 = time.perf_counter()
+            try:
+                proposed = self.primary.act(obs)
+            except Exception as err:
+                reasons.append(f"{REASON_POLICY_ERROR}:{type(err).__name__}: {err}")
+            act_s = time.perf_counter() - t0
+            if act_s > lim.max_act_s:
+                reasons.append(f"{REASON_POLICY_SLOW}:{act_s:.3f}s>{lim.max_act_s}s")
+            if proposed is not None:
+                problem = self._malformed(proposed, station.n_pumps)
+                if problem:
+                    reasons.append(f"{REASON_POLICY_OUTPUT}:{problem}")
+        else:
+            proposed = fb_cmd
+
+        # Hand control to the policy only after recovery_steps clean steps in a row.
+        if reasons:
+            self._clean_steps = 0
+            self._in_fallback = True
+        else:
+            self._clean_steps += 1
+            if self._in_fallback and self._clean_steps >= lim.recovery_steps:
+                self._in_fallback = False
+            elif self._in_fallback:
+                reasons.append(f"{REASON_RECOVERING}:{self._clean_steps}/{lim.recovery_steps}")
+
+        limited: list[str] = []
+        use_fallback = self._in_fallback or self.primary is self.fallback
+        if use_fallback or proposed is None:
+            command, limited = fb_cmd, fb_limited
+        else:
+            command = self._limit(proposed, obs, rate_limit=True, notes=limited)
+        self._last_sent = command
+        decision = Decision(
+            step=obs.step,
+            proposed=proposed,
+            command=command,
+            fallback=bool(use_fallback and self.primary is not self.fallback),
+            reasons=tuple(reasons),
+            limited=tuple(limited),
+            act_s=act_s,
+            fallback_command=fb_cmd,
+        )
+        self.last = decision
+        return decision
+
+    # ------------------------------------------------------------------ limits
+    def _require_station(self) -> Station:
+        if self._station is None:
+            raise RuntimeError("SafetySupervisor.reset(station) must be called before decide()")
+        return self._station
+
+    @staticmethod
+    def _malformed(cmd: object, n_pumps: int) -> str:
+        """'' when ``cmd`` is a usable PumpCommand, else what is wrong with it."""
+        if not isinstance(cmd, PumpCommand):
+            return f"not a PumpCommand but {type(cmd).__name__}"
+        values = np.asarray(cmd.values, dtype=float)
+        if values.shape != (n_pumps,):
+            return f"shape {values.shape}, expected ({n_pumps},)"
+        if not np.isfinite(values).all():
+            return f"non-finite values {values.tolist()}"
+        return ""
+
+    def _online(self, obs: Observation, n: int) -> np.ndarray:
+        online = np.asarray(obs.online, dtype=bool).reshape(-1)
+        if online.shape != (n,):
+            return np.zeros(n, dtype=bool)
+        return online
+
+    def _limit(
+        self, cmd: PumpCommand, obs: Observation, *, rate_limit: bool, notes: list[str]
+    ) -> PumpCommand:
+        """``cmd`` inside the hard limits; a malformed command becomes the held one."""
+        station = self._require_station()
+        n = station.n_pumps
+        if self._malformed(cmd, n):
+            notes.append("malformed→hold")
+            return self._hold(obs)
+        online = self._online(obs, n)
+        values = np.asarray(cmd.values, dtype=float).copy()
+        if cmd.power_frac is not None:
+            out = self._limit_frac(values, online, obs, rate_limit, notes)
+            return PumpCommand(power_frac=out)
+        out = self._limit_hz(values, online, obs, rate_limit, notes)
+        return PumpCommand(freq_hz=out)
+
+    def _reference(self, kind: str, obs: Observation) -> FloatArray:
+        """Previous set-points of ``kind``: the last command sent, else the measurement."""
+        last = self._last_sent
+        n = len(self._rated_kw)
+        if last is not None and (last.power_frac is not None) == (kind == "power_frac"):
+            return np.asarray(last.values, dtype=float)
+        if kind == "power_frac":
+            ref = np.asarray(obs.power_kw, dtype=float).reshape(-1)
+            ref = ref / self._rated_kw if ref.shape == (n,) else np.zeros(n)
+        else:
+            ref = np.asarray(obs.freq_hz, dtype=float).reshape(-1)
+            ref = ref if ref.shape == (n,) else np.zeros(n)
+        return np.where(np.isfinite(ref), ref, 0.0)
+
+    def _limit_frac(
+        self, v: FloatArray, online: np.ndarray, obs: Observation, rate_limit: bool, notes: list[str]
+    ) -> FloatArray:
+        if (v < 0).any() or (v > 1).any():
+            notes.append("power_frac clipped to [0, 1]")
+        v = np.clip(v, 0.0, 1.0)
+        if rate_limit:
+            ref = np.clip(self._reference("power_frac", obs), 0.0, 1.0)
+            d = self.limits.max_delta_frac
+            # Stopping is always allowed; a start may reach max(d, the stop threshold).
+            lo = np.where(v <= self._stop_frac, 0.0, ref - d)
+            hi = ref + np.where(ref <= self._stop_frac, max(d, self._stop_frac), d)
+            stepped = np.where(v <= self._stop_frac, v, np.clip(v, lo, hi))
+            if not np.allclose(stepped, v):
+                notes.append(f"power_frac rate-limited to ±{d}/step")
+            v = np.clip(stepped, 0.0, 1.0)
+        fixed = ~self._is_vfd
+        v = np.where(fixed, np.where(v >= 0.5, 1.0, 0.0), v)
+        if (v[~online] > 0).any():
+            notes.append("offline pumps stopped")
+        return np.where(online, v, 0.0)
+
+    def _limit_hz(
+        self, v: FloatArray, online: np.ndarray, obs: Observation, rate_limit: bool, notes: list[str]
+    ) -> FloatArray:
+        run = v > 0
+        clipped = np.where(run, np.clip(v, self._min_hz, self._max_hz), 0.0)
+        if not np.allclose(clipped, np.where(run, v, 0.0)) or (v < 0).any():
+            notes.append("freq_hz clipped to drive limits")
+        v = clipped
+        if rate_limit:
+            ref = self._reference("freq_hz", obs)
+            d = self.limits.max_delta_hz
+            start = run & (ref <= 0)
+            hi = np.where(start, self._min_hz + d, ref + d)
+            lo = np.where(start, self._min_hz, ref - d)
+            stepped = np.where(run, np.clip(v, lo, hi), 0.0)
+            stepped = np.where(run, np.clip(stepped, self._min_hz, self._max_hz), 0.0)
+            if not np.allclose(stepped, v):
+                notes.append(f"freq_hz rate-limited to ±{d} Hz/step")
+            v = stepped
+        v = np.where(~self._is_vfd & (v > 0), self._rated_hz, v)
+        if (v[~online] > 0).any():
+            notes.append("offline pumps stopped")
+        return np.where(online, v, 0.0)
+
+    def _hold(self, obs: Observation) -> PumpCommand:
+        """The last command sent, re-limited; all stopped when there is none."""
+        n = len(self._rated_kw)
+        last = self._last_fallback or self._last_sent
+        if last is None or self._malformed(last, n):
+            return PumpCommand(freq_hz=np.zeros(n))
+        return self._limit(last, obs, rate_limit=False, notes=[])

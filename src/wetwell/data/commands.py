@@ -2,8 +2,103 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Any
+
 import typer
+from rich.console import Console
+from rich.table import Table
+
+from wetwell.config import default_station_path, load_station
+from wetwell.data.episodes import DEFAULT_SPLIT, MIN_STEPS, TEST_FRAC
+from wetwell.errors import WetwellError
+
+
+def quality_table(quality: dict[str, Any]) -> Table:
+    """The per-signal quality counts of ``quality.json`` as a rich table."""
+    table = Table(title=f"Data quality — {quality['file']} ({quality['records_read']:,} records)")
+    table.add_column("signal", no_wrap=True)
+    table.add_column("from column [unit]", overflow="fold")
+    for head in ("missing", "text", "range", "stuck", "spikes", "valid"):
+        table.add_column(head, justify="right", no_wrap=True)
+    for name, q in quality["signals"].items():
+        counts = [q["missing"], q["unparsable"], q["out_of_range"], q["stuck"], q["spikes"]]
+        cells = [f"{c:,}" if c else "·" for c in counts]
+        share = q["valid"] / q["records"] if q["records"] else 0.0
+        style = "red" if share < 0.9 else ("yellow" if share < 0.99 else "")
+        column = q["source_column"]
+        origin = "absent" if column is None else ("" if column == name else str(column))
+        if q["unit"] not in ("m", "m3/h", "kW", "Hz", "0/1"):
+            origin += f" [{q['unit']}]"
+        table.add_row(name, origin, *cells, f"{share:.1%}", style=style)
+    return table
+
+
+def _print_summary(console: Console, quality: dict[str, Any]) -> None:
+    console.print(quality_table(quality))
+    dropped = {k: v for k, v in quality["records_dropped"].items() if v}
+    lines = [
+        f"records dropped: {', '.join(f'{v:,} {k}' for k, v in dropped.items()) or 'none'}; "
+        f"out of time order: {quality['out_of_order']:,}",
+        f"gaps > {quality['gaps']['tolerance_s']:g} s: {quality['gaps']['count']:,} "
+        f"(total {quality['gaps']['total_s'] / 3600:.1f} h, longest {quality['gaps']['longest_s'] / 3600:.1f} h)",
+        f"grid ({quality['grid']['step_s']:g} s): {quality['grid']['valid']:,} of {quality['grid']['steps']:,} "
+        f"steps valid; {quality['grid']['valid_in_short_stretches']:,} valid steps in "
+        f"{quality['grid']['short_stretches']:,} stretches too short for an episode",
+        f"4-min view: {quality['view']['records_above_alarm']:,} records above {quality['view']['alarm_m']:g} m "
+        f"→ {quality['view']['steps_excluded_above_alarm']:,} steps excluded",
+    ]
+    for name, note in {**quality["timestamp"], **quality["notes"]}.items():
+        if name != "column":
+            lines.append(f"[yellow]{name}[/]: {note}")
+    for line in lines:
+        console.print(line)
+    e = quality["episodes"]
+    console.print(
+        f"[bold]{e['n_episodes']} episodes[/] ({e['n_train']} train / {e['n_test']} test, split {e['split']}), "
+        f"{e['steps_total']:,} steps, {e['steps_min']}–{e['steps_max']} per episode"
+    )
 
 
 def register(app: typer.Typer) -> None:
     """Add this stage's commands to ``app``."""
+
+    @app.command("ingest")
+    def ingest_command(
+        scada_file: Path = typer.Argument(..., help="SCADA export: CSV (, ; tab |) or Parquet"),
+        station: Path = typer.Option(default_station_path(), "--station", help="station file (YAML)"),
+        out: Path = typer.Option(..., "--out", help="output folder (grid, view, episodes, quality.json)"),
+        min_steps: int = typer.Option(MIN_STEPS, "--min-steps", help="shortest episode [grid steps]"),
+        split: str = typer.Option(DEFAULT_SPLIT, "--split", help="chronological (test after train) or random"),
+        seed: int = typer.Option(0, "--seed", help="seed of the random split"),
+        test_frac: float = typer.Option(TEST_FRAC, "--test-frac", help="share of episodes in test"),
+        force: bool = typer.Option(False, "--force", help="replace a non-empty output folder"),
+    ) -> None:
+        """Read a utility's SCADA history: check it, resample it, cut it into episodes."""
+        from wetwell.data.ingest import ingest
+
+        console = Console()
+        err = Console(stderr=True)
+        if split not in ("chronological", "random"):
+            err.print(f"[red]error:[/] --split must be 'chronological' or 'random', got {split!r}")
+            raise typer.Exit(2)
+        try:
+            st = load_station(station)
+            with console.status("ingesting") as status:
+                result = ingest(
+                    scada_file,
+                    st,
+                    out,
+                    min_steps=min_steps,
+                    split=split,  # type: ignore[arg-type]
+                    seed=seed,
+                    test_frac=test_frac,
+                    overwrite=force,
+                    progress=lambda msg: status.update(f"ingest: {msg}"),
+                )
+        except WetwellError as exc:
+            err.print("[red]error:[/]", end=" ")
+            err.print(str(exc), soft_wrap=True, markup=False, highlight=False)
+            raise typer.Exit(2) from None
+        _print_summary(console, result.quality)
+        console.print(f"written to {result.out_dir}/ (quality.json, episodes.json, grid, view4min, episodes)")

@@ -1,0 +1,327 @@
+"""From a utility's columns to the canonical signals: names, units, numbers, on/off, time.
+
+The station file's ``scada`` section says which export column holds each canonical signal
+and in which unit (``scada.columns``), and how the timestamp is written (``scada.timestamp``).
+A canonical name that is not mapped is looked up under its own name, in canonical units —
+so the virtual station's output needs no map at all.
+
+Required signals: ``level_m``, ``inflow_m3h`` and each pump's ``pumpN_power_kw``. The others
+(outflow, frequency, online) are optional: a missing one is filled (NaN, or "online" for an
+availability flag) and the report says so.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+import pandas as pd
+
+from wetwell.config import Station, TimestampColumn
+from wetwell.data.source import Source
+from wetwell.errors import ConfigError, DataError
+from wetwell.units import unit_factor
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+
+#: Text that an on/off column may hold, by meaning (compared lower-case, stripped).
+ON_WORDS = frozenset({"1", "1.0", "on", "true", "t", "yes", "y", "run", "running", "online", "available"})
+OFF_WORDS = frozenset({"0", "0.0", "off", "false", "f", "no", "n", "stop", "stopped", "offline", "unavailable"})
+_EMPTY_WORDS = frozenset({"", "nan", "na", "n/a", "null", "none", "-"})
+
+#: Above this share of non-empty cells that are text, a numeric column is a mapping error,
+#: not a few "Comm Fail" / "Bad" cells to mask.
+MAX_TEXT_SHARE = 0.5
+
+_TZ_SUFFIX = re.compile(r"(?:Z|[+-]\d\d:?\d\d)$", re.IGNORECASE)
+
+
+def signal_kind(name: str) -> str:
+    """Quantity kind of a canonical name: ``flow``, ``level``, ``power``, ``frequency`` or ``state``."""
+    for suffix, kind in (("_m3h", "flow"), ("_kw", "power"), ("_hz", "frequency"), ("_online", "state")):
+        if name.endswith(suffix):
+            return kind
+    if name.endswith("_m"):
+        return "level"
+    raise ValueError(f"{name!r} is not a canonical signal name")
+
+
+def required_signals(station: Station) -> list[str]:
+    """Signals without which a file cannot be ingested."""
+    return ["level_m", "inflow_m3h"] + [station.pump_columns(i)[0] for i in range(station.n_pumps)]
+
+
+@dataclass
+class MappedSignals:
+    """Canonical signals in file order, in canonical units.
+
+    ``values[name]`` is a float array (NaN where the cell was empty or not a number);
+    ``unparsable[name]`` marks cells that held text that is not a value; ``present`` lists
+    signals read from the file (the others were filled); ``sources[name]`` is
+    ``(export column, unit)``; ``notes`` say what was filled or assumed, for the report.
+    """
+
+    values: dict[str, FloatArray]
+    unparsable: dict[str, BoolArray]
+    present: list[str]
+    sources: dict[str, tuple[str | None, str]]
+    notes: dict[str, str] = field(default_factory=dict)
+
+
+def _canonical_unit(kind: str) -> str:
+    return {"flow": "m3/h", "level": "m", "power": "kW", "frequency": "Hz", "state": "0/1"}[kind]
+
+
+def find_column(frame: pd.DataFrame, wanted: str) -> str | None:
+    if wanted in frame.columns:
+        return wanted
+    # Exports often pad headers or change case; accept that only when it is unambiguous.
+    folded = [c for c in frame.columns if str(c).strip().lower() == wanted.strip().lower()]
+    return str(folded[0]) if len(folded) == 1 else None
+
+
+def map_columns(frame: pd.DataFrame, station: Station, source: Source) -> MappedSignals:
+    """Map an export's columns to the canonical signals of ``station`` (file order kept).
+
+    Raises ConfigError for a column map that names unknown signals or units, DataError for a
+    required signal that is absent or a column that is mostly text.
+    """
+    canonical = station.canonical_columns
+    unknown = sorted(set(station.scada.columns) - set(canonical))
+    if unknown:
+        raise ConfigError(
+            f"scada.columns: {', '.join(unknown)} not signals of station {station.name!r} "
+            f"({station.n_pumps} pumps); canonical names are {', '.join(canonical)}"
+        )
+    required = set(required_signals(station))
+    n = len(frame)
+    mapped = MappedSignals(values={}, unparsable={}, present=[], sources={})
+    for name in canonical:
+        kind = signal_kind(name)
+        spec = station.scada.columns.get(name)
+        wanted = spec.column if spec is not None else name
+        unit = (spec.unit if spec is not None and spec.unit else None) or _canonical_unit(kind)
+        factor = 1.0
+        if kind != "state":
+            try:
+                factor = unit_factor(kind, unit)
+            except KeyError as err:
+                raise ConfigError(f"scada.columns.{name}.unit = {unit!r}: {err.args[0]}") from None
+        column = find_column(frame, wanted)
+        if column is None:
+            if name in required:
+                raise DataError(
+                    f"{source.name}: required signal {name} not found: no column {wanted!r}. "
+                    f"Columns in the file: {', '.join(map(str, frame.columns))}. "
+                    f"Map it in the station file: scada.columns.{name}: {{column: <name in the export>, "
+                    f"unit: {_canonical_unit(kind)}}}"
+                )
+            mapped.sources[name] = (None, unit)
+            if kind == "state":
+                mapped.values[name] = np.ones(n)
+                mapped.notes[name] = f"no column {wanted!r}: the pump is assumed online throughout"
+            else:
+                mapped.values[name] = np.full(n, np.nan)
+                mapped.notes[name] = f"no column {wanted!r}: filled with NaN"
+            mapped.unparsable[name] = np.zeros(n, dtype=bool)
+            continue
+        if kind == "state":
+            values, bad = parse_on_off(frame[column])
+        else:
+            values, bad = parse_numeric(frame[column])
+            values = values * factor
+        _check_text_share(name, column, frame[column], bad, source)
+        mapped.values[name] = values
+        mapped.unparsable[name] = bad
+        mapped.present.append(name)
+        mapped.sources[name] = (column, unit)
+    return mapped
+
+
+def _check_text_share(name: str, column: str, raw: pd.Series, bad: BoolArray, source: Source) -> None:
+    n_bad = int(bad.sum())
+    if n_bad == 0:
+        return
+    non_empty = int(np.count_nonzero(~_empty_cells(raw)))
+    if n_bad > MAX_TEXT_SHARE * max(non_empty, 1):
+        positions = np.flatnonzero(bad)
+        examples = ", ".join(repr(str(v)) for v in pd.unique(raw.to_numpy()[positions])[:3])
+        raise DataError(
+            f"{name}: column {column!r} holds text, not numbers, in {n_bad} of {non_empty} cells "
+            f"(e.g. {examples}) at {source.where(positions)}; check that the column map points at "
+            f"the right column (scada.columns.{name}.column) and that the file's decimal mark is '.' "
+            f"or ',' consistently"
+        )
+
+
+def _empty_cells(raw: pd.Series) -> BoolArray:
+    if raw.dtype.kind in "biufcM":
+        return np.asarray(raw.isna().to_numpy(), dtype=bool)
+    text = raw.astype("string").str.strip().str.lower()
+    return np.asarray((text.isna() | text.isin(_EMPTY_WORDS)).to_numpy(), dtype=bool)
+
+
+def parse_numeric(raw: pd.Series) -> tuple[FloatArray, BoolArray]:
+    """Numbers from a column that may hold text: ``(values, unparsable)``.
+
+    Empty cells become NaN (missing); cells with text that is not a number become NaN and are
+    flagged ``unparsable``. A decimal comma (``6,02``) is accepted.
+    """
+    if raw.dtype == bool:
+        return raw.to_numpy(dtype=float), np.zeros(len(raw), dtype=bool)
+    if raw.dtype.kind in "iuf":
+        return raw.to_numpy(dtype=float, na_value=np.nan), np.zeros(len(raw), dtype=bool)
+    text = raw.astype("string").str.strip()
+    values = pd.to_numeric(text, errors="coerce")
+    retry = values.isna() & text.str.contains(",", regex=False).fillna(False)
+    if bool(retry.any()):
+        values = values.where(~retry, pd.to_numeric(text[retry].str.replace(",", ".", regex=False), errors="coerce"))
+    out = values.to_numpy(dtype=float, na_value=np.nan)
+    bad = np.isnan(out) & ~_empty_cells(raw)
+    return out, bad
+
+
+def parse_on_off(raw: pd.Series) -> tuple[FloatArray, BoolArray]:
+    """0/1 from numbers, booleans or words (on/off, true/false, running/stopped …).
+
+    Numbers other than 0/1 are kept as they are (the quality check counts them out of range);
+    words that mean neither are flagged ``unparsable``.
+    """
+    if raw.dtype == bool or raw.dtype.kind in "iuf":
+        return parse_numeric(raw)
+    text = raw.astype("string").str.strip().str.lower()
+    out = pd.to_numeric(text, errors="coerce").to_numpy(dtype=float, na_value=np.nan)
+    is_on = text.isin(ON_WORDS).to_numpy(dtype=bool, na_value=False)
+    is_off = text.isin(OFF_WORDS).to_numpy(dtype=bool, na_value=False)
+    out[is_on] = 1.0
+    out[is_off] = 0.0
+    bad = np.isnan(out) & ~_empty_cells(raw)
+    return out, bad
+
+
+# ---------------------------------------------------------------- time
+
+
+@dataclass(frozen=True)
+class ParsedTimes:
+    """UTC timestamps [ns since epoch] in file order; ``dropped`` marks records whose local time
+    could not be placed (ambiguous or non-existent around a DST change), by reason."""
+
+    utc_ns: npt.NDArray[np.int64]
+    dropped: dict[str, BoolArray]
+    notes: dict[str, str]
+
+
+def parse_timestamps(raw: pd.Series, spec: TimestampColumn, source: Source) -> ParsedTimes:
+    """Parse the timestamp column to UTC.
+
+    Text with an offset (``Z``, ``+01:00``) or tz-aware values are converted to UTC. Naive
+    times are local to ``spec.timezone``: the repeated hour when clocks go back is resolved
+    from the file order (first pass summer time, second pass winter time); if the order does
+    not allow that, those records are dropped and counted. Local times that do not exist
+    (clocks go forward) are dropped and counted.
+    """
+    column = spec.column
+    n = len(raw)
+    if raw.dtype.kind in "iufb":
+        example = raw.dropna().iloc[0] if raw.notna().any() else None
+        raise DataError(
+            f"{source.name}: timestamp column {column!r} holds numbers (e.g. {example!r}), not dates; "
+            f"export it as ISO 8601 text (2014-01-31T10:02:00) or set scada.timestamp.format"
+        )
+    if isinstance(raw.dtype, pd.DatetimeTZDtype) or raw.dtype.kind == "M":
+        parsed = pd.Series(pd.DatetimeIndex(raw))
+        tz_aware = isinstance(parsed.dtype, pd.DatetimeTZDtype)
+        failed = parsed.isna().to_numpy()
+    else:
+        text = raw.astype("string").str.strip()
+        if spec.format is not None:
+            parsed = pd.to_datetime(text, format=spec.format, errors="coerce")
+            tz_aware = isinstance(parsed.dtype, pd.DatetimeTZDtype)
+        else:
+            has_tz = text.str.contains(_TZ_SUFFIX).to_numpy(dtype=bool, na_value=False)
+            if has_tz.any() and not has_tz[text.notna().to_numpy()].all():
+                positions = np.flatnonzero(~has_tz & text.notna().to_numpy())
+                raise DataError(
+                    f"{source.name}: timestamp column {column!r} mixes times with a UTC offset and "
+                    f"times without one (e.g. {text.iloc[positions[0]]!r} at {source.where(positions)}); "
+                    f"export all times in one form"
+                )
+            tz_aware = bool(has_tz.any())
+            parsed = pd.to_datetime(text, format="ISO8601", errors="coerce", utc=tz_aware)
+        failed = parsed.isna().to_numpy()
+        if failed.any():
+            positions = np.flatnonzero(failed)
+            examples = ", ".join(repr(str(v)) for v in pd.unique(raw.to_numpy()[positions])[:3])
+            hint = (
+                "check scada.timestamp.format against these values"
+                if spec.format is not None
+                else "they are not ISO 8601; set scada.timestamp.format, e.g. '%d/%m/%Y %H:%M:%S'"
+            )
+            raise DataError(
+                f"{source.name}: {failed.sum()} timestamps in column {column!r} do not parse "
+                f"(e.g. {examples}) at {source.where(positions)}; {hint}"
+            )
+    if failed.any():
+        positions = np.flatnonzero(failed)
+        raise DataError(
+            f"{source.name}: {failed.sum()} empty timestamps in column {column!r} at "
+            f"{source.where(positions)}; remove those records or fill their time"
+        )
+    index = pd.DatetimeIndex(parsed)
+    dropped: dict[str, BoolArray] = {}
+    notes: dict[str, str] = {}
+    if tz_aware:
+        utc = index.tz_convert("UTC")
+    else:
+        utc, dropped, notes = _localize(index, spec.timezone, source)
+    ns = utc.as_unit("ns").asi8.copy()
+    for mask in dropped.values():
+        ns[mask] = np.iinfo(np.int64).min
+    assert ns.shape == (n,)
+    return ParsedTimes(utc_ns=ns, dropped=dropped, notes=notes)
+
+
+def _localize(
+    index: pd.DatetimeIndex, timezone: str, source: Source
+) -> tuple[pd.DatetimeIndex, dict[str, BoolArray], dict[str, str]]:
+    if timezone.upper() == "UTC":
+        return index.tz_localize("UTC"), {}, {}
+    try:
+        unplaced = index.tz_localize(timezone, ambiguous="NaT", nonexistent="NaT").isna()
+    except Exception as err:  # unknown zone names come back as several exception types
+        raise ConfigError(f"scada.timestamp.timezone = {timezone!r}: {err}") from None
+    is_ambiguous = np.asarray(
+        index.tz_localize(timezone, ambiguous="NaT", nonexistent="shift_forward").isna(), dtype=bool
+    )
+    is_nonexistent = np.asarray(unplaced, dtype=bool) & ~is_ambiguous
+    notes: dict[str, str] = {"timezone": f"naive times read as {timezone}"}
+    dropped: dict[str, BoolArray] = {}
+    placeable = ~is_nonexistent
+    local = index[placeable]
+    try:
+        utc_ok = local.tz_localize(timezone, ambiguous="infer").tz_convert("UTC")
+        if is_ambiguous.any():
+            notes["dst_ambiguous"] = (
+                f"{int(is_ambiguous.sum())} records in the repeated hour(s) of a DST change placed from the file order"
+            )
+    except ValueError:
+        utc_ok = local.tz_localize(timezone, ambiguous="NaT").tz_convert("UTC")
+        dropped["dst_ambiguous"] = is_ambiguous.copy()
+        notes["dst_ambiguous"] = (
+            f"{int(is_ambiguous.sum())} records in the repeated hour of a DST change could not be placed "
+            f"(the file is not in time order there): dropped. Export in UTC to keep them."
+        )
+    if is_nonexistent.any():
+        dropped["dst_nonexistent"] = is_nonexistent
+        notes["dst_nonexistent"] = (
+            f"{int(is_nonexistent.sum())} records at local times that do not exist in {timezone} "
+            f"(clocks went forward) at {source.where(np.flatnonzero(is_nonexistent))}: dropped. If the "
+            f"logger ignores DST, set scada.timestamp.timezone to a fixed offset such as Etc/GMT-1"
+        )
+    out = np.full(len(index), np.datetime64("NaT"), dtype="datetime64[ns]")
+    out[placeable] = utc_ok.tz_localize(None).as_unit("ns").to_numpy()
+    return pd.DatetimeIndex(out).tz_localize("UTC"), dropped, notes

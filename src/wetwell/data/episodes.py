@@ -1,0 +1,189 @@
+"""Episodes: continuous valid stretches of the control grid, and their train/test split.
+
+An episode is a run of consecutive valid grid steps at least ``min_steps`` long (200 in the
+paper, no upper cap; DIGEST §5). Each step holds the pumps online, their recorded power and
+frequency, intake, outflow and level; the forecasting stage adds forecast columns later.
+
+The split assigns whole episodes, 80 % train / 20 % test by count. Default
+``"chronological"``: the test episodes are the last ones in time, so a model scored on them has
+seen nothing after its training period (neighbouring stretches of one wet week are strongly
+correlated; a random split would leak them). ``"random"``: a seeded permutation.
+
+This module also holds the readers other stages use: :func:`load_grid`,
+:func:`load_episodes`, :func:`load_view`.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+from typing import Final, Literal
+
+import numpy as np
+import numpy.typing as npt
+import pandas as pd
+
+from wetwell.config import Station
+from wetwell.errors import DataError
+
+SplitMethod = Literal["chronological", "random"]
+
+#: Defaults of the paper (DIGEST §5).
+MIN_STEPS: Final = 200
+TEST_FRAC: Final = 0.2
+DEFAULT_SPLIT: Final[SplitMethod] = "chronological"
+
+GRID_FILE: Final = "grid.parquet"
+VIEW_FILE: Final = "view4min.parquet"
+EPISODES_FILE: Final = "episodes.parquet"
+EPISODES_JSON: Final = "episodes.json"
+QUALITY_JSON: Final = "quality.json"
+OUTPUT_FILES: Final = (GRID_FILE, VIEW_FILE, EPISODES_FILE, EPISODES_JSON, QUALITY_JSON)
+
+_BASE_SIGNALS: Final = ("level_m", "inflow_m3h", "outflow_m3h")
+_PUMP_COLUMN = re.compile(r"^pump(\d+)_(power_kw|freq_hz|online)$")
+
+
+def valid_runs(valid: npt.ArrayLike) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+    """Start and end (exclusive) indices of every run of True in ``valid``."""
+    v = np.asarray(valid, dtype=bool)
+    edges = np.diff(np.concatenate([[0], v.astype(np.int8), [0]]))
+    return np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+
+
+def cut_episodes(grid: pd.DataFrame, min_steps: int = MIN_STEPS) -> pd.DataFrame:
+    """Episodes of ``grid`` in long format: ``episode_id``, ``step``, then the grid's columns.
+
+    ``grid`` needs a ``valid`` column; the episodes drop it (every step in one is valid).
+    Episodes are numbered 0, 1, … in time order.
+    """
+    if min_steps < 1:
+        raise ValueError(f"min_steps must be at least 1, got {min_steps}")
+    starts, ends = valid_runs(grid["valid"].to_numpy())
+    keep = (ends - starts) >= min_steps
+    starts, ends = starts[keep], ends[keep]
+    lengths = ends - starts
+    rows = np.concatenate([np.arange(a, b) for a, b in zip(starts, ends, strict=True)]) if lengths.size else []
+    body = grid.drop(columns="valid").iloc[rows].reset_index(drop=True)
+    episode_id = np.repeat(np.arange(lengths.size, dtype=np.int64), lengths)
+    step = np.arange(int(lengths.sum()), dtype=np.int64) - np.repeat(np.cumsum(lengths) - lengths, lengths)
+    body.insert(0, "step", step)
+    body.insert(0, "episode_id", episode_id)
+    return body
+
+
+def split_episodes(
+    n_episodes: int, method: SplitMethod = DEFAULT_SPLIT, seed: int = 0, test_frac: float = TEST_FRAC
+) -> npt.NDArray[np.str_]:
+    """``"train"``/``"test"`` for each episode id ``0 … n_episodes-1`` (ids in time order).
+
+    ``round(test_frac · n)`` episodes go to test, at least one when there are two or more
+    episodes, and never all of them.
+    """
+    if not 0.0 < test_frac < 1.0:
+        raise ValueError(f"test_frac must lie in (0, 1), got {test_frac}")
+    labels = np.full(n_episodes, "train", dtype="<U5")
+    if n_episodes < 2:
+        return labels
+    n_test = int(min(max(round(test_frac * n_episodes), 1), n_episodes - 1))
+    if method == "chronological":
+        test = np.arange(n_episodes - n_test, n_episodes)
+    elif method == "random":
+        test = np.random.default_rng(seed).permutation(n_episodes)[:n_test]
+    else:
+        raise ValueError(f"split must be 'chronological' or 'random', got {method!r}")
+    labels[test] = "test"
+    return labels
+
+
+def episodes_summary(episodes: pd.DataFrame) -> dict[str, int]:
+    """The figures of ``episodes.json``."""
+    lengths = episodes.groupby("episode_id").size()
+    per_split = episodes.drop_duplicates("episode_id")["split"].value_counts()
+    return {
+        "n_episodes": int(lengths.size),
+        "n_train": int(per_split.get("train", 0)),
+        "n_test": int(per_split.get("test", 0)),
+        "steps_total": int(lengths.sum()),
+        "steps_min": int(lengths.min()) if lengths.size else 0,
+        "steps_max": int(lengths.max()) if lengths.size else 0,
+    }
+
+
+# ---------------------------------------------------------------- readers for other stages
+
+
+def _read(path: Path, what: str) -> pd.DataFrame:
+    if not path.is_file():
+        raise DataError(f"{path}: {what} not found; run `wetwell ingest SCADA_FILE --out {path.parent}` first")
+    try:
+        return pd.read_parquet(path)
+    except Exception as err:  # pyarrow raises several types for a damaged file
+        raise DataError(f"{path}: cannot read {what} ({err}); re-run `wetwell ingest`") from None
+
+
+def _check_columns(frame: pd.DataFrame, path: Path, needed: list[str], station: Station | None) -> None:
+    missing = [c for c in needed if c not in frame.columns]
+    pumps = sorted({int(m.group(1)) for c in frame.columns if (m := _PUMP_COLUMN.match(str(c)))})
+    if not pumps:
+        missing.append("pump1_power_kw …")
+    elif station is not None and pumps != list(range(1, station.n_pumps + 1)):
+        raise DataError(
+            f"{path}: columns for pumps {pumps}, but station {station.name!r} has {station.n_pumps} pumps; "
+            f"re-run `wetwell ingest` with this station file"
+        )
+    else:
+        for n in pumps:
+            missing += [c for c in (f"pump{n}_power_kw", f"pump{n}_freq_hz", f"pump{n}_online") if c not in frame]
+    if missing:
+        raise DataError(
+            f"{path}: missing column(s) {', '.join(missing)}; it was not written by `wetwell ingest` "
+            f"or by an older version — re-run the ingest"
+        )
+    if not isinstance(frame["timestamp"].dtype, pd.DatetimeTZDtype):
+        raise DataError(f"{path}: column 'timestamp' is {frame['timestamp'].dtype}, expected UTC datetimes")
+
+
+def load_grid(out_dir: str | Path, station: Station | None = None) -> pd.DataFrame:
+    """The uniform control grid of an ingest folder (``grid.parquet``), checked.
+
+    Columns: ``timestamp`` (UTC, step start), canonical signals, ``valid``. Pass ``station`` to
+    check that its pumps match.
+    """
+    path = Path(out_dir) / GRID_FILE
+    frame = _read(path, "the control grid")
+    _check_columns(frame, path, ["timestamp", *_BASE_SIGNALS, "valid"], station)
+    return frame
+
+
+def load_view(out_dir: str | Path, station: Station | None = None) -> pd.DataFrame:
+    """The smoothed 4-min view (``view4min.parquet``), checked; rows above the alarm level are absent."""
+    path = Path(out_dir) / VIEW_FILE
+    frame = _read(path, "the 4-min view")
+    _check_columns(frame, path, ["timestamp", *_BASE_SIGNALS, "valid"], station)
+    return frame
+
+
+def load_episodes(out_dir: str | Path, station: Station | None = None) -> pd.DataFrame:
+    """The episodes of an ingest folder (``episodes.parquet``, long format), checked.
+
+    Columns: ``episode_id``, ``step``, ``timestamp``, ``split`` (``train``/``test``), canonical
+    signals. The step count is checked against ``episodes.json``.
+    """
+    root = Path(out_dir)
+    path = root / EPISODES_FILE
+    frame = _read(path, "the episodes")
+    _check_columns(frame, path, ["episode_id", "step", "timestamp", "split", *_BASE_SIGNALS], station)
+    bad_split = set(frame["split"].unique()) - {"train", "test"}
+    if bad_split:
+        raise DataError(f"{path}: column 'split' holds {sorted(bad_split)}, expected only 'train' and 'test'")
+    summary_path = root / EPISODES_JSON
+    if summary_path.is_file():
+        summary = json.loads(summary_path.read_text())
+        if summary.get("steps_total") != len(frame):
+            raise DataError(
+                f"{path}: {len(frame)} steps but {summary_path.name} says {summary.get('steps_total')}; "
+                f"the folder mixes two ingests — re-run `wetwell ingest`"
+            )
+    return frame

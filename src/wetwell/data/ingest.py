@@ -1,0 +1,395 @@
+"""Ingest a utility's SCADA history: read, map, check, resample, cut into episodes, write.
+
+``ingest(path, station, out_dir)`` runs the whole stage and writes the folder described in
+``docs/architecture.md`` (grid, 4-min view, episodes, ``quality.json``, ``episodes.json``).
+Everything is checked before anything is written, and the folder is written under a
+temporary name and renamed at the end, so a bad file never leaves half an output behind.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+import tempfile
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from wetwell.config import Station
+from wetwell.data.columns import MappedSignals, find_column, map_columns, parse_timestamps, required_signals
+from wetwell.data.episodes import (
+    DEFAULT_SPLIT,
+    EPISODES_FILE,
+    EPISODES_JSON,
+    GRID_FILE,
+    MIN_STEPS,
+    QUALITY_JSON,
+    TEST_FRAC,
+    VIEW_FILE,
+    SplitMethod,
+    cut_episodes,
+    episodes_summary,
+    split_episodes,
+    valid_runs,
+)
+from wetwell.data.quality import QualityRules, SignalQuality, check_level_unit, quality_mask
+from wetwell.data.resample import VIEW_STEP_S, grid_edges_ns, grid_frame, resample_time_weighted, steps_touched
+from wetwell.data.source import Source
+from wetwell.errors import DataError
+
+FloatArray = npt.NDArray[np.float64]
+
+_SNIFF_BYTES = 64 * 1024
+_DELIMITERS = ",;\t|"
+#: Gaps listed one by one in quality.json (all are counted).
+_MAX_GAPS_LISTED = 50
+_NS = 1_000_000_000
+
+
+@dataclass
+class IngestResult:
+    """What :func:`ingest` wrote to ``out_dir`` and the frames it wrote."""
+
+    out_dir: Path
+    quality: dict[str, Any]
+    summary: dict[str, Any]
+    grid: pd.DataFrame = field(repr=False)
+    view: pd.DataFrame = field(repr=False)
+    episodes: pd.DataFrame = field(repr=False)
+
+
+# ---------------------------------------------------------------- reading
+
+
+def read_table(path: str | Path) -> tuple[pd.DataFrame, Source]:
+    """Read a SCADA export (CSV with any of ``, ; tab |`` as delimiter, or Parquet) as it is.
+
+    Raises DataError for a missing, empty or non-tabular file, naming the file and the fix.
+    """
+    p = Path(path)
+    name = str(path)
+    if not p.is_file():
+        raise DataError(f"{name}: file not found")
+    if p.stat().st_size == 0:
+        raise DataError(f"{name}: the file is empty (0 bytes); export the history again")
+    with p.open("rb") as fh:
+        head = fh.read(_SNIFF_BYTES)
+    if head[:4] == b"PAR1" or p.suffix.lower() in (".parquet", ".pq"):
+        source = Source(name=name, kind="parquet")
+        try:
+            frame = pd.read_parquet(p)
+        except Exception as err:  # pyarrow raises several types for a damaged file
+            raise DataError(f"{name}: not a readable Parquet table ({err}); export it again") from None
+        if isinstance(frame.index, pd.DatetimeIndex) or frame.index.name is not None:
+            frame = frame.reset_index()
+    else:
+        if head[:4] == b"PK\x03\x04":
+            raise DataError(f"{name}: this is a zip or an Excel workbook, not a table; save it as CSV (UTF-8)")
+        if b"\x00" in head:
+            raise DataError(f"{name}: binary content, not a text table; export the history as CSV or Parquet")
+        encoding = "utf-8-sig"
+        try:
+            sample = head.decode(encoding)
+        except UnicodeDecodeError:
+            encoding = "latin-1"  # Windows exports (cp1252 / latin-1) are common among utilities
+            sample = head.decode(encoding)
+        if not sample.strip():
+            raise DataError(f"{name}: the file holds only blank lines; export the history again")
+        lines = sample.splitlines()
+        sniff_text = "\n".join(lines[:50] if len(lines) > 1 else lines)
+        try:
+            delimiter = csv.Sniffer().sniff(sniff_text, delimiters=_DELIMITERS).delimiter
+        except csv.Error:
+            delimiter = ","
+        source = Source(name=name, kind="csv", delimiter=delimiter)
+        try:
+            frame = pd.read_csv(p, sep=delimiter, encoding=encoding, skip_blank_lines=True)
+        except pd.errors.EmptyDataError:
+            raise DataError(f"{name}: no header and no records; export the history again") from None
+        except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as err:
+            raise DataError(
+                f"{name}: not a consistent table with delimiter {delimiter!r} ({err}); check that every line "
+                f"has the same number of fields"
+            ) from None
+        if frame.shape[1] == 1:
+            header = str(frame.columns[0])
+            guess = next((d for d in (" ", ",", ";", "\t", "|", ":") if d in header.strip()), None)
+            hint = f"it looks delimited by {guess!r}; " if guess else ""
+            raise DataError(
+                f"{name}: found a single column {header[:60]!r}; {hint}export the history as CSV "
+                f"with ',' or ';' between fields"
+            )
+    if len(frame) == 0:
+        raise DataError(f"{name}: a header ({', '.join(map(str, frame.columns))}) but no records")
+    return frame, source
+
+
+# ---------------------------------------------------------------- the stage
+
+
+def _gaps(times_ns: npt.NDArray[np.int64], tolerance_s: float) -> dict[str, Any]:
+    dt_s = np.diff(times_ns) / _NS
+    where = np.flatnonzero(dt_s > tolerance_s)
+    listed = [
+        {
+            "start": pd.Timestamp(int(times_ns[i]), tz="UTC").isoformat(),
+            "end": pd.Timestamp(int(times_ns[i + 1]), tz="UTC").isoformat(),
+            "duration_s": float(dt_s[i]),
+        }
+        for i in where[np.argsort(-dt_s[where], kind="stable")][:_MAX_GAPS_LISTED]
+    ]
+    return {
+        "tolerance_s": tolerance_s,
+        "count": int(where.size),
+        "total_s": float(dt_s[where].sum()),
+        "longest_s": float(dt_s[where].max()) if where.size else 0.0,
+        "longest": listed,
+    }
+
+
+def _timestamp_column(frame: pd.DataFrame, station: Station, source: Source) -> str:
+    wanted = station.scada.timestamp.column
+    column = find_column(frame, wanted)
+    if column is None:
+        raise DataError(
+            f"{source.name}: no timestamp column {wanted!r}; columns in the file: "
+            f"{', '.join(map(str, frame.columns))}. Set scada.timestamp.column in the station file"
+        )
+    return column
+
+
+def _check_out_dir(out_dir: Path, overwrite: bool) -> None:
+    if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())) and not overwrite:
+        raise DataError(
+            f"{out_dir}: exists and is not empty; choose a new folder or pass --force to replace it "
+            f"(files of later stages in it, such as forecasts.parquet, would be removed)"
+        )
+
+
+def ingest(
+    path: str | Path,
+    station: Station,
+    out_dir: str | Path,
+    *,
+    min_steps: int = MIN_STEPS,
+    split: SplitMethod = DEFAULT_SPLIT,
+    seed: int = 0,
+    test_frac: float = TEST_FRAC,
+    view_step_s: float = VIEW_STEP_S,
+    rules: QualityRules = QualityRules(),
+    overwrite: bool = False,
+    progress: Callable[[str], None] | None = None,
+) -> IngestResult:
+    """Ingest the SCADA export ``path`` for ``station`` into ``out_dir``.
+
+    ``min_steps``: shortest episode [grid steps]; ``split``: ``"chronological"`` (test after
+    train, the default) or ``"random"`` (seeded by ``seed``); ``test_frac``: share of episodes
+    in test; ``view_step_s`` [s]: step of the smoothed view for the outflow model.
+    Raises DataError (bad file) or ConfigError (bad column map); writes nothing then.
+    """
+    say = progress or (lambda _msg: None)
+    out = Path(out_dir)
+    _check_out_dir(out, overwrite)
+    say("reading")
+    frame, source = read_table(path)
+    ts_col = _timestamp_column(frame, station, source)
+    say("parsing timestamps and mapping columns")
+    times = parse_timestamps(frame[ts_col], station.scada.timestamp, source)
+    mapped = map_columns(frame, station, source)
+    records_read = len(frame)
+    del frame
+
+    # Drop what cannot be placed in time, sort, resolve duplicate timestamps (keep the last
+    # record written, as a historian's correction overwrites), counting each.
+    keep = np.ones(records_read, dtype=bool)
+    dropped: dict[str, int] = {}
+    for reason, mask in times.dropped.items():
+        dropped[reason] = int(mask.sum())
+        keep &= ~mask
+    positions = np.flatnonzero(keep)
+    ns_file = times.utc_ns[positions]
+    out_of_order = int(np.count_nonzero(np.diff(ns_file) < 0))
+    order = positions[np.argsort(ns_file, kind="stable")]
+    sorted_frame = pd.DataFrame({"_t": times.utc_ns[order], **{k: v[order] for k, v in mapped.values.items()}})
+    dup_time = sorted_frame["_t"].duplicated(keep="last").to_numpy()
+    dup_exact = sorted_frame.duplicated(keep="last").to_numpy()
+    dropped["duplicate_exact"] = int(dup_exact.sum())
+    dropped["duplicate_conflicting"] = int((dup_time & ~dup_exact).sum())
+    order = order[~dup_time]
+    if order.size < 2:
+        raise DataError(f"{source.name}: only {order.size} record(s) with a usable timestamp; nothing to resample")
+    times_ns = times.utc_ns[order]
+    values = {k: v[order] for k, v in mapped.values.items()}
+    unparsable = {k: v[order] for k, v in mapped.unparsable.items()}
+
+    say("checking quality")
+    check_level_unit(values["level_m"], order, station, source, mapped.sources["level_m"][1], rules)
+    notes = dict(mapped.notes)
+    for name in ("level_m", "inflow_m3h"):
+        if not np.isfinite(values[name]).any():
+            column = mapped.sources[name][0]
+            raise DataError(
+                f"{source.name}: required signal {name} (column {column!r}) has no numeric value in "
+                f"{order.size} records; check scada.columns.{name}.column"
+            )
+    times_s = (times_ns - times_ns[0]) / _NS
+    cleaned, signal_quality = quality_mask(times_s, values, unparsable, mapped.sources, station, rules)
+    validity = _handle_empty_signals(station, mapped, values, cleaned, notes)
+
+    say("resampling")
+    tol = station.scada.gap_tolerance_s
+    columns = station.canonical_columns
+    states = [station.pump_columns(i)[2] for i in range(station.n_pumps)]
+    res = resample_time_weighted(times_ns, cleaned, station.step_s, tol)
+    grid = grid_frame(res, columns, validity, states)
+    edges_v = grid_edges_ns(int(times_ns[0]), int(times_ns[-1]), view_step_s)
+    res_v = resample_time_weighted(times_ns, cleaned, view_step_s, tol, edges_ns=edges_v)
+    view_full = grid_frame(res_v, columns, validity, states)
+    above = np.nan_to_num(cleaned["level_m"], nan=-np.inf) > station.levels.alarm_m
+    excluded = steps_touched(times_ns, above, edges_v, tol)
+    view = view_full.loc[~excluded].reset_index(drop=True)
+
+    say("cutting episodes")
+    episodes = cut_episodes(grid, min_steps)
+    n_episodes = int(episodes["episode_id"].max()) + 1 if len(episodes) else 0
+    if n_episodes == 0:
+        raise DataError(_no_episode_message(source, grid, res, validity, min_steps, station))
+    labels = split_episodes(n_episodes, split, seed, test_frac)
+    episodes.insert(3, "split", labels[episodes["episode_id"].to_numpy()])
+    summary: dict[str, Any] = episodes_summary(episodes)
+    summary.update({"step_s": station.step_s, "min_steps": min_steps, "split": split, "seed": seed})
+    summary["test_frac"] = test_frac
+
+    starts, ends = valid_runs(grid["valid"].to_numpy())
+    short = (ends - starts) < min_steps
+    quality: dict[str, Any] = {
+        "file": source.name,
+        "format": source.kind,
+        "delimiter": source.delimiter,
+        "records_read": records_read,
+        "records_kept": int(order.size),
+        "records_dropped": dropped,
+        "out_of_order": out_of_order,
+        "first": pd.Timestamp(int(times_ns[0]), tz="UTC").isoformat(),
+        "last": pd.Timestamp(int(times_ns[-1]), tz="UTC").isoformat(),
+        "timestamp": {"column": ts_col, **times.notes},
+        "signals": {k: v.to_dict() for k, v in signal_quality.items()},
+        "notes": notes,
+        "validity_signals": validity,
+        "gaps": _gaps(times_ns, tol),
+        "grid": {
+            "step_s": station.step_s,
+            "steps": len(grid),
+            "valid": int(grid["valid"].sum()),
+            "invalid": int((~grid["valid"]).sum()),
+            "not_fully_covered": {k: int((~res.full(k)).sum()) for k in validity},
+            "valid_in_short_stretches": int((ends - starts)[short].sum()),
+            "short_stretches": int(short.sum()),
+        },
+        "view": {
+            "step_s": view_step_s,
+            "steps": len(view_full),
+            "records_above_alarm": int(above.sum()),
+            "alarm_m": station.levels.alarm_m,
+            "steps_excluded_above_alarm": int(excluded.sum()),
+            "steps_kept": len(view),
+        },
+        "episodes": summary,
+    }
+
+    say("writing")
+    _write_atomically(out, overwrite, grid, view, episodes, quality, summary)
+    return IngestResult(out_dir=out, quality=quality, summary=summary, grid=grid, view=view, episodes=episodes)
+
+
+def _handle_empty_signals(
+    station: Station,
+    mapped: MappedSignals,
+    raw: dict[str, FloatArray],
+    cleaned: dict[str, FloatArray],
+    notes: dict[str, str],
+) -> list[str]:
+    """Decide what each signal read from the file means for validity; returns the validity signals.
+
+    A pump whose power column holds no value at all is taken as offline for the whole file
+    (power 0, frequency 0, online 0). An optional column with no value is treated as absent.
+    """
+    validity = list(mapped.present)
+    for i in range(station.n_pumps):
+        power, freq, online = station.pump_columns(i)
+        if power in mapped.present and not np.isfinite(raw[power]).any():
+            for name in (power, freq, online):
+                cleaned[name] = np.zeros_like(cleaned[name])
+                if name in validity:
+                    validity.remove(name)
+            notes[power] = (
+                f"column {mapped.sources[power][0]!r} holds no value in {raw[power].size} records: "
+                f"pump {station.pumps[i].name} taken as offline for the whole file"
+            )
+    required = set(required_signals(station))
+    for name in list(validity):
+        if name not in required and not np.isfinite(raw[name]).any():
+            validity.remove(name)
+            notes[name] = f"column {mapped.sources[name][0]!r} holds no value: treated as absent (NaN)"
+    return validity
+
+
+def _no_episode_message(
+    source: Source, grid: pd.DataFrame, res: Any, validity: list[str], min_steps: int, station: Station
+) -> str:
+    starts, ends = valid_runs(grid["valid"].to_numpy())
+    longest = int((ends - starts).max()) if starts.size else 0
+    worst = max(validity, key=lambda k: int((~res.full(k)).sum()))
+    uncovered = int((~res.full(worst)).sum())
+    return (
+        f"{source.name}: no stretch of {min_steps} valid {station.step_s:g}-s steps (longest: {longest}); "
+        f"{int(grid['valid'].sum())} of {len(grid)} steps are valid and {worst} leaves {uncovered} steps "
+        f"uncovered. Lower --min-steps, raise scada.gap_tolerance_s, or check that signal"
+    )
+
+
+def _to_parquet(frame: pd.DataFrame, path: Path) -> None:
+    # Dictionary encoding only pays for low-cardinality columns; on measured floats it costs
+    # most of the write time for nothing.
+    small = [str(c) for c in frame.columns if frame[c].dtype.kind not in "fM"]
+    pq.write_table(pa.Table.from_pandas(frame, preserve_index=False), path, use_dictionary=small)
+
+
+def _write_atomically(
+    out: Path,
+    overwrite: bool,
+    grid: pd.DataFrame,
+    view: pd.DataFrame,
+    episodes: pd.DataFrame,
+    quality: dict[str, Any],
+    summary: dict[str, Any],
+) -> None:
+    out = out.absolute()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+    try:
+        _to_parquet(grid, tmp / GRID_FILE)
+        _to_parquet(view, tmp / VIEW_FILE)
+        _to_parquet(episodes, tmp / EPISODES_FILE)
+        (tmp / QUALITY_JSON).write_text(json.dumps(quality, indent=2, allow_nan=False) + "\n")
+        (tmp / EPISODES_JSON).write_text(json.dumps(summary, indent=2) + "\n")
+        if out.exists():
+            _check_out_dir(out, overwrite)
+            old = out.parent / f".{out.name}.old-{uuid.uuid4().hex[:8]}"
+            out.rename(old)
+            tmp.rename(out)
+            shutil.rmtree(old) if old.is_dir() else old.unlink()
+        else:
+            tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise

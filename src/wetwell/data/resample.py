@@ -1,0 +1,200 @@
+"""Irregular SCADA records → a uniform time grid, preserving volumes.
+
+Each record holds its value until the next record of the same signal (zero-order hold, the
+way a SCADA historian stores "last value"), unless the two are more than the gap tolerance
+apart: then the interval between them is a gap and holds nothing. A grid step
+``[T, T + step_s)`` carries the time-weighted mean of the held values over the part of it that
+is covered, so ``mean × covered time`` is exactly the integral of the record (for a flow, the
+volume) — no interpolation, nothing invented. A step is valid for a signal only when it is
+covered in full.
+
+Steps are labelled by their start and aligned to whole multiples of ``step_s`` from the Unix
+epoch, so two files of the same period share the grid.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Final
+
+import numpy as np
+import numpy.typing as npt
+import pandas as pd
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+BoolArray = npt.NDArray[np.bool_]
+
+#: The smoothed view the outflow model is fitted on: 4-min means (DIGEST §4).
+VIEW_STEP_S: Final = 240.0
+
+_NS: Final = 1_000_000_000
+#: Covered time within this of the full step counts as full (float round-off) [s].
+_COVER_EPS_S: Final = 1e-6
+
+
+@dataclass(frozen=True)
+class Resampled:
+    """Time-weighted means on a uniform grid.
+
+    ``timestamps_ns`` (n,) step starts [ns since epoch, UTC]; ``means[name]`` (n,) the mean over
+    the covered part of each step (NaN where nothing is covered); ``covered_s[name]`` (n,) the
+    covered time of each step [s]; ``step_s`` the grid step [s].
+    """
+
+    timestamps_ns: IntArray
+    means: dict[str, FloatArray]
+    covered_s: dict[str, FloatArray]
+    step_s: float
+
+    def full(self, name: str) -> BoolArray:
+        """Steps fully covered by records of ``name``."""
+        return np.asarray(self.covered_s[name] >= self.step_s - _COVER_EPS_S, dtype=bool)
+
+
+def grid_edges_ns(first_ns: int, last_ns: int, step_s: float) -> IntArray:
+    """Edges of the steps that cover ``[first_ns, last_ns]``, aligned to multiples of the step."""
+    step_ns = int(round(step_s * _NS))
+    start = (first_ns // step_ns) * step_ns
+    n = max(1, -(-(last_ns - start) // step_ns))
+    return start + step_ns * np.arange(n + 1, dtype=np.int64)
+
+
+def record_intervals(times_s: FloatArray, edges_s: FloatArray) -> tuple[IntArray, FloatArray]:
+    """For each edge, the record interval ``j`` with ``t[j] <= edge < t[j+1]`` and ``edge - t[j]`` [s].
+
+    ``j`` is -1 before the first record and ``len(t) - 1`` from the last one on. Computed once
+    per grid and shared by every signal.
+    """
+    j = np.searchsorted(times_s, edges_s, side="right") - 1
+    lead = edges_s - times_s[np.clip(j, 0, times_s.size - 1)]
+    return j, lead
+
+
+def hold_integrals(
+    times_s: FloatArray,
+    values: FloatArray,
+    edges_s: FloatArray,
+    gap_tolerance_s: float,
+    intervals: tuple[IntArray, FloatArray] | None = None,
+) -> tuple[FloatArray, FloatArray]:
+    """Integral of the zero-order hold of ``values`` over each interval between ``edges_s``.
+
+    ``times_s`` sorted, strictly increasing [s]. A NaN record does not break the hold: the
+    last finite value holds until the next finite record, if the two are no more than
+    ``gap_tolerance_s`` [s] apart; a longer hold is a gap. ``intervals`` is
+    :func:`record_intervals` of the same times and edges (computed here if not given).
+    Returns ``(integral [unit·s], covered [s])`` per interval, shape ``(len(edges_s) - 1,)``.
+    """
+    n = times_s.size
+    n_out = edges_s.size - 1
+    if n < 2:
+        return np.zeros(n_out), np.zeros(n_out)
+    j, lead = intervals if intervals is not None else record_intervals(times_s, edges_s)
+    finite = np.isfinite(values)
+    pos = np.arange(n)
+    # For record interval i = [t[i], t[i+1]): the last finite record at or before i, and the
+    # first finite record after i; the hold spans from the one to the other.
+    if finite.all():
+        last, nxt = pos[:-1], pos[1:]
+    else:
+        last = np.maximum.accumulate(np.where(finite, pos, -1))[:-1]
+        nxt = np.minimum.accumulate(np.where(finite, pos, n)[::-1])[::-1][1:]
+    ok = (last >= 0) & (nxt < n)
+    span = times_s[np.minimum(nxt, n - 1)] - times_s[np.maximum(last, 0)]
+    held = (ok & (span <= gap_tolerance_s)).astype(float)
+    rate = np.where(held > 0, values[np.maximum(last, 0)], 0.0)  # integrand on each record interval
+    dt = np.diff(times_s)
+    cum_f = np.concatenate([[0.0], np.cumsum(rate * dt)])
+    cum_c = np.concatenate([[0.0], np.cumsum(held * dt)])
+    inside = (j >= 0) & (j < n - 1)
+    jj = np.clip(j, 0, n - 2)
+    f_edge = np.where(inside, cum_f[jj] + rate[jj] * lead, np.where(j < 0, 0.0, cum_f[-1]))
+    c_edge = np.where(inside, cum_c[jj] + held[jj] * lead, np.where(j < 0, 0.0, cum_c[-1]))
+    return np.diff(f_edge), np.diff(c_edge)
+
+
+def resample_time_weighted(
+    times_ns: IntArray,
+    signals: dict[str, FloatArray],
+    step_s: float,
+    gap_tolerance_s: float,
+    edges_ns: IntArray | None = None,
+) -> Resampled:
+    """Resample irregular records (sorted, unique ``times_ns`` [ns, UTC]) to a uniform grid.
+
+    ``step_s`` [s] is the grid step; ``gap_tolerance_s`` [s] the longest hold bridged. The grid
+    spans the records unless ``edges_ns`` is given.
+    """
+    if times_ns.size == 0:
+        raise ValueError("no records to resample")
+    if edges_ns is None:
+        edges_ns = grid_edges_ns(int(times_ns[0]), int(times_ns[-1]), step_s)
+    origin = int(edges_ns[0])
+    # Seconds from the grid origin keep float64 exact to well below a microsecond.
+    t_s = (times_ns - origin) / _NS
+    e_s = (edges_ns - origin) / _NS
+    intervals = record_intervals(t_s, e_s)
+    means: dict[str, FloatArray] = {}
+    covered: dict[str, FloatArray] = {}
+    for name, values in signals.items():
+        integral, cov = hold_integrals(t_s, values, e_s, gap_tolerance_s, intervals)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = np.where(cov > 0, integral / np.where(cov > 0, cov, 1.0), np.nan)
+        means[name] = mean
+        covered[name] = cov
+    return Resampled(timestamps_ns=edges_ns[:-1].copy(), means=means, covered_s=covered, step_s=step_s)
+
+
+def grid_frame(
+    resampled: Resampled, columns: list[str], validity_signals: list[str], state_columns: list[str]
+) -> pd.DataFrame:
+    """The grid as a frame: UTC ``timestamp``, ``columns`` in order, and ``valid``.
+
+    A step is ``valid`` when every signal in ``validity_signals`` covers it in full. A state
+    (``pumpN_online``) is 1 on a step only if it was 1 for the whole step, 0 otherwise
+    (including steps it does not cover; those are not valid when the state is a validity signal).
+    """
+    n = resampled.timestamps_ns.size
+    valid = np.ones(n, dtype=bool)
+    for name in validity_signals:
+        valid &= resampled.full(name)
+    data: dict[str, object] = {
+        "timestamp": pd.DatetimeIndex(resampled.timestamps_ns.astype("datetime64[ns]")).tz_localize("UTC")
+    }
+    for name in columns:
+        mean = resampled.means[name]
+        if name in state_columns:
+            whole = resampled.full(name) & (mean >= 1.0 - 1e-9)
+            data[name] = whole.astype(np.int8)
+        else:
+            data[name] = mean
+    data["valid"] = valid
+    return pd.DataFrame(data)
+
+
+def steps_touched(
+    times_ns: IntArray, mask: BoolArray, edges_ns: IntArray, gap_tolerance_s: float
+) -> BoolArray:
+    """Grid steps that any held interval of a masked record touches.
+
+    Record ``i`` (where ``mask``) holds from ``times_ns[i]`` to the next record (if that is
+    within the tolerance); every step that this interval overlaps is flagged.
+    """
+    n = edges_ns.size - 1
+    out = np.zeros(n, dtype=bool)
+    idx = np.flatnonzero(mask)
+    if idx.size == 0:
+        return out
+    start = times_ns[idx]
+    nxt = np.where(idx + 1 < times_ns.size, times_ns[np.minimum(idx + 1, times_ns.size - 1)], start)
+    end = np.where((nxt - start) <= gap_tolerance_s * _NS, nxt, start)
+    first = np.searchsorted(edges_ns, start, side="right") - 1
+    last = np.searchsorted(edges_ns, np.maximum(end - 1, start), side="right") - 1
+    first = np.clip(first, 0, n - 1)
+    last = np.clip(last, 0, n - 1)
+    span = int((last - first).max()) if idx.size else 0
+    for k in range(span + 1):
+        step = first + k
+        out[step[step <= last]] = True
+    return out

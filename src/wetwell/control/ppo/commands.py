@@ -2,8 +2,109 @@
 
 from __future__ import annotations
 
+import importlib
+import json
+from enum import Enum
+from pathlib import Path
+from typing import Any
+
 import typer
+import yaml
+
+from wetwell.errors import ConfigError, ModelError, WetwellError
+
+
+class Forecasts(str, Enum):
+    none = "none"
+    probabilistic = "probabilistic"
+    perfect = "perfect"
+    all = "all"
+
+
+def _parse_sets(sets: list[str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for item in sets:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected KEY=VALUE, e.g. --set epochs=4 or --set reward.c2=0.5")
+        key, raw = item.split("=", 1)
+        out[key.strip()] = yaml.safe_load(raw)  # "4" → 4, "null" → None, "[64, 64]" → list
+    return out
+
+
+def _emulator_env_factories() -> tuple[Any, Any]:
+    """``make_batched_env`` and ``make_eval_env`` of the learned emulator (issue 5), imported lazily."""
+    try:
+        mod = importlib.import_module("wetwell.emulator.env")
+        return mod.make_batched_env, mod.make_eval_env
+    except (ImportError, AttributeError) as err:
+        raise ModelError(
+            "the learned-emulator environment is not available yet: `wetwell train` needs "
+            "wetwell.emulator.env.make_batched_env and make_eval_env (issue 5) "
+            f"[{type(err).__name__}: {err}]. Until then, `wetwell train --toy --out DIR` trains on the toy tank"
+        ) from None
 
 
 def register(app: typer.Typer) -> None:
     """Add this stage's commands to ``app``."""
+
+    @app.command("train")
+    def train_cmd(
+        out: Path = typer.Option(..., "--out", help="run folder: curves, checkpoints, policy/"),
+        data: Path | None = typer.Option(None, "--data", help="ingest output folder (episodes, forecasts)"),
+        emulator: Path | None = typer.Option(None, "--emulator", help="fitted emulator folder"),
+        forecasts: Forecasts = typer.Option(Forecasts.probabilistic, "--forecasts", help="state variant; all = one run each"),
+        config: Path | None = typer.Option(None, "--config", help="YAML file of PPOConfig fields (docs/ppo.md)"),
+        sets: list[str] = typer.Option([], "--set", help="override a config field, KEY=VALUE (repeatable)"),
+        iterations: int | None = typer.Option(None, "--iterations", help="shortcut for --set iterations=N"),
+        seed: int | None = typer.Option(None, "--seed", help="shortcut for --set seed=N"),
+        resume: bool = typer.Option(False, "--resume", help="continue from RUN_DIR/checkpoint.pkl"),
+        toy: bool = typer.Option(False, "--toy", help="train on the built-in toy tank (no data needed)"),
+        progress: bool = typer.Option(True, "--progress/--no-progress"),
+    ) -> None:
+        """Train the PPO controller (DIGEST §6) on the learned emulator; writes RUN_DIR."""
+        from wetwell.control.ppo.train import PPOConfig, train
+
+        try:
+            overrides = _parse_sets(sets)
+            if iterations is not None:
+                overrides["iterations"] = iterations
+            if seed is not None:
+                overrides["seed"] = seed
+            cfg = (
+                PPOConfig.from_yaml(config, overrides)
+                if config is not None
+                else PPOConfig.validated(overrides, "--set")
+            )
+            variants = ["none", "probabilistic", "perfect"] if forecasts is Forecasts.all else [forecasts.value]
+            for variant in variants:
+                run_dir = out / variant if len(variants) > 1 else out
+                if toy:
+                    from wetwell.config import default_station_path, load_station
+                    from wetwell.control.ppo.toy import ToyTankEnv, ToyTankEval
+
+                    station = load_station(default_station_path())
+                    rw = cfg.reward.model_dump()
+                    env: Any = ToyTankEnv(station, cfg.n_envs, horizon=cfg.gae_horizon, **rw)
+                    eval_env: Any = ToyTankEval(station, horizon=cfg.gae_horizon, **rw)
+                else:
+                    if data is None or emulator is None:
+                        raise ConfigError("give --data DIR and --emulator MODEL_DIR (or --toy for the toy tank)")
+                    make_env, make_eval = _emulator_env_factories()
+                    common = dict(data_dir=data, emulator_dir=emulator, forecasts=variant, **cfg.reward.model_dump())
+                    env = make_env(n_envs=cfg.n_envs, seed=cfg.seed, **common)
+                    eval_env = make_eval(**common)
+                result = train(env, eval_env, cfg, run_dir, progress=progress, resume=resume)
+                fe = result.final_eval
+                summary = {
+                    "run": str(run_dir),
+                    "forecasts": variant,
+                    "iterations": result.iterations,
+                    "env_steps": result.env_steps,
+                    "steps_per_s": round(result.steps_per_s),
+                    "policy": str(result.policy_dir),
+                    "eval": None if fe is None else {"reward": fe.reward, "alarms": fe.alarms, "energy_kwh": fe.energy_kwh},
+                }
+                typer.echo(json.dumps(summary))
+        except WetwellError as err:
+            typer.echo(f"error: {err}", err=True)
+            raise typer.Exit(2) from None

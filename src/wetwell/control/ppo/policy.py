@@ -1,0 +1,176 @@
+"""The trained policy as a self-contained artifact, and a controller that runs it.
+
+A policy folder holds two files and needs neither torch nor the trainer to run:
+
+* ``policy.npz`` — the policy network's weights (``pi_w0, pi_b0, …, pi_out_w, pi_out_b``) and the
+  observation normalisation (``obs_mean``, ``obs_std``);
+* ``policy.json`` — ``format``, ``station`` (name, n_pumps, step_s), ``obs_names`` (the observation
+  layout, one name per input column), ``act_dim``, ``hidden``, ``obs_clip`` and the training
+  ``config``.
+
+:func:`load_policy` refuses a policy for a station or observation layout it was not trained
+for, with a :class:`~wetwell.errors.ModelError` that says what differs. The forward pass is
+numpy: one observation takes a few tens of microseconds.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from wetwell.config import Station
+from wetwell.control.base import Observation, PumpCommand
+from wetwell.control.ppo.distribution import beta_mean, beta_params
+from wetwell.control.ppo.network import normalize_obs, policy_forward
+from wetwell.errors import ModelError
+
+POLICY_FORMAT = 1
+_WEIGHTS, _META = "policy.npz", "policy.json"
+
+Array = npt.NDArray[np.floating]
+
+
+@dataclass(frozen=True)
+class PolicyMeta:
+    """What a policy was trained for (``policy.json``)."""
+
+    station_name: str
+    n_pumps: int
+    step_s: float
+    obs_names: tuple[str, ...]
+    hidden: tuple[int, ...]
+    obs_clip: float
+    config: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def obs_dim(self) -> int:
+        return len(self.obs_names)
+
+
+class PPOPolicy:
+    """The deterministic Beta policy: observation → mean set-point per pump in [0, 1]."""
+
+    def __init__(self, weights: dict[str, Array], obs_mean: Array, obs_std: Array, meta: PolicyMeta):
+        self.weights, self.obs_mean, self.obs_std, self.meta = weights, obs_mean, obs_std, meta
+
+    def beta_params(self, obs: Array) -> tuple[Array, Array]:
+        """(α, β), each (n, n_pumps), for raw observations (n, obs_dim)."""
+        x = normalize_obs(np.atleast_2d(obs), self.obs_mean, self.obs_std, self.meta.obs_clip)
+        return beta_params(policy_forward(self.weights, x))
+
+    def act(self, obs: Array) -> Array:
+        """Mean action α/(α+β) [-]: (n, n_pumps) for (n, obs_dim), or (n_pumps,) for (obs_dim,)."""
+        a = beta_mean(*self.beta_params(obs))
+        return a[0] if np.ndim(obs) == 1 else a
+
+    __call__ = act
+
+    def check_fits(self, station: Station | None = None, obs_names: Sequence[str] | None = None) -> None:
+        """Raise :class:`ModelError` if the station or observation layout differ from training."""
+        m = self.meta
+        if station is not None:
+            trained = (m.station_name, m.n_pumps, m.step_s)
+            given = (station.name, station.n_pumps, station.step_s)
+            if trained != given:
+                raise ModelError(
+                    f"policy trained for station {m.station_name!r} ({m.n_pumps} pumps, step {m.step_s} s) "
+                    f"cannot drive station {station.name!r} ({station.n_pumps} pumps, step {station.step_s} s); "
+                    "train a policy for this station with `wetwell train`"
+                )
+        if obs_names is not None and tuple(obs_names) != m.obs_names:
+            names = tuple(obs_names)
+            diff = [
+                f"column {i}: trained {a!r}, given {b!r}"
+                for i, (a, b) in enumerate(zip(m.obs_names, names, strict=False))
+                if a != b
+            ][:3]
+            raise ModelError(
+                f"observation layout does not match the policy: trained on {m.obs_dim} columns, given "
+                f"{len(names)}; {'; '.join(diff) or 'one is a prefix of the other'}. Use the same "
+                "forecast setting (none/probabilistic/perfect) and station the policy was trained with"
+            )
+
+
+def save_policy(
+    out_dir: str | Path, weights: dict[str, Array], obs_mean: Array, obs_std: Array, meta: PolicyMeta
+) -> Path:
+    """Write ``policy.npz`` and ``policy.json`` into ``out_dir``; returns the folder."""
+    d = Path(out_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    arrays = {k: np.asarray(v) for k, v in weights.items()}
+    np.savez(d / _WEIGHTS, obs_mean=obs_mean, obs_std=obs_std, **arrays)
+    doc = {
+        "format": POLICY_FORMAT,
+        "station": {"name": meta.station_name, "n_pumps": meta.n_pumps, "step_s": meta.step_s},
+        "obs_names": list(meta.obs_names),
+        "act_dim": meta.n_pumps,
+        "hidden": list(meta.hidden),
+        "obs_clip": meta.obs_clip,
+        "config": meta.config,
+    }
+    (d / _META).write_text(json.dumps(doc, indent=2))
+    return d
+
+
+def load_policy(
+    path: str | Path, station: Station | None = None, obs_names: Sequence[str] | None = None
+) -> PPOPolicy:
+    """Read a policy folder; with ``station``/``obs_names`` given, refuse one that does not fit."""
+    d = Path(path)
+    if not (d / _META).is_file() or not (d / _WEIGHTS).is_file():
+        raise ModelError(f"{d}: not a policy folder (needs {_META} and {_WEIGHTS}); give the policy/ folder of a training run")
+    try:
+        doc = json.loads((d / _META).read_text())
+        fmt = doc["format"]
+        meta = PolicyMeta(
+            station_name=doc["station"]["name"],
+            n_pumps=int(doc["station"]["n_pumps"]),
+            step_s=float(doc["station"]["step_s"]),
+            obs_names=tuple(doc["obs_names"]),
+            hidden=tuple(int(h) for h in doc["hidden"]),
+            obs_clip=float(doc["obs_clip"]),
+            config=dict(doc.get("config", {})),
+        )
+    except (KeyError, TypeError, ValueError) as err:
+        raise ModelError(f"{d / _META}: malformed policy description ({err!r}); re-export the policy") from None
+    if fmt != POLICY_FORMAT:
+        raise ModelError(f"{d / _META}: policy format {fmt}, this wetwell reads format {POLICY_FORMAT}")
+    with np.load(d / _WEIGHTS) as z:
+        arrays = {k: z[k] for k in z.files}
+    obs_mean, obs_std = arrays.pop("obs_mean"), arrays.pop("obs_std")
+    w0 = arrays.get("pi_w0")
+    out_w = arrays.get("pi_out_w")
+    if w0 is None or out_w is None or w0.shape[0] != meta.obs_dim or out_w.shape[1] != 2 * meta.n_pumps:
+        raise ModelError(
+            f"{d / _WEIGHTS}: weights do not match {_META} (expected {meta.obs_dim} inputs and "
+            f"{2 * meta.n_pumps} outputs); the two files come from different runs"
+        )
+    policy = PPOPolicy(arrays, obs_mean, obs_std, meta)
+    policy.check_fits(station, obs_names)
+    return policy
+
+
+class PolicyController:
+    """A saved policy behind the :class:`~wetwell.control.base.Controller` protocol.
+
+    ``encode`` turns an :class:`Observation` into the policy's observation vector (obs_dim,);
+    it belongs to the environment that defined the layout (the emulator's encoder), so the
+    controller and the training environment can never disagree on it.
+    """
+
+    def __init__(self, policy: PPOPolicy, encode: Callable[[Observation], Array], obs_names: Sequence[str]):
+        policy.check_fits(obs_names=obs_names)
+        self.policy, self.encode = policy, encode
+
+    def reset(self, station: Station) -> None:
+        self.policy.check_fits(station=station)
+
+    def act(self, obs: Observation) -> PumpCommand:
+        a = self.policy.act(np.asarray(self.encode(obs), dtype=np.float64))
+        return PumpCommand(power_frac=np.asarray(a, dtype=np.float64) * obs.online)

@@ -105,4 +105,6 @@ def test_online_only_when_online_the_whole_step():
 
 def test_grid_is_aligned_to_the_epoch():
     edges = grid_edges_ns(1_000_000_123 * NS + 5, 1_000_004_000 * NS, 900.0)
-    assert edges[0] % (900 * NS) == 0 and edges[0] <= 1_000_000_123 * NS + 5 and edges[-1] >= 1_000_004_000 * NS
+    assert (
+        edges[0] % (900 * NS) == 0 and edges[0] <= 1_000_000_123 * NS + 5 and edges[-1] >= 1_000_004_000 * NS
+    )

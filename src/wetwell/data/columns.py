@@ -29,7 +29,9 @@ BoolArray = npt.NDArray[np.bool_]
 
 #: Text that an on/off column may hold, by meaning (compared lower-case, stripped).
 ON_WORDS = frozenset({"1", "1.0", "on", "true", "t", "yes", "y", "run", "running", "online", "available"})
-OFF_WORDS = frozenset({"0", "0.0", "off", "false", "f", "no", "n", "stop", "stopped", "offline", "unavailable"})
+OFF_WORDS = frozenset(
+    {"0", "0.0", "off", "false", "f", "no", "n", "stop", "stopped", "offline", "unavailable"}
+)
 _EMPTY_WORDS = frozenset({"", "nan", "na", "n/a", "null", "none", "-"})
 
 #: Above this share of non-empty cells that are text, a numeric column is a mapping error,
@@ -178,7 +180,9 @@ def parse_numeric(raw: pd.Series) -> tuple[FloatArray, BoolArray]:
     values = pd.to_numeric(text, errors="coerce")
     retry = values.isna() & text.str.contains(",", regex=False).fillna(False)
     if bool(retry.any()):
-        values = values.where(~retry, pd.to_numeric(text[retry].str.replace(",", ".", regex=False), errors="coerce"))
+        values = values.where(
+            ~retry, pd.to_numeric(text[retry].str.replace(",", ".", regex=False), errors="coerce")
+        )
     out = values.to_numpy(dtype=float, na_value=np.nan)
     bad = np.isnan(out) & ~_empty_cells(raw)
     return out, bad
@@ -238,18 +242,12 @@ def parse_timestamps(raw: pd.Series, spec: TimestampColumn, source: Source) -> P
         failed = parsed.isna().to_numpy()
     else:
         text = raw.astype("string").str.strip()
+        has_tz = np.zeros(n, dtype=bool)
         if spec.format is not None:
             parsed = pd.to_datetime(text, format=spec.format, errors="coerce")
             tz_aware = isinstance(parsed.dtype, pd.DatetimeTZDtype)
         else:
             has_tz = text.str.contains(_TZ_SUFFIX).to_numpy(dtype=bool, na_value=False)
-            if has_tz.any() and not has_tz[text.notna().to_numpy()].all():
-                positions = np.flatnonzero(~has_tz & text.notna().to_numpy())
-                raise DataError(
-                    f"{source.name}: timestamp column {column!r} mixes times with a UTC offset and "
-                    f"times without one (e.g. {text.iloc[positions[0]]!r} at {source.where(positions)}); "
-                    f"export all times in one form"
-                )
             tz_aware = bool(has_tz.any())
             parsed = pd.to_datetime(text, format="ISO8601", errors="coerce", utc=tz_aware)
         failed = parsed.isna().to_numpy()
@@ -264,6 +262,14 @@ def parse_timestamps(raw: pd.Series, spec: TimestampColumn, source: Source) -> P
             raise DataError(
                 f"{source.name}: {failed.sum()} timestamps in column {column!r} do not parse "
                 f"(e.g. {examples}) at {source.where(positions)}; {hint}"
+            )
+        mixed = tz_aware & ~has_tz & ~failed if spec.format is None else has_tz
+        if mixed.any():
+            positions = np.flatnonzero(mixed)
+            raise DataError(
+                f"{source.name}: timestamp column {column!r} mixes times with a UTC offset and times "
+                f"without one (e.g. {text.iloc[positions[0]]!r} at {source.where(positions)}); export "
+                f"all times in one form"
             )
     if failed.any():
         positions = np.flatnonzero(failed)

@@ -69,7 +69,9 @@ def register(app: typer.Typer) -> None:
         station: Path = typer.Option(default_station_path(), "--station", help="station file (YAML)"),
         out: Path = typer.Option(..., "--out", help="output folder (grid, view, episodes, quality.json)"),
         min_steps: int = typer.Option(MIN_STEPS, "--min-steps", help="shortest episode [grid steps]"),
-        split: str = typer.Option(DEFAULT_SPLIT, "--split", help="chronological (test after train) or random"),
+        split: str = typer.Option(
+            DEFAULT_SPLIT, "--split", help="chronological (test after train) or random"
+        ),
         seed: int = typer.Option(0, "--seed", help="seed of the random split"),
         test_frac: float = typer.Option(TEST_FRAC, "--test-frac", help="share of episodes in test"),
         force: bool = typer.Option(False, "--force", help="replace a non-empty output folder"),

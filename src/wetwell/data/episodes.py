@@ -64,10 +64,10 @@ def cut_episodes(grid: pd.DataFrame, min_steps: int = MIN_STEPS) -> pd.DataFrame
     keep = (ends - starts) >= min_steps
     starts, ends = starts[keep], ends[keep]
     lengths = ends - starts
-    rows = np.concatenate([np.arange(a, b) for a, b in zip(starts, ends, strict=True)]) if lengths.size else []
-    body = grid.drop(columns="valid").iloc[rows].reset_index(drop=True)
     episode_id = np.repeat(np.arange(lengths.size, dtype=np.int64), lengths)
     step = np.arange(int(lengths.sum()), dtype=np.int64) - np.repeat(np.cumsum(lengths) - lengths, lengths)
+    rows = np.repeat(starts, lengths) + step
+    body = grid.drop(columns="valid").iloc[rows].reset_index(drop=True)
     body.insert(0, "step", step)
     body.insert(0, "episode_id", episode_id)
     return body
@@ -116,7 +116,9 @@ def episodes_summary(episodes: pd.DataFrame) -> dict[str, int]:
 
 def _read(path: Path, what: str) -> pd.DataFrame:
     if not path.is_file():
-        raise DataError(f"{path}: {what} not found; run `wetwell ingest SCADA_FILE --out {path.parent}` first")
+        raise DataError(
+            f"{path}: {what} not found; run `wetwell ingest SCADA_FILE --out {path.parent}` first"
+        )
     try:
         return pd.read_parquet(path)
     except Exception as err:  # pyarrow raises several types for a damaged file
@@ -135,7 +137,9 @@ def _check_columns(frame: pd.DataFrame, path: Path, needed: list[str], station: 
         )
     else:
         for n in pumps:
-            missing += [c for c in (f"pump{n}_power_kw", f"pump{n}_freq_hz", f"pump{n}_online") if c not in frame]
+            missing += [
+                c for c in (f"pump{n}_power_kw", f"pump{n}_freq_hz", f"pump{n}_online") if c not in frame
+            ]
     if missing:
         raise DataError(
             f"{path}: missing column(s) {', '.join(missing)}; it was not written by `wetwell ingest` "

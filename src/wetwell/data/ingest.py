@@ -41,8 +41,14 @@ from wetwell.data.episodes import (
     split_episodes,
     valid_runs,
 )
-from wetwell.data.quality import QualityRules, SignalQuality, check_level_unit, quality_mask
-from wetwell.data.resample import VIEW_STEP_S, grid_edges_ns, grid_frame, resample_time_weighted, steps_touched
+from wetwell.data.quality import QualityRules, check_level_unit, quality_mask
+from wetwell.data.resample import (
+    VIEW_STEP_S,
+    grid_edges_ns,
+    grid_frame,
+    resample_time_weighted,
+    steps_touched,
+)
 from wetwell.data.source import Source
 from wetwell.errors import DataError
 
@@ -93,7 +99,9 @@ def read_table(path: str | Path) -> tuple[pd.DataFrame, Source]:
             frame = frame.reset_index()
     else:
         if head[:4] == b"PK\x03\x04":
-            raise DataError(f"{name}: this is a zip or an Excel workbook, not a table; save it as CSV (UTF-8)")
+            raise DataError(
+                f"{name}: this is a zip or an Excel workbook, not a table; save it as CSV (UTF-8)"
+            )
         if b"\x00" in head:
             raise DataError(f"{name}: binary content, not a text table; export the history as CSV or Parquet")
         encoding = "utf-8-sig"
@@ -219,14 +227,18 @@ def ingest(
     ns_file = times.utc_ns[positions]
     out_of_order = int(np.count_nonzero(np.diff(ns_file) < 0))
     order = positions[np.argsort(ns_file, kind="stable")]
-    sorted_frame = pd.DataFrame({"_t": times.utc_ns[order], **{k: v[order] for k, v in mapped.values.items()}})
+    sorted_frame = pd.DataFrame(
+        {"_t": times.utc_ns[order], **{k: v[order] for k, v in mapped.values.items()}}
+    )
     dup_time = sorted_frame["_t"].duplicated(keep="last").to_numpy()
     dup_exact = sorted_frame.duplicated(keep="last").to_numpy()
     dropped["duplicate_exact"] = int(dup_exact.sum())
     dropped["duplicate_conflicting"] = int((dup_time & ~dup_exact).sum())
     order = order[~dup_time]
     if order.size < 2:
-        raise DataError(f"{source.name}: only {order.size} record(s) with a usable timestamp; nothing to resample")
+        raise DataError(
+            f"{source.name}: only {order.size} record(s) with a usable timestamp; nothing to resample"
+        )
     times_ns = times.utc_ns[order]
     values = {k: v[order] for k, v in mapped.values.items()}
     unparsable = {k: v[order] for k, v in mapped.unparsable.items()}
@@ -308,7 +320,9 @@ def ingest(
 
     say("writing")
     _write_atomically(out, overwrite, grid, view, episodes, quality, summary)
-    return IngestResult(out_dir=out, quality=quality, summary=summary, grid=grid, view=view, episodes=episodes)
+    return IngestResult(
+        out_dir=out, quality=quality, summary=summary, grid=grid, view=view, episodes=episodes
+    )
 
 
 def _handle_empty_signals(

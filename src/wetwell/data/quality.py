@@ -135,7 +135,11 @@ def check_level_unit(
 
 
 def stuck_mask(
-    times_s: FloatArray, values: FloatArray, stuck_s: float, max_repeat_share: float, exempt: float | None = None
+    times_s: FloatArray,
+    values: FloatArray,
+    stuck_s: float,
+    max_repeat_share: float,
+    exempt: float | None = None,
 ) -> BoolArray:
     """Records that belong to a run of one repeated value lasting ``stuck_s`` [s] or more.
 
@@ -211,7 +215,9 @@ def quality_mask(
         kind = signal_kind(name)
         low, high = ranges[name]
         column, unit = sources[name]
-        q = SignalQuality(source_column=column, unit=unit, records=int(raw.size), range_low=low, range_high=high)
+        q = SignalQuality(
+            source_column=column, unit=unit, records=int(raw.size), range_low=low, range_high=high
+        )
         v = raw.copy()
         bad_text = unparsable.get(name, np.zeros(v.shape, dtype=bool))
         empty = np.isnan(v) & ~bad_text
@@ -225,7 +231,11 @@ def quality_mask(
         v[outside] = np.nan
         if kind in ("level", "flow", "power"):
             stuck = stuck_mask(
-                times_s, v, rules.stuck_s, rules.stuck_max_repeat_share, exempt=0.0 if kind == "power" else None
+                times_s,
+                v,
+                rules.stuck_s,
+                rules.stuck_max_repeat_share,
+                exempt=0.0 if kind == "power" else None,
             )
             q.stuck = int(stuck.sum())
             v[stuck] = np.nan

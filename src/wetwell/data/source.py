@@ -48,7 +48,9 @@ def describe_rows(positions: npt.ArrayLike, first: int = 1, max_ranges: int = 3)
     breaks = np.flatnonzero(np.diff(p) != 1)
     starts = np.concatenate([[p[0]], p[breaks + 1]])
     ends = np.concatenate([p[breaks], [p[-1]]])
-    parts = [f"{a}" if a == b else f"{a}-{b}" for a, b in zip(starts[:max_ranges], ends[:max_ranges], strict=True)]
+    parts = [
+        f"{a}" if a == b else f"{a}-{b}" for a, b in zip(starts[:max_ranges], ends[:max_ranges], strict=True)
+    ]
     text = ", ".join(parts)
     if starts.size > max_ranges:
         text += f" (+{starts.size - max_ranges} more ranges)"

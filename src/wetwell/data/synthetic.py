@@ -18,7 +18,9 @@ _INTERVALS_S = np.array([120.0, 180.0, 240.0])
 _SHARES = np.array([0.689, 0.161, 0.065])
 
 
-def sampling_times_s(n_records: int, rng: np.random.Generator, outages: int = 0, outage_s: float = 6 * 3600.0):
+def sampling_times_s(
+    n_records: int, rng: np.random.Generator, outages: int = 0, outage_s: float = 6 * 3600.0
+):
     """Record times [s from the start] with the paper's mix of intervals and ``outages`` long holes."""
     u = rng.random(n_records - 1)
     cum = np.cumsum(_SHARES)
@@ -43,7 +45,9 @@ def synthetic_history(
     daily = 1.0 + 0.3 * np.sin(2 * np.pi * (hours - 6.0) / 24.0)
     inflow = 6500.0 * daily * (1.0 + 0.03 * rng.standard_normal(n_records))
     level = (
-        station.levels.setpoint_m + 0.3 * np.sin(2 * np.pi * hours / 5.0) + 0.01 * rng.standard_normal(n_records)
+        station.levels.setpoint_m
+        + 0.3 * np.sin(2 * np.pi * hours / 5.0)
+        + 0.01 * rng.standard_normal(n_records)
     )
     outflow = inflow * (1.0 + 0.02 * rng.standard_normal(n_records))
     data: dict[str, object] = {
@@ -58,13 +62,15 @@ def synthetic_history(
         power, freq, online = station.pump_columns(i)
         running = needed > i
         if pump.drive.kind == "vfd":
-            f_run = np.clip(45.0 + 3.0 * rng.standard_normal(n_records), pump.drive.min_freq_hz, pump.drive.max_freq_hz)
+            f_run = np.clip(
+                45.0 + 3.0 * rng.standard_normal(n_records), pump.drive.min_freq_hz, pump.drive.max_freq_hz
+            )
         else:
             f_run = np.full(n_records, pump.drive.rated_freq_hz)
         f_hz = np.where(running, f_run, 0.0)
-        data[power] = np.where(running, pump.rated_power_kw * (f_hz / pump.drive.rated_freq_hz) ** 3, 0.0) + np.where(
-            running, 0.5 * rng.standard_normal(n_records), 0.0
-        )
+        data[power] = np.where(
+            running, pump.rated_power_kw * (f_hz / pump.drive.rated_freq_hz) ** 3, 0.0
+        ) + np.where(running, 0.5 * rng.standard_normal(n_records), 0.0)
         data[freq] = f_hz
         data[online] = np.ones(n_records, dtype=np.int8)
     return pd.DataFrame(data)

@@ -197,6 +197,9 @@ class Bypass(_Strict):
 class Control(_Strict):
     step_s: float = Field(120.0, gt=0, description="control step [s]")
     physics_substeps: int = Field(2, ge=1, description="physics integration steps per control step")
+    power_stop_frac: float = Field(
+        0.15, ge=0, lt=1, description="a power set-point below this fraction of rated stops the pump"
+    )
 
 
 class RuleTuning(_Strict):
@@ -244,10 +247,13 @@ class IntakeModel(_Strict):
     dry_weather_mean_m3h: float = Field(6500.0, gt=0)
     daily_amplitude_frac: float = Field(0.30, ge=0, lt=1)
     weekend_factor: float = Field(0.93, gt=0)
-    winter_factor: float = Field(1.12, gt=0, description="infiltration uplift of the dry-weather flow in winter")
+    winter_factor: float = Field(
+        1.12, gt=0, description="infiltration uplift of the dry-weather flow in winter"
+    )
     storms_per_day_winter: float = Field(0.35, ge=0)
     storms_per_day_summer: float = Field(0.08, ge=0)
     storm_peak_mean_m3h: float = Field(4000.0, ge=0)
+    storm_duration_h_mean: float = Field(3.0, gt=0)
     fast_response_h: float = Field(1.0, gt=0)
     slow_response_h: float = Field(24.0, gt=0)
     slow_share: float = Field(0.45, ge=0, le=1)
@@ -261,7 +267,7 @@ class IntakeModel(_Strict):
 class RecorderModel(_Strict):
     """How the SCADA historian samples (``station/scada.py``); shares of sampling intervals."""
 
-    interval_min: list[float] = Field(default_factory=lambda: [2, 3, 4, 5])
+    interval_min: list[float] = Field(default_factory=lambda: [2.0, 3.0, 4.0, 5.0])
     interval_share: list[float] = Field(default_factory=lambda: [0.689, 0.161, 0.040, 0.025])
     long_interval_min: tuple[float, float] = (6.0, 20.0)
     level_noise_m: float = Field(0.01, ge=0)
@@ -390,7 +396,9 @@ def load_station(path: str | Path) -> Station:
     except yaml.YAMLError as err:
         raise ConfigError(f"{p}: not valid YAML: {err}") from None
     if not isinstance(data, dict):
-        raise ConfigError(f"{p}: expected a mapping of station fields at the top level, got {type(data).__name__}")
+        raise ConfigError(
+            f"{p}: expected a mapping of station fields at the top level, got {type(data).__name__}"
+        )
     # Top-level keys that start with "_" hold YAML anchors (shared pump definitions) only.
     data = {k: v for k, v in data.items() if not str(k).startswith("_")}
     return station_from_dict(data, str(p))

@@ -60,7 +60,9 @@ def linear_reservoir(inflow: FloatArray, dt_s: float, k_h: float) -> FloatArray:
     return out
 
 
-def _wet_spell_mask(n: int, dt_s: float, season: FloatArray, m: IntakeModel, rng: np.random.Generator) -> FloatArray:
+def _wet_spell_mask(
+    n: int, dt_s: float, season: FloatArray, m: IntakeModel, rng: np.random.Generator
+) -> FloatArray:
     """1 inside a wet spell, 0 outside. Spells start more often in winter."""
     mask = np.zeros(n)
     years = n * dt_s / (365.25 * 86400.0)
@@ -105,13 +107,17 @@ def generate_intake(
 
     # Storms: Poisson arrivals with a seasonal, wet-spell-modulated rate.
     wet = _wet_spell_mask(n_steps, dt_s, season, model, rng)
-    rate_per_day = model.storms_per_day_summer + (model.storms_per_day_winter - model.storms_per_day_summer) * season
+    rate_per_day = (
+        model.storms_per_day_summer + (model.storms_per_day_winter - model.storms_per_day_summer) * season
+    )
     rate_per_day = rate_per_day * (1.0 + (model.wet_spell_boost - 1.0) * wet)
     p_start = np.clip(rate_per_day * dt_s / 86400.0, 0.0, 1.0)
     starts = np.flatnonzero(rng.random(n_steps) < p_start)
     rain = np.zeros(n_steps)  # effective rainfall reaching the sewer [m³/h]
     if starts.size:
-        duration_steps = np.maximum(1, (rng.gamma(2.0, 1.5, starts.size) * 3600.0 / dt_s).astype(int))
+        duration_steps = np.maximum(
+            1, (rng.gamma(2.0, model.storm_duration_h_mean / 2.0, starts.size) * 3600.0 / dt_s).astype(int)
+        )
         # Peak of the fast response above dry weather, heavy-tailed (lognormal, cv ≈ 0.9).
         peak = model.storm_peak_mean_m3h * rng.lognormal(-0.35, 0.8, starts.size)
         duration_h = duration_steps * dt_s / 3600.0
@@ -158,7 +164,9 @@ def read_intake(path: str | Path, column: str = "inflow_m3h") -> pd.Series:
         rows = np.flatnonzero(ts.isna().to_numpy())[:5].tolist()
         raise DataError(f"{p}: column 'timestamp' has unparseable values at rows {rows}; use ISO 8601")
     values = pd.to_numeric(frame[column], errors="coerce")
-    series = pd.Series(values.to_numpy(dtype=float), index=pd.DatetimeIndex(ts, name="timestamp"), name="inflow_m3h")
+    series = pd.Series(
+        values.to_numpy(dtype=float), index=pd.DatetimeIndex(ts, name="timestamp"), name="inflow_m3h"
+    )
     series = series.sort_index()
     if series.index.has_duplicates:
         raise DataError(f"{p}: duplicate timestamps; run `wetwell ingest` to resolve them first")

@@ -7,7 +7,7 @@ name: default
 _vfd_pump: &vfd_pump
   rated_power_kw: 110
   drive: {kind: vfd, rated_freq_hz: 50, min_freq_hz: 35, max_freq_hz: 50}
-  curve: {shutoff_head_m: 12.0, k_s2_m5: 5.0}
+  curve: {shutoff_head_m: 11.0, k_s2_m5: 5.0}
   efficiency: {bep_flow_m3s: 0.85, bep_efficiency: 0.72}
   motor_drive_efficiency: 0.93
 
@@ -25,7 +25,7 @@ tank:
 
 rising_main:
   discharge_elevation_m: 10.0
-  friction_s2_m5: 0.15
+  friction_s2_m5: 0.25
 
 levels:
   bottom_m: 2.5
@@ -37,17 +37,17 @@ levels:
   overflow_m: 8.0
 
 bypass:
-  share: 0.5
+  share: 0.3
 
 control:
   step_s: 120
   physics_substeps: 2
 
 rules:
-  kp_hz_per_m: 12.0
-  ki_hz_per_m_s: 0.02
-  start_delay_s: 120
-  stop_delay_s: 240
+  kp_hz_per_m: 4.0
+  ki_hz_per_m_s: 0.003
+  start_delay_s: 360
+  stop_delay_s: 600
 
 scada:
   timestamp: {column: timestamp, timezone: UTC}
@@ -56,3 +56,32 @@ scada:
 
 virtual:
   initial_level_m: 6.0
+  intake:                      # calibrated: winter months near 10,000 m3/h (DIGEST §1)
+    dry_weather_mean_m3h: 6000
+    daily_amplitude_frac: 0.30
+    weekend_factor: 0.93
+    winter_factor: 1.45
+    storms_per_day_winter: 0.65
+    storms_per_day_summer: 0.08
+    storm_peak_mean_m3h: 6500
+    storm_duration_h_mean: 4.0
+    fast_response_h: 1.0
+    slow_response_h: 24.0
+    slow_share: 0.45
+    wet_spell_boost: 2.5
+    wet_spell_days_mean: 10
+    wet_spells_per_year: 5
+    noise_frac: 0.03
+    max_m3h: 20000
+  recorder:                    # the paper's historian: 68.9 % at 2 min, 16.1 % at 3 min, 8.5 % > 5 min
+    interval_min: [2, 3, 4, 5]
+    interval_share: [0.689, 0.161, 0.040, 0.025]
+    long_interval_min: [6, 20]
+    level_noise_m: 0.01
+    flow_noise_frac: 0.015
+    power_noise_kw: 0.5
+    outages_per_year: 12
+    outage_hours_mean: 6
+  maintenance:
+    outages_per_pump_per_year: 3
+    duration_days_mean: 2

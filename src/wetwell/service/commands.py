@@ -1,9 +1,196 @@
-"""CLI sub-commands of this stage, registered on the main Typer app by ``wetwell.cli``."""
+"""CLI of the operational stage: ``wetwell plant serve`` and ``wetwell control run``.
+
+``wetwell control finetune`` (continuous learning) is not part of this version.
+"""
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
+import getpass
+import os
+import signal
+from pathlib import Path
+
+import numpy as np
 import typer
+from rich.console import Console
+
+from wetwell.config import default_station_path, load_station
+from wetwell.errors import ConfigError
+
+console = Console(stderr=True)
+
+_PKI_HELP = "folder of this application's certificate and key (generated on first use)"
+
+
+def _password(user: str | None) -> str | None:
+    if user is None:
+        return None
+    pw = os.environ.get("WETWELL_OPCUA_PASSWORD")
+    if pw is None:
+        raise ConfigError(
+            f"--user {user}: put the password in $WETWELL_OPCUA_PASSWORD (never on the command line)"
+        )
+    return pw
 
 
 def register(app: typer.Typer) -> None:
     """Add this stage's commands to ``app``."""
+    plant_app = typer.Typer(help="The virtual station behind an OPC UA server.", no_args_is_help=True)
+    control_app = typer.Typer(
+        help="The control service that drives a station over OPC UA.", no_args_is_help=True
+    )
+    app.add_typer(plant_app, name="plant")
+    app.add_typer(control_app, name="control")
+
+    @plant_app.command("serve")
+    def serve_cmd(
+        station_path: Path = typer.Option(default_station_path(), "--station", help="station file [YAML]"),
+        endpoint: str = typer.Option("opc.tcp://127.0.0.1:4840", "--endpoint", help="where to listen"),
+        speedup: float = typer.Option(1.0, "--speedup", help="station seconds per wall second"),
+        pki: Path = typer.Option(Path("pki"), "--pki", help=_PKI_HELP),
+        user: str | None = typer.Option(None, "--user", help="a user; password from $WETWELL_OPCUA_PASSWORD"),
+        users: Path | None = typer.Option(None, "--users", help="users file: name: pbkdf2_sha256$... [YAML]"),
+        allow_anonymous: bool = typer.Option(
+            False,
+            "--allow-anonymous",
+            help="also offer an unencrypted endpoint and anonymous login (tests, demos)",
+        ),
+        seed: int = typer.Option(0, "--seed", help="seed of the intake generator"),
+        local_timeout_steps: int = typer.Option(
+            3,
+            "--local-timeout-steps",
+            help="steps without set-points before the station's local rules take over",
+        ),
+        initial_level_m: float | None = typer.Option(None, "--initial-level", help="start level [m]"),
+    ) -> None:
+        """Run the virtual station in real or accelerated time behind an OPC UA server."""
+        from wetwell.control.rules import RuleController
+        from wetwell.service.opcua_server import PlantServer
+        from wetwell.service.security import ServerSecurity, hash_password, load_users
+        from wetwell.station.plant import VirtualStation
+
+        station = load_station(station_path)
+        table = load_users(users) if users is not None else {}
+        pw = _password(user)
+        if user is not None and pw is not None:
+            table[user] = hash_password(pw)
+        security = ServerSecurity(pki, table, allow_anonymous)
+        server = PlantServer(
+            station,
+            VirtualStation(station),
+            endpoint,
+            security,
+            speedup=speedup,
+            rng=np.random.default_rng(seed),
+            local_controller=RuleController(),
+            local_timeout_steps=local_timeout_steps,
+            initial_level_m=initial_level_m,
+        )
+
+        async def main() -> None:
+            stop = asyncio.Event()
+            loop = asyncio.get_running_loop()
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                loop.add_signal_handler(sig, stop.set)
+            async with server:
+                mode = (
+                    "anonymous allowed"
+                    if allow_anonymous
+                    else f"{len(table)} user(s), Basic256Sha256 Sign&Encrypt"
+                )
+                console.print(f"[green]serving[/] {station.name} on {endpoint} at ×{speedup:g} ({mode})")
+                await stop.wait()
+            console.print(f"stopped after {server.step_count} steps")
+
+        asyncio.run(main())
+
+    @plant_app.command("hash-password")
+    def hash_cmd(user: str = typer.Argument(..., help="user name")) -> None:
+        """Print a users-file line for USER (password from $WETWELL_OPCUA_PASSWORD or a prompt)."""
+        from wetwell.service.security import hash_password
+
+        pw = os.environ.get("WETWELL_OPCUA_PASSWORD") or getpass.getpass(f"password for {user}: ")
+        typer.echo(f"{user}: {hash_password(pw)}")
+
+    @control_app.command("run")
+    def run_cmd(
+        endpoint: str = typer.Option(..., "--endpoint", help="the station's OPC UA endpoint"),
+        tags: Path = typer.Option(..., "--tags", help="tag map [YAML], e.g. stations/default.tags.yaml"),
+        policy: str = typer.Option(..., "--policy", help="'rules' or a policy folder / training run folder"),
+        log: Path = typer.Option(..., "--log", help="transition log [SQLite]; resumed when it exists"),
+        station_path: Path = typer.Option(default_station_path(), "--station", help="station file [YAML]"),
+        shadow: bool = typer.Option(False, "--shadow", help="compute and log, never write"),
+        steps: int | None = typer.Option(
+            None, "--steps", help="stop after N steps (default: run until stopped)"
+        ),
+        speedup: float = typer.Option(
+            1.0, "--speedup", help="the virtual station's speed-up (1 on a real plant)"
+        ),
+        forecaster: Path | None = typer.Option(
+            None, "--forecaster", help="intake model folder (forecast fit)"
+        ),
+        security: str | None = typer.Option(
+            None, "--security", help="e.g. Basic256Sha256,SignAndEncrypt (needs --pki); default: none"
+        ),
+        pki: Path = typer.Option(Path("pki-client"), "--pki", help=_PKI_HELP),
+        user: str | None = typer.Option(None, "--user", help="login; password from $WETWELL_OPCUA_PASSWORD"),
+        watchdog_s: float = typer.Option(10.0, "--watchdog-s", help="a step hanging longer is cancelled [s]"),
+        quiet: bool = typer.Option(False, "--quiet", help="no per-step status lines"),
+    ) -> None:
+        """Run the control service: read, validate, forecast, act, supervise, write, log."""
+        from wetwell.service.loop import install_signal_handlers
+        from wetwell.service.runner import build_service
+        from wetwell.service.security import ClientSecurity
+
+        policy_name, mode = (None, "SignAndEncrypt")
+        if security:
+            parts = [p.strip() for p in security.split(",")]
+            policy_name = parts[0]
+            mode = parts[1] if len(parts) > 1 else mode
+        client_sec = ClientSecurity(policy_name, mode, pki, user, _password(user))
+        station = load_station(station_path)
+
+        async def main() -> int:
+            service = build_service(
+                station=station,
+                tags=tags,
+                policy=policy,
+                log=log,
+                endpoint=endpoint,
+                security=client_sec,
+                shadow=shadow,
+                steps=steps,
+                speedup=speedup,
+                forecaster=forecaster,
+                watchdog_s=watchdog_s,
+            )
+            install_signal_handlers(service)
+            reporter = None if quiet else asyncio.create_task(_report(service))
+            try:
+                return await service.run()
+            finally:
+                if reporter is not None:
+                    reporter.cancel()
+                    with contextlib.suppress(asyncio.CancelledError):
+                        await reporter
+
+        n = asyncio.run(main())
+        console.print(f"[green]done[/]: {n} steps logged to {log}")
+
+
+async def _report(service: object) -> None:
+    """One status line every few seconds: step, level, who is in control and why."""
+    from wetwell.service.loop import ControlService
+
+    assert isinstance(service, ControlService)
+    while True:
+        await asyncio.sleep(2.0)
+        d = service.last_decision
+        if d is None:
+            continue
+        who = "fallback (rules)" if d.fallback else "policy"
+        reason = "; ".join(d.reasons) or "-"
+        level = service.log.next_step
+        console.print(f"step {d.step} (logged {level}): {who}; {reason}")

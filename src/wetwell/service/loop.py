@@ -126,11 +126,11 @@ class ControlService:
                 "c2": C2_POWER,
             },
         )
-        await self._connect_first()
         loop = asyncio.get_running_loop()
         period_s = self.station.step_s / cfg.speedup
-        next_t = loop.time()
         try:
+            await self._connect_first()
+            next_t = loop.time()
             while not self._stop.is_set() and (cfg.steps is None or self.steps_done < cfg.steps):
                 step = self.log.next_step
                 try:

@@ -29,6 +29,17 @@ from wetwell.service.validate import RawReading
 _log = logging.getLogger(__name__)
 
 
+#: Status codes that mean "you are not admitted" (retrying will not help).
+_REFUSED = {
+    "BadUserAccessDenied",
+    "BadIdentityTokenRejected",
+    "BadIdentityTokenInvalid",
+    "BadSecurityPolicyRejected",
+    "BadSecurityModeRejected",
+    "BadCertificateUntrusted",
+}
+
+
 class ScadaUnavailable(Exception):
     """The server cannot be reached or the session broke (the service will reconnect)."""
 
@@ -107,13 +118,20 @@ class ScadaClient:
             await client.connect()
         except ua.uaerrors.UaStatusCodeError as err:
             name = type(err).__name__
-            if name in {"BadUserAccessDenied", "BadIdentityTokenRejected", "BadIdentityTokenInvalid"}:
+            if name in _REFUSED:
                 raise ConfigError(
                     f"{self.endpoint}: the server refused the login ({name}); give --user and the "
                     f"password in $WETWELL_OPCUA_PASSWORD, and --security Basic256Sha256,SignAndEncrypt"
                 ) from None
             raise ScadaUnavailable(f"{self.endpoint}: {err!r}") from err
-        except (TimeoutError, OSError, ua.UaError) as err:
+        except ua.UaError as err:
+            if "No matching endpoints" in str(err):
+                raise ConfigError(
+                    f"{self.endpoint}: the server offers no endpoint for this security setting ({err}); "
+                    f"use --security Basic256Sha256,SignAndEncrypt with --user (password in $WETWELL_OPCUA_PASSWORD)"
+                ) from None
+            raise ScadaUnavailable(f"{self.endpoint}: {err!r}") from err
+        except (TimeoutError, OSError) as err:
             raise ScadaUnavailable(f"{self.endpoint}: {err!r}") from err
         self._client = client
         if check_nodes:

@@ -1,7 +1,7 @@
 """Loading the controller and the forecaster the service runs (one place for each).
 
-``--policy rules`` is today's rule control; any other value is a policy artifact (or the run
-folder training saved it in) read by the PPO package's ``load_policy``. ``--forecaster DIR``
+``--policy rules`` is today's rule control; any other value is a policy folder (or the run
+folder training saved it in) read by the PPO package (``wetwell.control.ppo.policy``). ``--forecaster DIR``
 is a model saved by ``wetwell forecast fit`` read by the forecast package's
 ``load_forecaster``. Both imports are lazy, so the service runs with the rule control even
 where those packages are not installed, and says so clearly when they are needed.
@@ -13,11 +13,19 @@ import importlib
 from pathlib import Path
 from typing import Any
 
+from wetwell.config import Station
 from wetwell.control.base import Controller
 from wetwell.errors import ConfigError, ModelError
 from wetwell.service.forecasting import Forecaster
 
 RULES = "rules"
+
+
+def _optional(module: str, name: str) -> Any:
+    try:
+        return getattr(importlib.import_module(module), name, None)
+    except ImportError:
+        return None
 
 
 def _loader(module: str, name: str, what: str) -> Any:
@@ -35,8 +43,14 @@ def _loader(module: str, name: str, what: str) -> Any:
     return fn
 
 
-def load_controller(spec: str) -> Controller:
-    """The controller named by ``--policy``: ``rules`` or a saved policy artifact/run folder."""
+def load_controller(spec: str, station: Station | None = None) -> Controller:
+    """The controller named by ``--policy``: ``rules`` or a saved policy folder.
+
+    A policy folder goes through the PPO package's ``load_controller(path, station)`` (a
+    Controller over the saved artifact, with the observation encoder of the environment that
+    trained it); where that hook is missing, ``load_policy(path, station)`` must itself return
+    a Controller.
+    """
     if spec == RULES:
         from wetwell.control.rules import RuleController
 
@@ -44,12 +58,20 @@ def load_controller(spec: str) -> Controller:
     path = Path(spec)
     if not path.exists():
         raise ConfigError(
-            f"--policy {spec}: no such file or folder; give a policy artifact, its run folder, or 'rules'"
+            f"--policy {spec}: no such file or folder; give a policy folder, its run folder, or 'rules'"
         )
-    load_policy = _loader("wetwell.control.ppo", "load_policy", f"--policy {spec}")
-    policy = load_policy(path)
-    if not callable(getattr(policy, "act", None)) or not callable(getattr(policy, "reset", None)):
-        raise ModelError(f"--policy {spec}: the loaded object {type(policy).__name__} has no reset()/act()")
+    if (path / "policy").is_dir():  # the run folder training saved
+        path = path / "policy"
+    loader = _optional("wetwell.control.ppo.policy", "load_controller")
+    if loader is None:
+        loader = _loader("wetwell.control.ppo.policy", "load_policy", f"--policy {spec}")
+    policy = loader(path, station)
+    if not callable(getattr(policy, "reset", None)) or not callable(getattr(policy, "act", None)):
+        raise ModelError(
+            f"--policy {spec}: {type(policy).__name__} is a bare network without reset()/act(Observation); "
+            f"this version of wetwell.control.ppo lacks load_controller(path, station) to wrap it "
+            f"with its observation encoder; use --policy rules"
+        )
     return policy  # type: ignore[no-any-return]
 
 
@@ -60,7 +82,7 @@ def load_forecaster(model_dir: str | Path) -> Forecaster:
         raise ConfigError(
             f"--forecaster {path}: no such folder; give the model folder `wetwell forecast fit` wrote"
         )
-    loader = _loader("wetwell.forecast", "load_forecaster", f"--forecaster {path}")
+    loader = _loader("wetwell.forecast.forecaster", "load_forecaster", f"--forecaster {path}")
     model = loader(path)
     if not isinstance(model, Forecaster):
         raise ModelError(
@@ -79,4 +101,8 @@ def needs_forecasts(controller: Controller) -> bool:
         value = getattr(controller, attr, None)
         if value is not None:
             return bool(value)
-    return False
+    # A saved PPO policy lists its inputs; forecast inputs are named fc_q25_k1, ... (the
+    # forecast contract of docs/architecture.md).
+    meta = getattr(getattr(controller, "policy", None), "meta", None)
+    names = getattr(meta, "obs_names", ())
+    return any(str(n).startswith("fc_") for n in names)

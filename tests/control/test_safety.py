@@ -1,0 +1,195 @@
+"""The safety supervisor: hard limits, every fallback trigger, recovery, and a property test."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from wetwell.config import Station, default_station_path, load_station
+from wetwell.control.base import Observation, PumpCommand
+from wetwell.control.rules import RuleController
+from wetwell.control.safety import SafetyLimits, SafetySupervisor
+from wetwell.errors import ConfigError
+
+
+class Fixed:
+    """A controller that sends a given command (or raises / sleeps, when told to)."""
+
+    def __init__(self, cmd: PumpCommand | None = None, *, raises: bool = False, sleep_s: float = 0.0) -> None:
+        self.cmd, self.raises, self.sleep_s = cmd, raises, sleep_s
+        self.resets = 0
+
+    def reset(self, station: Station) -> None:
+        self.resets += 1
+
+    def act(self, obs: Observation) -> PumpCommand:
+        if self.raises:
+            raise ValueError("boom")
+        if self.sleep_s:
+            time.sleep(self.sleep_s)
+        assert self.cmd is not None
+        return self.cmd
+
+
+@pytest.fixture(scope="module")
+def station() -> Station:
+    return load_station(default_station_path())
+
+
+def obs_at(
+    station: Station, level_m: float = 6.0, step: int = 0, online: np.ndarray | None = None
+) -> Observation:
+    n = station.n_pumps
+    return Observation(
+        step=step,
+        level_m=level_m,
+        inflow_m3h=6000.0,
+        online=np.ones(n, dtype=bool) if online is None else online,
+        power_kw=np.zeros(n),
+        freq_hz=np.zeros(n),
+    )
+
+
+def frac(*v: float) -> PumpCommand:
+    return PumpCommand(power_frac=np.array(v, dtype=float))
+
+
+def make(station: Station, primary: Fixed, **limits: float) -> SafetySupervisor:
+    sup = SafetySupervisor(primary, RuleController(), SafetyLimits(**limits))
+    sup.reset(station)
+    return sup
+
+
+def test_clean_policy_command_passes_unchanged(station: Station) -> None:
+    sup = make(station, Fixed(frac(0.4, 0.4, 0, 0, 0)))
+    d = sup.decide(obs_at(station))
+    assert not d.fallback and d.reasons == ()
+    np.testing.assert_allclose(d.command.power_frac, [0.4, 0.4, 0, 0, 0])
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "reason"),
+    [
+        ({"invalid": ["level_m"]}, "sensor_invalid:level_m"),
+        ({"forecast_ok": False}, "forecast_unavailable"),
+    ],
+)
+def test_reported_faults_fall_back(station: Station, kwargs: dict, reason: str) -> None:
+    sup = make(station, Fixed(frac(0.4, 0.4, 0, 0, 0)))
+    d = sup.decide(obs_at(station), **kwargs)
+    assert d.fallback and reason in d.reasons
+    assert d.command.freq_hz is not None  # the rule control's frequencies were sent
+
+
+def test_nan_level_falls_back_even_if_unreported(station: Station) -> None:
+    sup = make(station, Fixed(frac(0.4, 0.4, 0, 0, 0)))
+    d = sup.decide(obs_at(station, level_m=float("nan")))
+    assert d.fallback and "sensor_invalid:level_m" in d.reasons
+    assert np.isfinite(d.command.values).all()
+
+
+def test_policy_exception_slowness_and_bad_output(station: Station) -> None:
+    d = make(station, Fixed(raises=True)).decide(obs_at(station))
+    assert d.fallback and d.proposed is None and d.reasons[0].startswith("policy_error:ValueError")
+    d = make(station, Fixed(frac(0.4, 0.4, 0, 0, 0), sleep_s=0.03), max_act_s=0.01).decide(obs_at(station))
+    assert d.fallback and d.reasons[0].startswith("policy_slow")
+    d = make(station, Fixed(frac(0.4, float("nan"), 0, 0, 0))).decide(obs_at(station))
+    assert d.fallback and d.reasons[0].startswith("policy_bad_output")
+    d = make(station, Fixed(frac(0.4, 0.4))).decide(obs_at(station))
+    assert d.fallback and "shape" in d.reasons[0]
+
+
+def test_level_guard_with_hysteresis_and_recovery(station: Station) -> None:
+    sup = make(
+        station, Fixed(frac(0.4, 0.4, 0, 0, 0)), guard_level_m=7.0, guard_release_m=0.3, recovery_steps=2
+    )
+    levels = [6.5, 7.0, 6.9, 6.75, 6.6, 6.6, 6.6]
+    got = [sup.decide(obs_at(station, lv, k)) for k, lv in enumerate(levels)]
+    fallback = [d.fallback for d in got]
+    # 7.0 trips the guard; it holds until below 6.7; then two clean steps before handing back.
+    assert fallback == [False, True, True, True, True, False, False]
+    assert any(r.startswith("level_guard") for r in got[2].reasons)
+    assert got[4].reasons == ("recovering:1/2",)
+
+
+def test_guard_must_be_below_alarm(station: Station) -> None:
+    with pytest.raises(ConfigError, match="guard_level_m"):
+        make(station, Fixed(frac(0, 0, 0, 0, 0)), guard_level_m=station.levels.alarm_m)
+
+
+def test_hard_limits(station: Station) -> None:
+    online = np.array([True, True, True, False, True])
+    sup = make(station, Fixed(frac(1.7, -0.2, 0.3, 0.9, 0.7)), max_delta_frac=1.0)
+    d = sup.decide(obs_at(station, online=online))
+    # Clipped to [0, 1]; pump 4 offline → 0; the fixed-speed pump 5 snaps to on (≥ 0.5).
+    np.testing.assert_allclose(d.command.power_frac, [1.0, 0.0, 0.3, 0.0, 1.0])
+    assert d.limited
+
+
+def test_rate_limit_on_policy_power(station: Station) -> None:
+    policy = Fixed(frac(0.3, 0.3, 0, 0, 0))
+    sup = make(station, policy, max_delta_frac=0.2)
+    d0 = sup.decide(obs_at(station, step=0))
+    # From stopped, a start may only reach max(Δ, the stop threshold) = 0.2.
+    np.testing.assert_allclose(d0.command.power_frac, [0.2, 0.2, 0, 0, 0])
+    policy.cmd = frac(0.9, 0.0, 0, 0, 0)
+    d1 = sup.decide(obs_at(station, step=1))
+    # +0.7 asked, +0.2 allowed; stopping a pump is always allowed.
+    np.testing.assert_allclose(d1.command.power_frac, [0.4, 0.0, 0, 0, 0])
+    assert any("rate-limited" in x for x in d1.limited)
+
+
+def test_frequency_limits(station: Station) -> None:
+    vfd_min = station.pumps[0].drive.min_freq_hz
+    sup = make(station, Fixed(PumpCommand(freq_hz=np.array([60.0, 10.0, -5.0, 0.0, 20.0]))), max_delta_hz=50)
+    d = sup.decide(obs_at(station))
+    # Above max → max; below min but running → min; negative → stopped; fixed-speed → rated.
+    np.testing.assert_allclose(d.command.freq_hz, [50.0, vfd_min, 0.0, 0.0, 50.0])
+
+
+# ---------------------------------------------------------------- property test
+
+floats = st.floats(allow_nan=True, allow_infinity=True, width=64)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    level=floats,
+    values=st.lists(floats, min_size=5, max_size=5),
+    kind=st.sampled_from(["power_frac", "freq_hz"]),
+    online=st.lists(st.booleans(), min_size=5, max_size=5),
+    raises=st.booleans(),
+    forecast_ok=st.booleans(),
+    steps=st.integers(1, 4),
+)
+def test_supervised_command_always_within_limits(
+    level: float,
+    values: list[float],
+    kind: str,
+    online: list[bool],
+    raises: bool,
+    forecast_ok: bool,
+    steps: int,
+) -> None:
+    station = load_station(default_station_path())
+    cmd = PumpCommand(**{kind: np.array(values)})
+    sup = make(station, Fixed(cmd, raises=raises))
+    on = np.array(online)
+    lo = np.array([p.drive.min_freq_hz for p in station.pumps])
+    hi = np.array([p.drive.max_freq_hz for p in station.pumps])
+    for k in range(steps):
+        d = sup.decide(obs_at(station, level, k, on), forecast_ok=forecast_ok)
+        v = d.command.values
+        assert v.shape == (station.n_pumps,) and np.isfinite(v).all()
+        assert (v[~on] == 0).all()
+        if d.command.power_frac is not None:
+            assert ((v >= 0) & (v <= 1)).all()
+            assert set(np.unique(v[~station.is_vfd])) <= {0.0, 1.0}
+        else:
+            assert ((v == 0) | ((v >= lo) & (v <= hi))).all()
+        if not np.isfinite(level) or raises or not forecast_ok:
+            assert d.fallback

@@ -54,8 +54,9 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Run the virtual station under today's rule control and write its SCADA history."""
         from wetwell.station.intake import read_intake
-        from wetwell.station.simulate import simulate_history, write_history
+        from wetwell.station.simulate import check_output_format, simulate_history, write_history
 
+        check_output_format(out)
         st = load_station(station)
         series = read_intake(intake) if intake is not None else None
         result = simulate_history(st, days, seed=seed, start=start, inflow_m3h=series, show_progress=True)

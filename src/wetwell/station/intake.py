@@ -95,8 +95,8 @@ def generate_intake(
     start = start.tz_localize("UTC") if start.tzinfo is None else start.tz_convert("UTC")
     index = pd.date_range(start, periods=n_steps, freq=pd.Timedelta(seconds=dt_s))
     hour = index.hour.to_numpy() + index.minute.to_numpy() / 60.0
-    season = seasonal_phase(index.dayofyear.to_numpy())
-    weekend = index.dayofweek.to_numpy() >= 5
+    season = seasonal_phase(index.day_of_year.to_numpy())
+    weekend = index.day_of_week.to_numpy() >= 5
 
     dry = (
         model.dry_weather_mean_m3h

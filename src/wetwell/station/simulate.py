@@ -20,6 +20,7 @@ from rich.progress import Progress
 from wetwell.config import Station
 from wetwell.control.base import Controller, Observation
 from wetwell.control.rules import RuleController
+from wetwell.errors import DataError
 from wetwell.plant import Plant
 from wetwell.station.intake import generate_intake
 from wetwell.station.plant import VirtualStation
@@ -182,18 +183,26 @@ def simulate_history(
     return SimulationResult(history=history, trajectory=traj, summary=summarise(station, history, traj))
 
 
+def check_output_format(out: str | Path) -> str:
+    """The record's format from its extension; a clear error before any work is done."""
+    suffix = Path(out).suffix.lower()
+    if suffix in {".parquet", ".pq"}:
+        return "parquet"
+    if suffix == ".csv":
+        return "csv"
+    raise DataError(f"{out}: unknown output format {suffix!r}; use .parquet or .csv")
+
+
 def write_history(result: SimulationResult, out: str | Path) -> tuple[Path, Path]:
     """Write the record (Parquet or CSV by extension) and ``<stem>.summary.json``, atomically."""
     path = Path(out)
+    fmt = check_output_format(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    suffix = path.suffix.lower()
-    if suffix in {".parquet", ".pq"}:
+    if fmt == "parquet":
         result.history.to_parquet(tmp, index=False)
-    elif suffix == ".csv":
-        result.history.to_csv(tmp, index=False, date_format="%Y-%m-%dT%H:%M:%SZ")
     else:
-        raise ValueError(f"{path}: unknown output format {suffix!r}; use .parquet or .csv")
+        result.history.to_csv(tmp, index=False, date_format="%Y-%m-%dT%H:%M:%SZ")
     tmp.replace(path)
     summary_path = path.with_name(path.stem + ".summary.json")
     summary_path.write_text(json.dumps(result.summary, indent=2) + "\n")

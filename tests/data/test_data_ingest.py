@@ -7,7 +7,6 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
-from data_helpers import regular_records, station_with, write_csv
 
 from wetwell.data.episodes import OUTPUT_FILES, load_episodes, load_grid, load_view
 from wetwell.data.ingest import ingest
@@ -29,7 +28,7 @@ def _no_output_left(tmp_path, out):
 # ---------------------------------------------------------------- the happy path and its contract
 
 
-def test_clean_file_writes_the_contract(station, tmp_path):
+def test_clean_file_writes_the_contract(station, tmp_path, regular_records, write_csv):
     src = write_csv(regular_records(station, 600), tmp_path / "scada.csv")
     res = _run(src, station, tmp_path / "out")
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == sorted(OUTPUT_FILES)
@@ -49,7 +48,7 @@ def test_clean_file_writes_the_contract(station, tmp_path):
     np.testing.assert_allclose(grid["inflow_m3h"][:599], regular_records(station, 600)["inflow_m3h"][:599])
 
 
-def test_re_ingesting_gives_byte_identical_output(station, tmp_path):
+def test_re_ingesting_gives_byte_identical_output(station, tmp_path, regular_records, write_csv):
     src = write_csv(regular_records(station, 700, dt_s=150.0), tmp_path / "scada.csv")
     _run(src, station, tmp_path / "a", split="random", seed=3)
     _run(src, station, tmp_path / "b", split="random", seed=3)
@@ -57,7 +56,7 @@ def test_re_ingesting_gives_byte_identical_output(station, tmp_path):
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
 
 
-def test_an_existing_output_folder_needs_force(station, tmp_path):
+def test_an_existing_output_folder_needs_force(station, tmp_path, regular_records, write_csv):
     src = write_csv(regular_records(station, 300), tmp_path / "scada.csv")
     _run(src, station, tmp_path / "out")
     with pytest.raises(DataError, match="exists and is not empty.*--force"):
@@ -66,7 +65,7 @@ def test_an_existing_output_folder_needs_force(station, tmp_path):
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
 
 
-def test_a_900_s_grid_and_volume_over_the_file(tmp_path):
+def test_a_900_s_grid_and_volume_over_the_file(tmp_path, station_with, regular_records, write_csv):
     st900 = station_with(control={"step_s": 900, "physics_substeps": 2})
     rec = regular_records(st900, 3000, dt_s=130.0)
     res = _run(write_csv(rec, tmp_path / "scada.csv"), st900, tmp_path / "out", min_steps=10)
@@ -83,7 +82,7 @@ def test_a_900_s_grid_and_volume_over_the_file(tmp_path):
         assert grid["inflow_m3h"][k] * 900 == pytest.approx(held[sel].sum(), rel=1e-9)
 
 
-def test_the_view_excludes_records_above_the_alarm_level(station, tmp_path):
+def test_the_view_excludes_records_above_the_alarm_level(station, tmp_path, regular_records, write_csv):
     rec = regular_records(station, 600)
     rec.loc[100:129, "level_m"] = 7.5 + 0.01 * np.arange(30)  # an hour above 7.2 m
     res = _run(write_csv(rec, tmp_path / "scada.csv"), station, tmp_path / "out")
@@ -100,7 +99,7 @@ def test_the_view_excludes_records_above_the_alarm_level(station, tmp_path):
 # ---------------------------------------------------------------- bad input, one kind per test
 
 
-def test_semicolon_delimiter_and_decimal_comma_are_read(station, tmp_path):
+def test_semicolon_delimiter_and_decimal_comma_are_read(station, tmp_path, regular_records, write_csv):
     rec = regular_records(station, 300)
     a = _run(write_csv(rec, tmp_path / "comma.csv"), station, tmp_path / "a")
     b = _run(write_csv(rec, tmp_path / "semi.csv", sep=";", decimal=","), station, tmp_path / "b")
@@ -108,7 +107,7 @@ def test_semicolon_delimiter_and_decimal_comma_are_read(station, tmp_path):
     pd.testing.assert_frame_equal(a.grid, b.grid, rtol=1e-12)
 
 
-def test_a_space_delimited_file_stops_naming_the_delimiter(station, tmp_path):
+def test_a_space_delimited_file_stops_naming_the_delimiter(station, tmp_path, regular_records, write_csv):
     src = write_csv(
         regular_records(station, 50), tmp_path / "scada.txt", sep=" ", date_format="%Y-%m-%dT%H:%M:%S"
     )
@@ -117,7 +116,7 @@ def test_a_space_delimited_file_stops_naming_the_delimiter(station, tmp_path):
     _no_output_left(tmp_path, tmp_path / "out")
 
 
-def test_a_missing_required_column_names_it_and_the_fix(station, tmp_path):
+def test_a_missing_required_column_names_it_and_the_fix(station, tmp_path, regular_records, write_csv):
     src = write_csv(regular_records(station, 50).drop(columns="inflow_m3h"), tmp_path / "scada.csv")
     with pytest.raises(DataError) as err:
         _run(src, station, tmp_path / "out")
@@ -126,7 +125,7 @@ def test_a_missing_required_column_names_it_and_the_fix(station, tmp_path):
     _no_output_left(tmp_path, tmp_path / "out")
 
 
-def test_missing_optional_columns_are_filled_and_reported(station, tmp_path):
+def test_missing_optional_columns_are_filled_and_reported(station, tmp_path, regular_records, write_csv):
     rec = regular_records(station, 300).drop(columns=["outflow_m3h", "pump3_freq_hz"])
     res = _run(write_csv(rec, tmp_path / "scada.csv"), station, tmp_path / "out")
     assert res.grid["outflow_m3h"].isna().all() and res.grid["pump3_freq_hz"].isna().all()
@@ -134,7 +133,7 @@ def test_missing_optional_columns_are_filled_and_reported(station, tmp_path):
     assert res.summary["steps_total"] == 299  # absent optional signals do not invalidate steps
 
 
-def test_a_few_text_cells_are_masked_and_counted(station, tmp_path):
+def test_a_few_text_cells_are_masked_and_counted(station, tmp_path, regular_records, write_csv):
     rec = regular_records(station, 300).astype({"level_m": object})
     rec.loc[[40, 41, 200], "level_m"] = "Comm Fail"
     res = _run(write_csv(rec, tmp_path / "scada.csv"), station, tmp_path / "out")
@@ -142,14 +141,14 @@ def test_a_few_text_cells_are_masked_and_counted(station, tmp_path):
     assert res.grid["valid"].sum() == 299  # three 2-min holes < 10-min tolerance: held across
 
 
-def test_a_column_of_text_stops(station, tmp_path):
+def test_a_column_of_text_stops(station, tmp_path, regular_records, write_csv):
     rec = regular_records(station, 100)
     rec["inflow_m3h"] = "high"
     with pytest.raises(DataError, match=r"inflow_m3h: column 'inflow_m3h' holds text.*'high'.*lines 2-101"):
         _run(write_csv(rec, tmp_path / "scada.csv"), station, tmp_path / "out")
 
 
-def test_negative_flows_are_masked_out_of_range(station, tmp_path):
+def test_negative_flows_are_masked_out_of_range(station, tmp_path, regular_records, write_csv):
     rec = regular_records(station, 300)
     rec.loc[100:104, "outflow_m3h"] = -20.0
     res = _run(write_csv(rec, tmp_path / "scada.csv"), station, tmp_path / "out")
@@ -157,7 +156,9 @@ def test_negative_flows_are_masked_out_of_range(station, tmp_path):
     assert res.grid["outflow_m3h"].min() >= 0.0
 
 
-def test_a_level_in_cm_stops_and_the_map_fixes_it(station, tmp_path):
+def test_a_level_in_cm_stops_and_the_map_fixes_it(
+    station, tmp_path, station_with, regular_records, write_csv
+):
     rec = regular_records(station, 300)
     rec["level_m"] *= 100.0
     src = write_csv(rec, tmp_path / "scada.csv")
@@ -172,7 +173,9 @@ def test_a_level_in_cm_stops_and_the_map_fixes_it(station, tmp_path):
     )
 
 
-def test_duplicates_and_out_of_order_rows_give_the_clean_result(station, tmp_path):
+def test_duplicates_and_out_of_order_rows_give_the_clean_result(
+    station, tmp_path, regular_records, write_csv
+):
     rec = regular_records(station, 300)
     clean = _run(write_csv(rec, tmp_path / "clean.csv"), station, tmp_path / "a")
     messy = pd.concat([rec, rec.iloc[[10, 11, 12]]]).sample(frac=1.0, random_state=1)  # exact duplicates
@@ -189,7 +192,7 @@ def test_duplicates_and_out_of_order_rows_give_the_clean_result(station, tmp_pat
     pd.testing.assert_frame_equal(clean.grid, res.grid)
 
 
-def _lisbon_local(station, start_local, n):
+def _lisbon_local(regular_records, station, start_local, n):
     rec = regular_records(station, n)
     utc = pd.date_range(pd.Timestamp(start_local, tz="Europe/Lisbon"), periods=n, freq="120s")
     rec["timestamp"] = utc.tz_convert("Europe/Lisbon").tz_localize(None).strftime("%Y-%m-%d %H:%M:%S")
@@ -197,24 +200,28 @@ def _lisbon_local(station, start_local, n):
 
 
 @pytest.mark.parametrize("start", ["2024-03-30 22:00", "2024-10-26 22:00"], ids=["spring", "autumn"])
-def test_a_dst_jump_in_local_time_is_continuous_in_utc(start, tmp_path):
+def test_a_dst_jump_in_local_time_is_continuous_in_utc(
+    start, tmp_path, station_with, write_csv, regular_records
+):
     lisbon = station_with({"timestamp": {"column": "timestamp", "timezone": "Europe/Lisbon"}})
-    rec, utc = _lisbon_local(lisbon, start, 600)
+    rec, utc = _lisbon_local(regular_records, lisbon, start, 600)
     res = _run(write_csv(rec, tmp_path / "scada.csv"), lisbon, tmp_path / "out")
     assert res.quality["gaps"]["count"] == 0 and sum(res.quality["records_dropped"].values()) == 0
     assert res.grid["timestamp"].iloc[0] == utc[0] and res.summary["steps_total"] == 599
 
 
-def test_an_unorderable_repeated_hour_is_dropped_and_counted(tmp_path):
+def test_an_unorderable_repeated_hour_is_dropped_and_counted(
+    tmp_path, station_with, write_csv, regular_records
+):
     lisbon = station_with({"timestamp": {"column": "timestamp", "timezone": "Europe/Lisbon"}})
-    rec, _ = _lisbon_local(lisbon, "2024-10-26 22:00", 600)
+    rec, _ = _lisbon_local(regular_records, lisbon, "2024-10-26 22:00", 600)
     shuffled = rec.sample(frac=1.0, random_state=0)
     res = _run(write_csv(shuffled, tmp_path / "scada.csv"), lisbon, tmp_path / "out")
     assert res.quality["records_dropped"]["dst_ambiguous"] == 60  # two passes of 01:00-01:58 local
     assert "could not be placed" in res.quality["timestamp"]["dst_ambiguous"]
 
 
-def test_an_all_nan_pump_column_takes_the_pump_offline(station, tmp_path):
+def test_an_all_nan_pump_column_takes_the_pump_offline(station, tmp_path, regular_records, write_csv):
     rec = regular_records(station, 300)
     rec["pump4_power_kw"] = np.nan
     res = _run(write_csv(rec, tmp_path / "scada.csv"), station, tmp_path / "out")
@@ -250,7 +257,9 @@ def test_a_file_that_is_not_a_table_stops(station, tmp_path, content, pattern):
     _no_output_left(tmp_path, tmp_path / "out")
 
 
-def test_timestamps_that_do_not_parse_name_the_lines_and_the_fix(station, tmp_path):
+def test_timestamps_that_do_not_parse_name_the_lines_and_the_fix(
+    station, tmp_path, regular_records, write_csv
+):
     rec = regular_records(station, 50).astype({"timestamp": str})
     rec.loc[[7, 8], "timestamp"] = "31/02/2024 10:00"
     with pytest.raises(
@@ -259,7 +268,7 @@ def test_timestamps_that_do_not_parse_name_the_lines_and_the_fix(station, tmp_pa
         _run(write_csv(rec, tmp_path / "scada.csv"), station, tmp_path / "out")
 
 
-def test_no_timestamp_column_stops(station, tmp_path):
+def test_no_timestamp_column_stops(station, tmp_path, regular_records, write_csv):
     src = write_csv(
         regular_records(station, 50).rename(columns={"timestamp": "Data/Hora"}), tmp_path / "scada.csv"
     )
@@ -269,7 +278,7 @@ def test_no_timestamp_column_stops(station, tmp_path):
         _run(src, station, tmp_path / "out")
 
 
-def test_a_utility_export_with_its_own_names_and_units(tmp_path):
+def test_a_utility_export_with_its_own_names_and_units(tmp_path, station_with, regular_records, write_csv):
     """l/s, cm, W, on/off words and booleans, local day-first timestamps with an offset."""
     utility = station_with(
         {
@@ -305,7 +314,9 @@ def test_a_utility_export_with_its_own_names_and_units(tmp_path):
     assert res.quality["signals"]["inflow_m3h"]["source_column"] == "Caudal Entrada"
 
 
-def test_an_unknown_unit_or_signal_in_the_map_is_a_config_error(station, tmp_path):
+def test_an_unknown_unit_or_signal_in_the_map_is_a_config_error(
+    station, tmp_path, station_with, regular_records, write_csv
+):
     src = write_csv(regular_records(station, 50), tmp_path / "scada.csv")
     with pytest.raises(ConfigError, match=r"scada.columns.inflow_m3h.unit = 'gal/min'.*accepted"):
         _run(
@@ -317,7 +328,7 @@ def test_an_unknown_unit_or_signal_in_the_map_is_a_config_error(station, tmp_pat
         _run(src, station_with({"columns": {"pump9_power_kw": {"column": "x"}}}), tmp_path / "o")
 
 
-def test_a_file_without_a_long_enough_stretch_says_why(station, tmp_path):
+def test_a_file_without_a_long_enough_stretch_says_why(station, tmp_path, regular_records, write_csv):
     src = write_csv(regular_records(station, 100), tmp_path / "scada.csv")
     with pytest.raises(DataError, match=r"no stretch of 200 valid 120-s steps \(longest: 99\)"):
         ingest(src, station, tmp_path / "out")

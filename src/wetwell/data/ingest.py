@@ -256,6 +256,9 @@ def ingest(
     times_s = (times_ns - times_ns[0]) / _NS
     cleaned, signal_quality = quality_mask(times_s, values, unparsable, mapped.sources, station, rules)
     validity = _handle_empty_signals(station, mapped, values, cleaned, notes)
+    for name, note in notes.items():
+        if name in signal_quality:
+            signal_quality[name].note = note
 
     say("resampling")
     tol = station.scada.gap_tolerance_s

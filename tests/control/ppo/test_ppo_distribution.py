@@ -46,11 +46,19 @@ def test_gradients_match_finite_differences(params):
     x, a, b = params
     h = 1e-6
     da, db = beta_log_prob_grad(x, a, b)
-    np.testing.assert_allclose(da, (beta_log_prob(x, a + h, b) - beta_log_prob(x, a - h, b)) / (2 * h), rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(db, (beta_log_prob(x, a, b + h) - beta_log_prob(x, a, b - h)) / (2 * h), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(
+        da, (beta_log_prob(x, a + h, b) - beta_log_prob(x, a - h, b)) / (2 * h), rtol=1e-5, atol=1e-6
+    )
+    np.testing.assert_allclose(
+        db, (beta_log_prob(x, a, b + h) - beta_log_prob(x, a, b - h)) / (2 * h), rtol=1e-5, atol=1e-6
+    )
     ea, eb = beta_entropy_grad(a, b)
-    np.testing.assert_allclose(ea, (beta_entropy(a + h, b) - beta_entropy(a - h, b)) / (2 * h), rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(eb, (beta_entropy(a, b + h) - beta_entropy(a, b - h)) / (2 * h), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(
+        ea, (beta_entropy(a + h, b) - beta_entropy(a - h, b)) / (2 * h), rtol=1e-5, atol=1e-6
+    )
+    np.testing.assert_allclose(
+        eb, (beta_entropy(a, b + h) - beta_entropy(a, b - h)) / (2 * h), rtol=1e-5, atol=1e-6
+    )
 
 
 def test_params_stay_above_one_and_softplus_is_stable():
@@ -60,7 +68,9 @@ def test_params_stay_above_one_and_softplus_is_stable():
     # > 1 mathematically; softplus(-800) underflows to 0, so the float bound is >= 1
     assert np.all(a >= 1.0) and np.all(b >= 1.0) and np.all(np.isfinite(a))
     assert np.all(a[0, 1:] > 1.0)
-    np.testing.assert_allclose(softplus(np.array([0.0, 30.0, -30.0])), [np.log(2.0), 30.0, np.exp(-30.0)], rtol=1e-12)
+    np.testing.assert_allclose(
+        softplus(np.array([0.0, 30.0, -30.0])), [np.log(2.0), 30.0, np.exp(-30.0)], rtol=1e-12
+    )
     assert softplus(np.zeros(3, dtype=np.float32)).dtype == np.float32
 
 

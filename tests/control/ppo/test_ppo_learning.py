@@ -9,7 +9,9 @@ from wetwell.control.ppo.train import PPOConfig, train
 
 
 def test_learns_the_optimal_mean_action(one_pump_station, tracking_env_cls, tmp_path):
-    cfg = PPOConfig(iterations=120, learning_rate=2e-3, lr_final_frac=0.3, epochs=10, checkpoint_every=1000, seed=1)
+    cfg = PPOConfig(
+        iterations=120, learning_rate=2e-3, lr_final_frac=0.3, epochs=10, checkpoint_every=1000, seed=1
+    )
     env = tracking_env_cls(one_pump_station, cfg.n_envs)
     train(env, None, cfg, tmp_path, progress=False)
     policy = load_policy(tmp_path / "policy", station=one_pump_station, obs_names=("target",))

@@ -38,10 +38,12 @@ def test_full_loss_on_a_constructed_batch():
     assert s.clip_frac == pytest.approx(0.8)  # |ρ−1| > 0.2 for all but ρ = 1
 
 
-@pytest.mark.parametrize("ent_coef", [0.0, 0.01])
-def test_gradient_matches_torch_autograd(ent_coef):
+@pytest.mark.parametrize(
+    ("ent_coef", "hidden"), [(0.0, (16, 8)), (0.01, (16, 8)), (0.0, (8,)), (0.01, (8, 6, 4))]
+)
+def test_gradient_matches_torch_autograd(ent_coef, hidden):
     rng = np.random.default_rng(0)
-    lay = NetLayout(obs_dim=12, act_dim=3, hidden=(16, 8))
+    lay = NetLayout(obs_dim=12, act_dim=3, hidden=hidden)
     flat = lay.init(rng, np.float64) + rng.normal(0, 0.2, lay.size)
     obs = rng.normal(size=(64, 12))
     z, _, _ = forward(lay, lay.views(flat), obs)

@@ -61,7 +61,10 @@ def test_outputs_and_curve_contents(station, tmp_path):
     np.testing.assert_allclose(lrs, [1.5e-4 * 0.1 ** (i / 6) for i in range(6)])  # exponential decay
     for name in ("curves.png", "checkpoint.pkl", "train.json", "policy/policy.json", "policy/policy.npz"):
         assert (tmp_path / name).is_file(), name
-    assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir()) == ["iter_000003.pkl", "iter_000006.pkl"]
+    assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir()) == [
+        "iter_000003.pkl",
+        "iter_000006.pkl",
+    ]
     assert json.loads((tmp_path / "train.json").read_text())["env_steps"] == 4500
 
 
@@ -100,7 +103,9 @@ def test_policy_loads_and_runs_without_torch_or_trainer(station, tmp_path):
         "bad = [m for m in ('torch', 'wetwell.control.ppo.train', 'scipy.stats') if m in sys.modules]\n"
         "print(dt, bad)\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    ).stdout.split()
     assert out[1:] == ["[]"]
     assert float(out[0]) < 1e-3  # one observation well under 1 ms
 
@@ -130,12 +135,26 @@ def test_cli_reports_the_missing_emulator_and_trains_the_toy(tmp_path):
     )
     assert r.returncode == 2 and "make_batched_env" in r.stderr, r.stderr
     r = subprocess.run(
-        [exe, "train", "--toy", "--out", str(tmp_path / "toy"), "--iterations", "2", "--no-progress",
-         "--set", "eval_every=1", "--set", "reward.c2=0.5"],
+        [
+            exe,
+            "train",
+            "--toy",
+            "--out",
+            str(tmp_path / "toy"),
+            "--iterations",
+            "2",
+            "--no-progress",
+            "--set",
+            "eval_every=1",
+            "--set",
+            "reward.c2=0.5",
+        ],
         capture_output=True,
         text=True,
     )
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout.strip().splitlines()[-1])
     assert summary["iterations"] == 2 and summary["eval"] is not None
-    assert json.loads((tmp_path / "toy" / "policy" / "policy.json").read_text())["config"]["reward"]["c2"] == 0.5
+    assert (
+        json.loads((tmp_path / "toy" / "policy" / "policy.json").read_text())["config"]["reward"]["c2"] == 0.5
+    )

@@ -25,7 +25,9 @@ def _parse_sets(sets: list[str]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for item in sets:
         if "=" not in item:
-            raise ConfigError(f"--set {item!r}: expected KEY=VALUE, e.g. --set epochs=4 or --set reward.c2=0.5")
+            raise ConfigError(
+                f"--set {item!r}: expected KEY=VALUE, e.g. --set epochs=4 or --set reward.c2=0.5"
+            )
         key, raw = item.split("=", 1)
         out[key.strip()] = yaml.safe_load(raw)  # "4" → 4, "null" → None, "[64, 64]" → list
     return out
@@ -52,8 +54,12 @@ def register(app: typer.Typer) -> None:
         out: Path = typer.Option(..., "--out", help="run folder: curves, checkpoints, policy/"),
         data: Path | None = typer.Option(None, "--data", help="ingest output folder (episodes, forecasts)"),
         emulator: Path | None = typer.Option(None, "--emulator", help="fitted emulator folder"),
-        forecasts: Forecasts = typer.Option(Forecasts.probabilistic, "--forecasts", help="state variant; all = one run each"),
-        config: Path | None = typer.Option(None, "--config", help="YAML file of PPOConfig fields (docs/ppo.md)"),
+        forecasts: Forecasts = typer.Option(
+            Forecasts.probabilistic, "--forecasts", help="state variant; all = one run each"
+        ),
+        config: Path | None = typer.Option(
+            None, "--config", help="YAML file of PPOConfig fields (docs/ppo.md)"
+        ),
         sets: list[str] = typer.Option([], "--set", help="override a config field, KEY=VALUE (repeatable)"),
         iterations: int | None = typer.Option(None, "--iterations", help="shortcut for --set iterations=N"),
         seed: int | None = typer.Option(None, "--seed", help="shortcut for --set seed=N"),
@@ -75,7 +81,9 @@ def register(app: typer.Typer) -> None:
                 if config is not None
                 else PPOConfig.validated(overrides, "--set")
             )
-            variants = ["none", "probabilistic", "perfect"] if forecasts is Forecasts.all else [forecasts.value]
+            variants = (
+                ["none", "probabilistic", "perfect"] if forecasts is Forecasts.all else [forecasts.value]
+            )
             for variant in variants:
                 run_dir = out / variant if len(variants) > 1 else out
                 if toy:
@@ -88,9 +96,13 @@ def register(app: typer.Typer) -> None:
                     eval_env: Any = ToyTankEval(station, horizon=cfg.gae_horizon, **rw)
                 else:
                     if data is None or emulator is None:
-                        raise ConfigError("give --data DIR and --emulator MODEL_DIR (or --toy for the toy tank)")
+                        raise ConfigError(
+                            "give --data DIR and --emulator MODEL_DIR (or --toy for the toy tank)"
+                        )
                     make_env, make_eval = _emulator_env_factories()
-                    common = dict(data_dir=data, emulator_dir=emulator, forecasts=variant, **cfg.reward.model_dump())
+                    common = dict(
+                        data_dir=data, emulator_dir=emulator, forecasts=variant, **cfg.reward.model_dump()
+                    )
                     env = make_env(n_envs=cfg.n_envs, seed=cfg.seed, **common)
                     eval_env = make_eval(**common)
                 result = train(env, eval_env, cfg, run_dir, progress=progress, resume=resume)
@@ -102,7 +114,9 @@ def register(app: typer.Typer) -> None:
                     "env_steps": result.env_steps,
                     "steps_per_s": round(result.steps_per_s),
                     "policy": str(result.policy_dir),
-                    "eval": None if fe is None else {"reward": fe.reward, "alarms": fe.alarms, "energy_kwh": fe.energy_kwh},
+                    "eval": None
+                    if fe is None
+                    else {"reward": fe.reward, "alarms": fe.alarms, "energy_kwh": fe.energy_kwh},
                 }
                 typer.echo(json.dumps(summary))
         except WetwellError as err:

@@ -88,7 +88,7 @@ def ppo_loss_and_grad(
 
     # ∂(−mean min(ρÂ, clip(ρ)Â))/∂logp: ρÂ/n where the unclipped term is the minimum (inside the
     # clip range both terms coincide), 0 where the clipped constant wins.
-    d_logp = np.where(unclipped <= clipped, -unclipped / n, 0.0).astype(dtype, copy=False)
+    d_logp = ((-1.0 / n) * unclipped * (unclipped <= clipped)).astype(dtype, copy=False)
     dl_alpha, dl_beta = beta_log_prob_grad(batch.actions, alpha, beta)
     d_alpha = d_logp[:, None] * dl_alpha
     d_beta = d_logp[:, None] * dl_beta
@@ -123,7 +123,9 @@ class Adam:
     State (``m``, ``v``, ``t``) is plain arrays and an int so a checkpoint restores it exactly.
     """
 
-    def __init__(self, size: int, dtype: npt.DTypeLike, beta1: float = 0.9, beta2: float = 0.999, eps: float = 1e-8):
+    def __init__(
+        self, size: int, dtype: npt.DTypeLike, beta1: float = 0.9, beta2: float = 0.999, eps: float = 1e-8
+    ):
         self.beta1, self.beta2, self.eps = beta1, beta2, eps
         self.m = np.zeros(size, dtype=dtype)
         self.v = np.zeros(size, dtype=dtype)

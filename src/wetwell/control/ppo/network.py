@@ -108,6 +108,34 @@ def _orthogonal(rng: np.random.Generator, shape: tuple[int, ...], gain: float) -
     return gain * (q if rows >= cols else q.T)
 
 
+_ONES: dict[tuple[int, Any], Array] = {}
+
+
+def _colsum(d: Array, out: Array) -> None:
+    """out ← Σ_rows d, as a ones-vector product: a quarter of the time of ``np.sum(axis=0)`` here."""
+    key = (d.shape[0], d.dtype)
+    ones = _ONES.get(key)
+    if ones is None:
+        ones = _ONES[key] = np.ones(d.shape[0], dtype=d.dtype)
+    np.matmul(ones, d, out=out)
+
+
+def _relu_inplace(a: Array, bias: Array) -> Array:
+    """max(a + bias, 0), overwriting ``a`` (fewer temporaries: allocation dominates at this size)."""
+    a += bias
+    np.maximum(a, 0.0, out=a)
+    return a
+
+
+def _relu_grad_inplace(d: Array, activation: Array) -> None:
+    """d ← d · 1[activation > 0], where activation = relu(pre-activation).
+
+    A multiply by the boolean mask: ~15× faster than ``np.copyto(where=)`` / ``np.where`` here,
+    whose branchy loops stall on the random sign pattern.
+    """
+    np.multiply(d, activation > 0.0, out=d)
+
+
 def policy_forward(weights: Mapping[str, Array], x: Array) -> Array:
     """Beta-head output z (n, 2·act_dim) of the policy network for inputs x (n, obs_dim).
 
@@ -139,12 +167,13 @@ def forward(layout: NetLayout, p: Mapping[str, Array], x: Array) -> tuple[Array,
     it costs as much as a layer).
     """
     h = layout.hidden[0]
-    h0 = np.maximum(x @ p["w0"] + p["b0"], 0.0)
+    h0 = _relu_inplace(x @ p["w0"], p["b0"])
     pi_h, vf_h = [h0[:, :h]], [h0[:, h:]]
     for k in range(1, len(layout.hidden)):
-        pi_h.append(np.maximum(pi_h[-1] @ p[f"pi_w{k}"] + p[f"pi_b{k}"], 0.0))
-        vf_h.append(np.maximum(vf_h[-1] @ p[f"vf_w{k}"] + p[f"vf_b{k}"], 0.0))
-    z = pi_h[-1] @ p["pi_out_w"] + p["pi_out_b"]
+        pi_h.append(_relu_inplace(pi_h[-1] @ p[f"pi_w{k}"], p[f"pi_b{k}"]))
+        vf_h.append(_relu_inplace(vf_h[-1] @ p[f"vf_w{k}"], p[f"vf_b{k}"]))
+    z = pi_h[-1] @ p["pi_out_w"]
+    z += p["pi_out_b"]
     v = (vf_h[-1] @ p["vf_out_w"])[:, 0] + p["vf_out_b"][0]
     return z, v, ForwardCache(x, h0, pi_h, vf_h)
 
@@ -160,25 +189,34 @@ def backward(
     """Write ∂L/∂params into the views ``g`` of the flat gradient from ∂L/∂z (n, 2·A), ∂L/∂v (n,)."""
     n_hidden = len(layout.hidden)
     np.matmul(cache.pi_h[-1].T, dz, out=g["pi_out_w"])
-    np.sum(dz, axis=0, out=g["pi_out_b"])
+    _colsum(dz, g["pi_out_b"])
     dv_col = dv[:, None]
     np.matmul(cache.vf_h[-1].T, dv_col, out=g["vf_out_w"])
     g["vf_out_b"][0] = dv.sum()
-    d_pi = dz @ p["pi_out_w"].T
-    d_vf = dv_col @ p["vf_out_w"].T
+    h = layout.hidden[0]
+    # The first layer's upstream gradient is assembled in place, [policy | value] halves.
+    d_h0 = np.empty_like(cache.h0)
+    d_pi: Array = d_h0[:, :h] if n_hidden == 1 else dz @ p["pi_out_w"].T
+    d_vf: Array = d_h0[:, h:] if n_hidden == 1 else dv_col * p["vf_out_w"][:, 0]
+    if n_hidden == 1:
+        np.matmul(dz, p["pi_out_w"].T, out=d_pi)
+        np.multiply(dv_col, p["vf_out_w"][:, 0], out=d_vf)  # an outer product: cheaper than a k=1 GEMM
     for k in range(n_hidden - 1, 0, -1):
-        d_pi *= cache.pi_h[k] > 0
-        d_vf *= cache.vf_h[k] > 0
+        _relu_grad_inplace(d_pi, cache.pi_h[k])
+        _relu_grad_inplace(d_vf, cache.vf_h[k])
         np.matmul(cache.pi_h[k - 1].T, d_pi, out=g[f"pi_w{k}"])
-        np.sum(d_pi, axis=0, out=g[f"pi_b{k}"])
+        _colsum(d_pi, g[f"pi_b{k}"])
         np.matmul(cache.vf_h[k - 1].T, d_vf, out=g[f"vf_w{k}"])
-        np.sum(d_vf, axis=0, out=g[f"vf_b{k}"])
-        d_pi = d_pi @ p[f"pi_w{k}"].T
-        d_vf = d_vf @ p[f"vf_w{k}"].T
-    d_h0 = np.concatenate([d_pi, d_vf], axis=1)
-    d_h0 *= cache.h0 > 0
+        _colsum(d_vf, g[f"vf_b{k}"])
+        if k == 1:
+            np.matmul(d_pi, p["pi_w1"].T, out=d_h0[:, :h])
+            np.matmul(d_vf, p["vf_w1"].T, out=d_h0[:, h:])
+        else:
+            d_pi = d_pi @ p[f"pi_w{k}"].T
+            d_vf = d_vf @ p[f"vf_w{k}"].T
+    _relu_grad_inplace(d_h0, cache.h0)
     np.matmul(cache.x.T, d_h0, out=g["w0"])
-    np.sum(d_h0, axis=0, out=g["b0"])
+    _colsum(d_h0, g["b0"])
 
 
 def normalize_obs(x: Array, mean: Array, std: Array, clip: float) -> Array:

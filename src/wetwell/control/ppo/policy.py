@@ -124,7 +124,9 @@ def load_policy(
     """Read a policy folder; with ``station``/``obs_names`` given, refuse one that does not fit."""
     d = Path(path)
     if not (d / _META).is_file() or not (d / _WEIGHTS).is_file():
-        raise ModelError(f"{d}: not a policy folder (needs {_META} and {_WEIGHTS}); give the policy/ folder of a training run")
+        raise ModelError(
+            f"{d}: not a policy folder (needs {_META} and {_WEIGHTS}); give the policy/ folder of a training run"
+        )
     try:
         doc = json.loads((d / _META).read_text())
         fmt = doc["format"]
@@ -138,7 +140,9 @@ def load_policy(
             config=dict(doc.get("config", {})),
         )
     except (KeyError, TypeError, ValueError) as err:
-        raise ModelError(f"{d / _META}: malformed policy description ({err!r}); re-export the policy") from None
+        raise ModelError(
+            f"{d / _META}: malformed policy description ({err!r}); re-export the policy"
+        ) from None
     if fmt != POLICY_FORMAT:
         raise ModelError(f"{d / _META}: policy format {fmt}, this wetwell reads format {POLICY_FORMAT}")
     with np.load(d / _WEIGHTS) as z:

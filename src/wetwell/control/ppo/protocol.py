@@ -76,7 +76,9 @@ class BatchedEnv(Protocol):
 
     def step(
         self, action: npt.NDArray[np.floating]
-    ) -> tuple[ObsArray, npt.NDArray[np.float64], npt.NDArray[np.bool_], npt.NDArray[np.bool_], dict[str, Any]]: ...
+    ) -> tuple[
+        ObsArray, npt.NDArray[np.float64], npt.NDArray[np.bool_], npt.NDArray[np.bool_], dict[str, Any]
+    ]: ...
 
     def get_state(self) -> Any: ...
 

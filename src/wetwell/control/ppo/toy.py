@@ -105,7 +105,10 @@ class ToyTankEnv:
         self._setpoint = a
         power_kw = (a * self._rated_kw).sum(axis=1)
         in_band = (self._level >= st.levels.band_low_m) & (self._level <= st.levels.band_high_m)
-        reward = self.c1 * np.where(in_band, self.r_plus, self.r_minus) - self.c2 * power_kw / st.installed_power_kw
+        reward = (
+            self.c1 * np.where(in_band, self.r_plus, self.r_minus)
+            - self.c2 * power_kw / st.installed_power_kw
+        )
         terminated = ~in_band
         truncated = (self._t >= self._len) & ~terminated
         final_obs = self._obs()
@@ -164,7 +167,9 @@ class ToyTankEnv:
 class ToyTankEval:
     """Deterministic evaluation on ``n_episodes`` fixed toy episodes of ``length`` steps."""
 
-    def __init__(self, station: Station, n_episodes: int = 8, length: int = 300, seed: int = 12345, **kwargs: Any):
+    def __init__(
+        self, station: Station, n_episodes: int = 8, length: int = 300, seed: int = 12345, **kwargs: Any
+    ):
         self._env = ToyTankEnv(station, n_episodes, min_len=length, max_len=length, **kwargs)
         self._seed, self._length = seed, length
         self.obs_dim, self.act_dim, self.obs_names = self._env.obs_dim, self._env.act_dim, self._env.obs_names

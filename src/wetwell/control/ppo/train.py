@@ -79,7 +79,9 @@ class PPOConfig(BaseModel):
     reward: RewardConfig = RewardConfig()
     hidden: tuple[int, ...] = Field((64, 64), min_length=1, description="hidden sizes of both nets")
     vf_coef: float = Field(1.0, ge=0, description="*ours*: value-loss weight (baselines PPO1: 1)")
-    max_grad_norm: float | None = Field(None, gt=0, description="*ours*: global gradient-norm clip; None = off")
+    max_grad_norm: float | None = Field(
+        None, gt=0, description="*ours*: global gradient-norm clip; None = off"
+    )
     normalize_advantage: bool = Field(True, description="*ours*: standardise advantages per batch")
     normalize_obs: bool = Field(True, description="*ours*: running mean/std of observations")
     obs_clip: float = Field(5.0, gt=0, description="*ours*: clip of normalised observations")
@@ -260,7 +262,9 @@ def train(
     def norm(x: Array) -> Array:
         if not cfg.normalize_obs:
             return x.astype(dtype)
-        return normalize_obs(x, obs_rms.mean.astype(dtype), np.sqrt(obs_rms.var + 1e-8).astype(dtype), cfg.obs_clip)
+        return normalize_obs(
+            x, obs_rms.mean.astype(dtype), np.sqrt(obs_rms.var + 1e-8).astype(dtype), cfg.obs_clip
+        )
 
     def deterministic_policy(x: Array) -> Array:
         return beta_mean(*beta_params(policy_forward(layout.policy_weights(params), norm(x))))
@@ -320,7 +324,9 @@ def train(
                 for s in range(0, n, cfg.minibatch_size):
                     i = perm[s : s + cfg.minibatch_size]
                     mb = Minibatch(b_obs[i], b_act[i], b_logp[i], b_adv[i], b_ret[i])
-                    stats.append(ppo_loss_and_grad(layout, p_views, mb, cfg.clip, cfg.vf_coef, cfg.ent_coef, g_views))
+                    stats.append(
+                        ppo_loss_and_grad(layout, p_views, mb, cfg.clip, cfg.vf_coef, cfg.ent_coef, g_views)
+                    )
                     if cfg.max_grad_norm is not None:
                         gn = float(np.sqrt(np.dot(grad, grad)))
                         if gn > cfg.max_grad_norm:
@@ -352,7 +358,9 @@ def train(
             if eval_env is not None and ((it + 1) % cfg.eval_every == 0 or it + 1 == cfg.iterations):
                 final_eval = eval_env.evaluate(deterministic_policy)
                 row.update(
-                    eval_reward=final_eval.reward, eval_alarms=final_eval.alarms, eval_energy_kwh=final_eval.energy_kwh
+                    eval_reward=final_eval.reward,
+                    eval_alarms=final_eval.alarms,
+                    eval_energy_kwh=final_eval.energy_kwh,
                 )
                 t_eval += time.perf_counter() - t2
             history.append(row)
@@ -423,11 +431,15 @@ def _check_env(env: BatchedEnv, eval_env: EvalEnv | None, cfg: PPOConfig) -> Non
             "build the environment with n_envs=config.n_envs"
         )
     if env.act_dim != env.station.n_pumps:
-        raise ConfigError(f"environment act_dim={env.act_dim} but station {env.station.name!r} has {env.station.n_pumps} pumps")
+        raise ConfigError(
+            f"environment act_dim={env.act_dim} but station {env.station.name!r} has {env.station.n_pumps} pumps"
+        )
     if len(env.obs_names) != env.obs_dim:
         raise ConfigError(f"environment obs_names has {len(env.obs_names)} names for obs_dim={env.obs_dim}")
     if eval_env is not None and tuple(eval_env.obs_names) != tuple(env.obs_names):
-        raise ConfigError("evaluation and training environments have different observation layouts (obs_names)")
+        raise ConfigError(
+            "evaluation and training environments have different observation layouts (obs_names)"
+        )
 
 
 def _save_checkpoint(out: Path, ckpt: dict[str, Any], iteration: int, keep: int) -> None:
@@ -453,7 +465,9 @@ def _load_checkpoint(path: Path, cfg: PPOConfig) -> dict[str, Any]:
     diff = sorted(k for k in set(saved) | set(now) if saved.get(k) != now.get(k))
     if diff:
         shown = ", ".join(f"{k}: checkpoint {saved.get(k)!r} vs now {now.get(k)!r}" for k in diff[:4])
-        raise ConfigError(f"{path}: cannot resume with a different config ({shown}); resume with the run's config")
+        raise ConfigError(
+            f"{path}: cannot resume with a different config ({shown}); resume with the run's config"
+        )
     return ckpt
 
 
@@ -533,4 +547,3 @@ class _Progress:
             )
         info = f"train reward {row['train_reward']:.3f} | {self._last_eval}"
         self._p.update(self._task, completed=int(row["iteration"]), info=info)
-

@@ -1,0 +1,160 @@
+"""Injected faults against a real server on loopback: each falls back to the rules, then recovers.
+
+Each test runs the service open-ended, waits for some clean steps, injects a fault, waits,
+repairs it, waits again, and checks the log: the fault window holds fallback rows with the
+expected reason and the rule control's frequency set-points; the end of the run is back to
+the policy's power set-points with no reason; no step is missing from the log.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import sqlite3
+from collections.abc import Awaitable, Callable
+from pathlib import Path
+
+import pytest
+from service_helpers import SPEEDUP, LevelPolicy, TcpProxy, count_rows, make_server, rows, wait_until
+
+from wetwell.config import Station
+from wetwell.service.opcua_server import Fault, PlantServer
+from wetwell.service.runner import build_service
+from wetwell.service.tags import TagMap
+
+Action = Callable[[PlantServer, LevelPolicy, TcpProxy], Awaitable[None]]
+CLEAN_STEPS = 8
+FAULT_STEPS = 10
+RECOVERY_STEPS = 10
+
+
+def run_scenario(
+    station: Station, tagmap: TagMap, pki: Path, db: Path, inject: Action, repair: Action
+) -> tuple[int, int, list[sqlite3.Row]]:
+    """Run the service through the proxy; returns (first fault step, first repaired step, rows)."""
+    policy = LevelPolicy()
+
+    async def main() -> tuple[int, int]:
+        async with make_server(station, pki) as server:
+            proxy = TcpProxy(int(server.endpoint.rsplit(":", 1)[1]))
+            await proxy.start()
+            service = build_service(
+                station=station,
+                tags=tagmap,
+                policy=policy,
+                log=db,
+                endpoint=f"opc.tcp://127.0.0.1:{proxy.port}",
+                speedup=SPEEDUP,
+                timeout_s=1.0,
+            )
+            task = asyncio.create_task(service.run())
+            try:
+                await wait_until(lambda: count_rows(db) >= CLEAN_STEPS, 30, "clean steps")
+                s_in = count_rows(db)
+                await inject(server, policy, proxy)
+                await wait_until(lambda: count_rows(db) >= s_in + FAULT_STEPS, 30, "fault steps")
+                s_out = count_rows(db)
+                await repair(server, policy, proxy)
+                await wait_until(lambda: count_rows(db) >= s_out + RECOVERY_STEPS, 60, "recovery")
+                await wait_until(lambda: all(clean(r) for r in rows(db)[-3:]), 60, "three clean steps")
+            finally:
+                service.request_stop()
+                await asyncio.wait_for(task, 30)
+                await proxy.stop()
+            return s_in, s_out
+
+    s_in, s_out = asyncio.run(main())
+    got = rows(db)
+    assert [r["step"] for r in got] == list(range(len(got))), "every step is logged"
+    assert not any(r["fallback"] for r in got[:s_in]), "clean before the fault"
+    return s_in, s_out, got
+
+
+def clean(row: sqlite3.Row) -> bool:
+    """The policy in charge, nothing to report, its set-points written."""
+    return row["fallback"] == 0 and row["reason"] == "" and kind(row) == "power_frac"
+
+
+def kind(row: sqlite3.Row) -> str | None:
+    return None if row["written_json"] is None else json.loads(row["written_json"])["kind"]
+
+
+def check_fallback_and_recovery(got: list[sqlite3.Row], s_in: int, s_out: int, reason: str) -> list[sqlite3.Row]:
+    window = got[s_in:s_out]
+    hit = [r for r in window if reason in r["reason"]]
+    assert hit, f"no row in the fault window gives {reason!r}: {[r['reason'] for r in window]}"
+    assert all(r["fallback"] == 1 for r in hit)
+    assert all(kind(r) in ("freq_hz", None) for r in hit), "the rule control's frequencies were written"
+    tail = got[-3:]
+    assert all(clean(r) for r in tail), [(r["fallback"], r["reason"]) for r in tail]
+    return hit
+
+
+SENSOR_FAULTS = [
+    ("nan", Fault("nan"), "nan"),
+    ("stuck", Fault("stuck"), "stuck"),
+    ("out_of_range", Fault(value=99.0), "out_of_range"),
+    ("stale", Fault("stale"), "stale"),
+    ("bad_status", Fault("bad"), "missing"),
+]
+
+
+@pytest.mark.parametrize(("name", "fault", "raw_reason"), SENSOR_FAULTS, ids=[f[0] for f in SENSOR_FAULTS])
+def test_level_sensor_faults(
+    station: Station, tagmap: TagMap, pki: Path, tmp_path: Path, name: str, fault: Fault, raw_reason: str
+) -> None:
+    async def inject(server: PlantServer, policy: LevelPolicy, proxy: TcpProxy) -> None:
+        server.inject("Level", fault)
+
+    async def repair(server: PlantServer, policy: LevelPolicy, proxy: TcpProxy) -> None:
+        server.inject("Level", None)
+
+    s_in, s_out, got = run_scenario(station, tagmap, pki, tmp_path / "log.sqlite", inject, repair)
+    hit = check_fallback_and_recovery(got, s_in, s_out, "sensor_invalid:level_m")
+    raw = json.loads(hit[0]["raw_json"])["level_m"]
+    assert raw["invalid"].startswith(raw_reason)
+    # The held (last valid) level is what the state carried, never the corrupted value.
+    assert all(3.0 < r["level_m"] < 7.5 for r in hit)
+
+
+def test_policy_exception(station: Station, tagmap: TagMap, pki: Path, tmp_path: Path) -> None:
+    async def inject(server: PlantServer, policy: LevelPolicy, proxy: TcpProxy) -> None:
+        policy.fail = True
+
+    async def repair(server: PlantServer, policy: LevelPolicy, proxy: TcpProxy) -> None:
+        policy.fail = False
+
+    s_in, s_out, got = run_scenario(station, tagmap, pki, tmp_path / "log.sqlite", inject, repair)
+    hit = check_fallback_and_recovery(got, s_in, s_out, "policy_error:RuntimeError: policy blew up")
+    assert all(r["proposed_json"] is None for r in hit)
+
+
+def test_server_restart(station: Station, tagmap: TagMap, pki: Path, tmp_path: Path) -> None:
+    async def inject(server: PlantServer, policy: LevelPolicy, proxy: TcpProxy) -> None:
+        await server.restart_endpoint(down_s=0.3)
+
+    async def repair(server: PlantServer, policy: LevelPolicy, proxy: TcpProxy) -> None:
+        return None
+
+    db = tmp_path / "log.sqlite"
+    s_in, s_out, got = run_scenario(station, tagmap, pki, db, inject, repair)
+    lost = [r for r in got if r["reason"] == "connection_lost"]
+    assert lost and all(r["fallback"] == 1 and r["wrote"] == 0 for r in lost)
+    check_fallback_and_recovery(got, s_in, len(got), "connection_lost")
+    events = [e["kind"] for e in rows(db, "SELECT kind FROM events ORDER BY event_id")]
+    assert "connection_lost" in events and "reconnected" in events
+
+
+def test_connection_dropped(station: Station, tagmap: TagMap, pki: Path, tmp_path: Path) -> None:
+    async def inject(server: PlantServer, policy: LevelPolicy, proxy: TcpProxy) -> None:
+        proxy.refuse = True
+        proxy.cut()
+
+    async def repair(server: PlantServer, policy: LevelPolicy, proxy: TcpProxy) -> None:
+        proxy.refuse = False
+
+    db = tmp_path / "log.sqlite"
+    s_in, s_out, got = run_scenario(station, tagmap, pki, db, inject, repair)
+    check_fallback_and_recovery(got, s_in, s_out, "connection_lost")
+    events = [e["kind"] for e in rows(db, "SELECT kind FROM events ORDER BY event_id")]
+    assert events.count("reconnect_failed") >= 1 and "reconnected" in events

@@ -231,6 +231,24 @@ def test_an_all_nan_pump_column_takes_the_pump_offline(station, tmp_path, regula
     assert res.summary["steps_total"] == 299
 
 
+def test_a_pump_in_maintenance_without_readings_keeps_the_steps_valid(
+    station, tmp_path, regular_records, write_csv
+):
+    rec = regular_records(station, 300)
+    rec.loc[100:199, "pump1_online"] = 0
+    rec.loc[100:199, ["pump1_power_kw", "pump1_freq_hz"]] = np.nan  # the drive reports nothing
+    res = _run(write_csv(rec, tmp_path / "scada.csv"), station, tmp_path / "out")
+    assert res.summary["steps_total"] == 299
+    off = res.grid["pump1_online"] == 0
+    assert np.flatnonzero(off).tolist() == list(range(100, 200))  # records sit on the step starts
+    assert (res.grid.loc[100:199, "pump1_power_kw"] == 0).all()
+    assert (
+        "100 records with no valid reading while the pump was offline"
+        in res.quality["notes"]["pump1_power_kw"]
+    )
+    assert res.quality["signals"]["pump1_power_kw"]["missing"] == 100  # still counted as read
+
+
 def test_an_empty_file_stops(station, tmp_path):
     (tmp_path / "scada.csv").write_bytes(b"")
     with pytest.raises(DataError, match="scada.csv: the file is empty"):

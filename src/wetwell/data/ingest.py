@@ -227,13 +227,16 @@ def ingest(
     ns_file = times.utc_ns[positions]
     out_of_order = int(np.count_nonzero(np.diff(ns_file) < 0))
     order = positions[np.argsort(ns_file, kind="stable")]
-    sorted_frame = pd.DataFrame(
-        {"_t": times.utc_ns[order], **{k: v[order] for k, v in mapped.values.items()}}
-    )
-    dup_time = sorted_frame["_t"].duplicated(keep="last").to_numpy()
-    dup_exact = sorted_frame.duplicated(keep="last").to_numpy()
+    t_sorted = times.utc_ns[order]
+    dup_time = np.zeros(order.size, dtype=bool)
+    dup_time[:-1] = t_sorted[1:] == t_sorted[:-1]  # a later record has the same time: drop this one
+    in_group = dup_time.copy()
+    in_group[1:] |= dup_time[:-1]
+    rows = order[in_group]  # only the records that share a time are compared in full
+    group = pd.DataFrame({"_t": times.utc_ns[rows], **{k: v[rows] for k, v in mapped.values.items()}})
+    dup_exact = group.duplicated(keep="last").to_numpy()
     dropped["duplicate_exact"] = int(dup_exact.sum())
-    dropped["duplicate_conflicting"] = int((dup_time & ~dup_exact).sum())
+    dropped["duplicate_conflicting"] = int(dup_time.sum()) - dropped["duplicate_exact"]
     order = order[~dup_time]
     if order.size < 2:
         raise DataError(
@@ -256,6 +259,7 @@ def ingest(
     times_s = (times_ns - times_ns[0]) / _NS
     cleaned, signal_quality = quality_mask(times_s, values, unparsable, mapped.sources, station, rules)
     validity = _handle_empty_signals(station, mapped, values, cleaned, notes)
+    _fill_offline_readings(station, mapped, cleaned, notes)
     for name, note in notes.items():
         if name in signal_quality:
             signal_quality[name].note = note
@@ -358,6 +362,25 @@ def _handle_empty_signals(
             validity.remove(name)
             notes[name] = f"column {mapped.sources[name][0]!r} holds no value: treated as absent (NaN)"
     return validity
+
+
+def _fill_offline_readings(
+    station: Station, mapped: MappedSignals, cleaned: dict[str, FloatArray], notes: dict[str, str]
+) -> None:
+    """A pump recorded offline (maintenance) has no meaningful power or frequency: a missing or
+    masked reading there is 0, so the step stays valid with the pump marked offline (DIGEST §5)."""
+    for i in range(station.n_pumps):
+        power, freq, online = station.pump_columns(i)
+        if online not in mapped.present:
+            continue
+        off = cleaned[online] == 0.0
+        for name in (power, freq):
+            fill = off & np.isnan(cleaned[name])
+            if name in mapped.present and fill.any():
+                cleaned[name][fill] = 0.0
+                notes[name] = (
+                    f"{int(fill.sum())} records with no valid reading while the pump was offline: taken as 0"
+                )
 
 
 def _no_episode_message(

@@ -60,15 +60,38 @@ def grid_edges_ns(first_ns: int, last_ns: int, step_s: float) -> IntArray:
     return start + step_ns * np.arange(n + 1, dtype=np.int64)
 
 
-def record_intervals(times_s: FloatArray, edges_s: FloatArray) -> tuple[IntArray, FloatArray]:
-    """For each edge, the record interval ``j`` with ``t[j] <= edge < t[j+1]`` and ``edge - t[j]`` [s].
+@dataclass(frozen=True)
+class HoldLayout:
+    """What every signal on the same records and grid shares, computed once.
 
-    ``j`` is -1 before the first record and ``len(t) - 1`` from the last one on. Computed once
-    per grid and shared by every signal.
+    ``dt`` (n-1,) record intervals [s]; ``held`` (n-1,) 1.0 where an interval is within the
+    gap tolerance; ``cum_covered`` (n,) cumulative held time [s]; for each edge, ``j`` the
+    record interval it falls in (clipped to the records) and ``lead`` [s] from that
+    interval's start.
     """
-    j = np.searchsorted(times_s, edges_s, side="right") - 1
-    lead = edges_s - times_s[np.clip(j, 0, times_s.size - 1)]
-    return j, lead
+
+    dt: FloatArray
+    held: FloatArray
+    cum_covered: FloatArray
+    j: IntArray
+    lead: FloatArray
+
+
+def hold_layout(times_s: FloatArray, edges_s: FloatArray, gap_tolerance_s: float) -> HoldLayout:
+    """The shared part of :func:`hold_integrals` for ``times_s`` (sorted, ≥ 2 records)."""
+    dt = np.diff(times_s)
+    held = (dt <= gap_tolerance_s).astype(float)
+    # Edges outside the records are clipped to them: nothing is held before the first record
+    # or after the last, so the cumulative integrals are flat there.
+    clipped = np.clip(edges_s, times_s[0], times_s[-1])
+    j = np.clip(np.searchsorted(times_s, clipped, side="right") - 1, 0, times_s.size - 2)
+    return HoldLayout(
+        dt=dt,
+        held=held,
+        cum_covered=np.concatenate([[0.0], np.cumsum(held * dt)]),
+        j=j,
+        lead=clipped - times_s[j],
+    )
 
 
 def hold_integrals(
@@ -76,41 +99,37 @@ def hold_integrals(
     values: FloatArray,
     edges_s: FloatArray,
     gap_tolerance_s: float,
-    intervals: tuple[IntArray, FloatArray] | None = None,
+    layout: HoldLayout | None = None,
 ) -> tuple[FloatArray, FloatArray]:
     """Integral of the zero-order hold of ``values`` over each interval between ``edges_s``.
 
     ``times_s`` sorted, strictly increasing [s]. A NaN record does not break the hold: the
     last finite value holds until the next finite record, if the two are no more than
-    ``gap_tolerance_s`` [s] apart; a longer hold is a gap. ``intervals`` is
-    :func:`record_intervals` of the same times and edges (computed here if not given).
+    ``gap_tolerance_s`` [s] apart; a longer hold is a gap. ``layout`` is :func:`hold_layout`
+    of the same times, edges and tolerance (computed here if not given).
     Returns ``(integral [unit·s], covered [s])`` per interval, shape ``(len(edges_s) - 1,)``.
     """
     n = times_s.size
-    n_out = edges_s.size - 1
     if n < 2:
-        return np.zeros(n_out), np.zeros(n_out)
-    j, lead = intervals if intervals is not None else record_intervals(times_s, edges_s)
+        return np.zeros(edges_s.size - 1), np.zeros(edges_s.size - 1)
+    lay = layout if layout is not None else hold_layout(times_s, edges_s, gap_tolerance_s)
     finite = np.isfinite(values)
-    pos = np.arange(n)
-    # For record interval i = [t[i], t[i+1]): the last finite record at or before i, and the
-    # first finite record after i; the hold spans from the one to the other.
     if finite.all():
-        last, nxt = pos[:-1], pos[1:]
+        held, cum_c = lay.held, lay.cum_covered
+        rate = values[:-1] * held
     else:
+        # For record interval i = [t[i], t[i+1]): the last finite record at or before i and
+        # the first finite record after i; the hold spans from the one to the other.
+        pos = np.arange(n)
         last = np.maximum.accumulate(np.where(finite, pos, -1))[:-1]
         nxt = np.minimum.accumulate(np.where(finite, pos, n)[::-1])[::-1][1:]
-    ok = (last >= 0) & (nxt < n)
-    span = times_s[np.minimum(nxt, n - 1)] - times_s[np.maximum(last, 0)]
-    held = (ok & (span <= gap_tolerance_s)).astype(float)
-    rate = np.where(held > 0, values[np.maximum(last, 0)], 0.0)  # integrand on each record interval
-    dt = np.diff(times_s)
-    cum_f = np.concatenate([[0.0], np.cumsum(rate * dt)])
-    cum_c = np.concatenate([[0.0], np.cumsum(held * dt)])
-    inside = (j >= 0) & (j < n - 1)
-    jj = np.clip(j, 0, n - 2)
-    f_edge = np.where(inside, cum_f[jj] + rate[jj] * lead, np.where(j < 0, 0.0, cum_f[-1]))
-    c_edge = np.where(inside, cum_c[jj] + held[jj] * lead, np.where(j < 0, 0.0, cum_c[-1]))
+        span = times_s[np.minimum(nxt, n - 1)] - times_s[np.maximum(last, 0)]
+        held = ((last >= 0) & (nxt < n) & (span <= gap_tolerance_s)).astype(float)
+        cum_c = np.concatenate([[0.0], np.cumsum(held * lay.dt)])
+        rate = np.where(held > 0, values[np.maximum(last, 0)], 0.0)
+    cum_f = np.concatenate([[0.0], np.cumsum(rate * lay.dt)])
+    f_edge = cum_f[lay.j] + rate[lay.j] * lay.lead
+    c_edge = cum_c[lay.j] + held[lay.j] * lay.lead
     return np.diff(f_edge), np.diff(c_edge)
 
 
@@ -134,11 +153,11 @@ def resample_time_weighted(
     # Seconds from the grid origin keep float64 exact to well below a microsecond.
     t_s = (times_ns - origin) / _NS
     e_s = (edges_ns - origin) / _NS
-    intervals = record_intervals(t_s, e_s)
+    layout = hold_layout(t_s, e_s, gap_tolerance_s) if t_s.size >= 2 else None
     means: dict[str, FloatArray] = {}
     covered: dict[str, FloatArray] = {}
     for name, values in signals.items():
-        integral, cov = hold_integrals(t_s, values, e_s, gap_tolerance_s, intervals)
+        integral, cov = hold_integrals(t_s, values, e_s, gap_tolerance_s, layout)
         with np.errstate(invalid="ignore", divide="ignore"):
             mean = np.where(cov > 0, integral / np.where(cov > 0, cov, 1.0), np.nan)
         means[name] = mean

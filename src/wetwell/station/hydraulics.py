@@ -18,6 +18,7 @@ Models
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -105,6 +106,9 @@ def operating_point(
     """
     s = np.asarray(speed_ratio, dtype=float)
     level = np.asarray(level_m, dtype=float)
+    if s.ndim == 1 and level.ndim == 0:
+        head_1 = _operating_head_one(s.tolist(), float(level), pumps, head_guess_m, tol_m, n_iter)
+        return np.asarray(head_1), pump_flow_m3s(head_1, s, pumps.shutoff_head_m, pumps.k_s2_m5)
     static = np.asarray(pumps.discharge_elevation_m - level, dtype=float)
     h_shut = pumps.shutoff_head_m * s**2  # (..., P)
     lo = np.broadcast_to(static, h_shut.shape[:-1]).copy()
@@ -137,6 +141,50 @@ def operating_point(
     head = np.where(none_flows, static, head)
     flows = pump_flow_m3s(head[..., None], s, pumps.shutoff_head_m, k)
     return head, flows
+
+
+def _operating_head_one(
+    speeds: list[float],
+    level_m: float,
+    pumps: PumpSet,
+    head_guess_m: npt.ArrayLike | None,
+    tol_m: float,
+    n_iter: int,
+) -> float:
+    """The same safeguarded Newton as :func:`operating_point` for one station, in plain floats.
+
+    A single station's simulation calls this ~500,000 times a year; on five-element arrays
+    numpy's per-call overhead would dominate, so this path avoids it. Equality with the
+    vectorised path is tested (tests/station/test_hydraulics.py).
+    """
+    static = pumps.discharge_elevation_m - level_m
+    f = pumps.friction_s2_m5
+    shut = [h0 * s * s for h0, s in zip(pumps.shutoff_head_m.tolist(), speeds, strict=True)]
+    ks = pumps.k_s2_m5.tolist()
+    lo, hi = static, max(shut)
+    if hi <= lo:
+        return static
+    head = 0.5 * (lo + hi) if head_guess_m is None else min(max(float(np.asarray(head_guess_m)), lo), hi)
+    for _ in range(n_iter):
+        total = dq = 0.0
+        for a, k in zip(shut, ks, strict=True):
+            if a > head:
+                q = math.sqrt((a - head) / k)
+                total += q
+                dq -= 0.5 / (k * max(q, 1e-12))
+        g = static + f * total * total - head
+        if abs(g) < tol_m:
+            break
+        if g > 0.0:
+            lo = head
+        else:
+            hi = head
+        newton = head - g / (2.0 * f * total * dq - 1.0)
+        new_head = newton if lo <= newton <= hi else 0.5 * (lo + hi)
+        if abs(new_head - head) < tol_m:
+            return new_head
+        head = new_head
+    return head
 
 
 def shaft_power_kw(

@@ -41,7 +41,7 @@ bypass:
 
 control:
   step_s: 120
-  physics_substeps: 2
+  physics_substeps: 1          # 1, 2 and 4 agree to 0.1 pt of alarms and 3 digits of kWh/m3 (docs/station.md)
 
 rules:
   kp_hz_per_m: 4.0

@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import json
+import tempfile
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from wetwell.data.episodes import OUTPUT_FILES, load_episodes, load_grid, load_view
 from wetwell.data.ingest import ingest
@@ -351,3 +355,31 @@ def test_a_file_without_a_long_enough_stretch_says_why(station, tmp_path, regula
     with pytest.raises(DataError, match=r"no stretch of 200 valid 120-s steps \(longest: 99\)"):
         ingest(src, station, tmp_path / "out")
     _no_output_left(tmp_path, tmp_path / "out")
+
+
+@settings(max_examples=12, deadline=None)
+@given(
+    order_seed=st.integers(0, 2**31 - 1),
+    n_dups=st.integers(0, 20),
+    dt_s=st.sampled_from([60.0, 120.0, 150.0, 200.0]),
+)
+def test_row_order_and_exact_duplicates_never_change_the_output(
+    station, regular_records, write_csv, order_seed, n_dups, dt_s
+):
+    """Property: the output depends on the records, not on their order or repetition;
+    and ingesting one file twice gives byte-identical files."""
+    rec = regular_records(station, 400, dt_s=dt_s, seed=order_seed % 1000)
+    rng = np.random.default_rng(order_seed)
+    messy = pd.concat([rec, rec.iloc[rng.integers(0, len(rec), n_dups)]])
+    messy = messy.iloc[rng.permutation(len(messy))]
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        clean = _run(write_csv(rec, root / "clean.csv"), station, root / "a")
+        src = write_csv(messy, root / "messy.csv")
+        first = _run(src, station, root / "b", split="random", seed=1)
+        _run(src, station, root / "c", split="random", seed=1)
+        for name in OUTPUT_FILES:
+            assert (root / "b" / name).read_bytes() == (root / "c" / name).read_bytes(), name
+    pd.testing.assert_frame_equal(clean.grid, first.grid)
+    pd.testing.assert_frame_equal(clean.view, first.view)
+    assert first.quality["records_dropped"]["duplicate_exact"] == len(messy) - len(rec)

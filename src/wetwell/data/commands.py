@@ -58,6 +58,11 @@ def _print_summary(console: Console, quality: dict[str, Any]) -> None:
         f"[bold]{e['n_episodes']} episodes[/] ({e['n_train']} train / {e['n_test']} test, split {e['split']}), "
         f"{e['steps_total']:,} steps, {e['steps_min']}–{e['steps_max']} per episode"
     )
+    if e["n_test"] == 0:
+        console.print(
+            "[yellow]no test episode[/]: with fewer than two episodes every one goes to train; "
+            "out-of-sample scores need a longer history or a smaller --min-steps"
+        )
 
 
 def register(app: typer.Typer) -> None:
@@ -68,7 +73,7 @@ def register(app: typer.Typer) -> None:
         scada_file: Path = typer.Argument(..., help="SCADA export: CSV (, ; tab |) or Parquet"),
         station: Path = typer.Option(default_station_path(), "--station", help="station file (YAML)"),
         out: Path = typer.Option(..., "--out", help="output folder (grid, view, episodes, quality.json)"),
-        min_steps: int = typer.Option(MIN_STEPS, "--min-steps", help="shortest episode [grid steps]"),
+        min_steps: int = typer.Option(MIN_STEPS, "--min-steps", help="shortest episode, in grid steps"),
         split: str = typer.Option(
             DEFAULT_SPLIT, "--split", help="chronological (test after train) or random"
         ),

@@ -259,6 +259,7 @@ def ingest(
     times_s = (times_ns - times_ns[0]) / _NS
     cleaned, signal_quality = quality_mask(times_s, values, unparsable, mapped.sources, station, rules)
     validity = _handle_empty_signals(station, mapped, values, cleaned, notes)
+    del values, unparsable  # the cleaned signals replace them (memory: ~20 arrays of n records)
     _fill_offline_readings(station, mapped, cleaned, notes)
     for name, note in notes.items():
         if name in signal_quality:
@@ -270,9 +271,12 @@ def ingest(
     states = [station.pump_columns(i)[2] for i in range(station.n_pumps)]
     res = resample_time_weighted(times_ns, cleaned, station.step_s, tol)
     grid = grid_frame(res, columns, validity, states)
+    uncovered = {k: int((~res.full(k)).sum()) for k in validity}
+    del res
     edges_v = grid_edges_ns(int(times_ns[0]), int(times_ns[-1]), view_step_s)
     res_v = resample_time_weighted(times_ns, cleaned, view_step_s, tol, edges_ns=edges_v)
     view_full = grid_frame(res_v, columns, validity, states)
+    del res_v
     above = np.nan_to_num(cleaned["level_m"], nan=-np.inf) > station.levels.alarm_m
     excluded = steps_touched(times_ns, above, edges_v, tol)
     view = view_full.loc[~excluded].reset_index(drop=True)
@@ -281,7 +285,7 @@ def ingest(
     episodes = cut_episodes(grid, min_steps)
     n_episodes = int(episodes["episode_id"].max()) + 1 if len(episodes) else 0
     if n_episodes == 0:
-        raise DataError(_no_episode_message(source, grid, res, validity, min_steps, station))
+        raise DataError(_no_episode_message(source, grid, uncovered, min_steps, station))
     labels = split_episodes(n_episodes, split, seed, test_frac)
     episodes.insert(3, "split", labels[episodes["episode_id"].to_numpy()])
     summary: dict[str, Any] = episodes_summary(episodes)
@@ -310,7 +314,7 @@ def ingest(
             "steps": len(grid),
             "valid": int(grid["valid"].sum()),
             "invalid": int((~grid["valid"]).sum()),
-            "not_fully_covered": {k: int((~res.full(k)).sum()) for k in validity},
+            "not_fully_covered": uncovered,
             "valid_in_short_stretches": int((ends - starts)[short].sum()),
             "short_stretches": int(short.sum()),
         },
@@ -384,15 +388,14 @@ def _fill_offline_readings(
 
 
 def _no_episode_message(
-    source: Source, grid: pd.DataFrame, res: Any, validity: list[str], min_steps: int, station: Station
+    source: Source, grid: pd.DataFrame, uncovered: dict[str, int], min_steps: int, station: Station
 ) -> str:
     starts, ends = valid_runs(grid["valid"].to_numpy())
     longest = int((ends - starts).max()) if starts.size else 0
-    worst = max(validity, key=lambda k: int((~res.full(k)).sum()))
-    uncovered = int((~res.full(worst)).sum())
+    worst = max(uncovered, key=lambda k: uncovered[k])
     return (
         f"{source.name}: no stretch of {min_steps} valid {station.step_s:g}-s steps (longest: {longest}); "
-        f"{int(grid['valid'].sum())} of {len(grid)} steps are valid and {worst} leaves {uncovered} steps "
+        f"{int(grid['valid'].sum())} of {len(grid)} steps are valid and {worst} leaves {uncovered[worst]} steps "
         f"uncovered. Lower --min-steps, raise scada.gap_tolerance_s, or check that signal"
     )
 

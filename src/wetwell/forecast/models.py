@@ -1,0 +1,281 @@
+"""Quantile regressors for one lead time, behind one protocol (DIGEST §3).
+
+Each regressor maps a feature matrix ``X`` ``(n, n_features)`` to quantile forecasts
+``(n, n_quantiles)`` [m³/h], one column per nominal proportion, sorted so they never
+cross. The direct strategy (:mod:`wetwell.forecast.forecaster`) holds one per lead.
+
+=============== ============================================================ =========
+kind            model                                                        features
+=============== ============================================================ =========
+gbt             LightGBM, quantile loss, one booster per quantile            any
+lqr             linear quantile regression (statsmodels ``QuantReg``)        any
+cond_by_hour    LQR on hour-of-day indicators only = the sample quantile of  ``hour``
+                the target per hour of the target time (the LQR solution
+                with one dummy per hour and no other regressor)
+persistence     ``W(t + k) = W(t)`` for every quantile (a point forecast)    ``lag1``
+=============== ============================================================ =========
+
+State is saved without pickles: LightGBM boosters as text, coefficients as JSON.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, Protocol
+
+import lightgbm as lgb
+import numpy as np
+import numpy.typing as npt
+
+from wetwell.errors import ModelError
+from wetwell.forecast.metrics import rearrange
+
+FloatArray = npt.NDArray[np.float64]
+
+KINDS = ("gbt", "lqr", "cond_by_hour", "persistence")
+
+# Defaults chosen for speed on a year of 2-min data on 2 cores; tuning replaces them.
+GBT_DEFAULTS: dict[str, Any] = {
+    "learning_rate": 0.08,
+    "num_leaves": 31,
+    "min_data_in_leaf": 200,
+    "feature_fraction": 0.9,
+    "lambda_l2": 1.0,
+    "n_estimators": 200,
+}
+
+
+def qlabel(tau: float) -> str:
+    """Column name of a quantile: ``0.25 -> "q0.25"``."""
+    return f"q{tau:.2f}" if round(tau * 100) == tau * 100 else f"q{tau:g}"
+
+
+class QuantileRegressor(Protocol):
+    """One lead time, all quantiles."""
+
+    quantiles: tuple[float, ...]
+
+    def fit(self, x: FloatArray, y: FloatArray) -> None: ...
+
+    def predict(self, x: FloatArray) -> FloatArray:
+        """``(n, n_quantiles)`` [m³/h], ascending along the last axis."""
+        ...
+
+    def save(self, folder: Path, prefix: str) -> dict[str, Any]:
+        """Write the state under ``folder``; return what the manifest must hold to load it."""
+        ...
+
+
+class Persistence:
+    """The last known value for every quantile; input column ``lag1``."""
+
+    def __init__(self, quantiles: Sequence[float]) -> None:
+        self.quantiles = tuple(quantiles)
+
+    def fit(self, x: FloatArray, y: FloatArray) -> None:
+        return None
+
+    def predict(self, x: FloatArray) -> FloatArray:
+        return np.repeat(np.asarray(x[:, :1], dtype=float), len(self.quantiles), axis=1)
+
+    def save(self, folder: Path, prefix: str) -> dict[str, Any]:
+        return {}
+
+    @classmethod
+    def load(cls, quantiles: Sequence[float], folder: Path, state: dict[str, Any]) -> Persistence:
+        return cls(quantiles)
+
+
+class CondByHour:
+    """Sample quantiles of the target per integer hour of the target time; input ``hour`` [h]."""
+
+    def __init__(self, quantiles: Sequence[float], table: FloatArray | None = None) -> None:
+        self.quantiles = tuple(quantiles)
+        self.table = table  # (24, n_quantiles)
+
+    def fit(self, x: FloatArray, y: FloatArray) -> None:
+        hour = np.floor(x[:, 0]).astype(int) % 24
+        table = np.empty((24, len(self.quantiles)))
+        for h in range(24):
+            sel = y[hour == h]
+            if sel.size == 0:
+                raise ModelError(f"cond_by_hour: no training rows at hour {h}; fit on at least one full day")
+            table[h] = np.quantile(sel, self.quantiles)
+        self.table = table
+
+    def predict(self, x: FloatArray) -> FloatArray:
+        if self.table is None:
+            raise ModelError("cond_by_hour: predict before fit")
+        return rearrange(self.table[np.floor(x[:, 0]).astype(int) % 24])
+
+    def save(self, folder: Path, prefix: str) -> dict[str, Any]:
+        assert self.table is not None
+        return {"table_m3h": self.table.round(6).tolist()}
+
+    @classmethod
+    def load(cls, quantiles: Sequence[float], folder: Path, state: dict[str, Any]) -> CondByHour:
+        return cls(quantiles, np.asarray(state["table_m3h"], dtype=float))
+
+
+class LinearQuantile:
+    """Linear quantile regression with an intercept, one fit per quantile (statsmodels)."""
+
+    def __init__(
+        self, quantiles: Sequence[float], coef: FloatArray | None = None, max_iter: int = 2000
+    ) -> None:
+        self.quantiles = tuple(quantiles)
+        self.coef = coef  # (n_quantiles, 1 + n_features), intercept first
+        self.max_iter = max_iter
+        self.not_converged = 0
+
+    def fit(self, x: FloatArray, y: FloatArray) -> None:
+        from statsmodels.regression.quantile_regression import QuantReg
+        from statsmodels.tools.sm_exceptions import IterationLimitWarning
+
+        # Standardise so the IRLS solver converges on features of very different scales.
+        mu, sd = x.mean(axis=0), x.std(axis=0)
+        sd = np.where(sd > 0, sd, 1.0)
+        design = np.column_stack([np.ones(len(x)), (x - mu) / sd])
+        coef = np.empty((len(self.quantiles), design.shape[1]))
+        for a, tau in enumerate(self.quantiles):
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always", IterationLimitWarning)
+                warnings.simplefilter("ignore", RuntimeWarning)
+                res = QuantReg(y, design).fit(q=tau, max_iter=self.max_iter, p_tol=1e-6)
+            self.not_converged += sum(isinstance(w.message, IterationLimitWarning) for w in caught)
+            beta = np.asarray(res.params, dtype=float)
+            # Back to raw feature units: intercept' = b0 - Σ b_j μ_j / σ_j, slope' = b_j / σ_j.
+            slope = beta[1:] / sd
+            coef[a] = np.concatenate([[beta[0] - np.sum(slope * mu)], slope])
+        self.coef = coef
+
+    def predict(self, x: FloatArray) -> FloatArray:
+        if self.coef is None:
+            raise ModelError("lqr: predict before fit")
+        return rearrange(self.coef[:, 0][None, :] + x @ self.coef[:, 1:].T)
+
+    def save(self, folder: Path, prefix: str) -> dict[str, Any]:
+        assert self.coef is not None
+        return {"coef": self.coef.tolist(), "not_converged": self.not_converged}
+
+    @classmethod
+    def load(cls, quantiles: Sequence[float], folder: Path, state: dict[str, Any]) -> LinearQuantile:
+        return cls(quantiles, np.asarray(state["coef"], dtype=float))
+
+
+class GradientBoosted:
+    """LightGBM with the quantile (pinball) loss, one booster per quantile.
+
+    With ``anchor`` (the column of ``lag1``, the issue-time value), the trees learn the
+    change ``W(t+k) − W(t)`` and the issue-time value is added back. Shifting by a known
+    value maps quantiles to quantiles, so nothing is lost; trees, which are piecewise
+    constant, then need not rebuild the level from bins of ``lag1``.
+    """
+
+    def __init__(
+        self,
+        quantiles: Sequence[float],
+        params: dict[str, Any] | None = None,
+        n_jobs: int = 2,
+        seed: int = 0,
+        boosters: list[lgb.Booster] | None = None,
+        anchor: int | None = None,
+    ) -> None:
+        self.quantiles = tuple(quantiles)
+        self.params = {**GBT_DEFAULTS, **(params or {})}
+        self.n_jobs = n_jobs
+        self.seed = seed
+        self.boosters = boosters or []
+        self.anchor = anchor
+
+    def _offset(self, x: FloatArray) -> FloatArray:
+        return x[:, self.anchor] if self.anchor is not None else np.zeros(len(x))
+
+    def _lgb_params(self, tau: float) -> dict[str, Any]:
+        p = {k: v for k, v in self.params.items() if k != "n_estimators"}
+        return {
+            **p,
+            "objective": "quantile",
+            "alpha": tau,
+            "num_threads": self.n_jobs,
+            "verbose": -1,
+            "seed": self.seed,
+            "max_bin": 127,
+            "feature_pre_filter": False,
+        }
+
+    def fit(self, x: FloatArray, y: FloatArray) -> None:
+        # One binned Dataset serves every quantile of this lead.
+        data = lgb.Dataset(
+            x, y - self._offset(x), free_raw_data=False, params={"max_bin": 127, "verbose": -1}
+        )
+        rounds = int(self.params["n_estimators"])
+        self.boosters = [
+            lgb.train(self._lgb_params(tau), data, num_boost_round=rounds) for tau in self.quantiles
+        ]
+
+    def predict(self, x: FloatArray) -> FloatArray:
+        if not self.boosters:
+            raise ModelError("gbt: predict before fit")
+        q = np.column_stack([b.predict(x, num_threads=self.n_jobs) for b in self.boosters])
+        return rearrange(q + self._offset(x)[:, None])
+
+    def save(self, folder: Path, prefix: str) -> dict[str, Any]:
+        files = []
+        for tau, b in zip(self.quantiles, self.boosters, strict=True):
+            name = f"{prefix}_{qlabel(tau)}.txt"
+            b.save_model(str(folder / name))
+            files.append(name)
+        return {"files": files, "anchor": self.anchor}
+
+    @classmethod
+    def load(
+        cls, quantiles: Sequence[float], folder: Path, state: dict[str, Any], params: dict[str, Any]
+    ) -> GradientBoosted:
+        boosters = []
+        for name in state["files"]:
+            path = folder / name
+            if not path.is_file():
+                raise ModelError(f"{path}: booster file missing; refit with `wetwell forecast fit`")
+            boosters.append(lgb.Booster(model_file=str(path)))
+        return cls(quantiles, params, boosters=boosters, anchor=state.get("anchor"))
+
+
+def make_regressor(
+    kind: str,
+    quantiles: Sequence[float],
+    params: dict[str, Any] | None,
+    n_jobs: int,
+    seed: int,
+    features: Sequence[str] = (),
+) -> QuantileRegressor:
+    """A fresh, unfitted regressor of ``kind`` reading columns ``features``."""
+    if kind == "gbt":
+        anchor = list(features).index("lag1") if "lag1" in features else None
+        return GradientBoosted(quantiles, params, n_jobs=n_jobs, seed=seed, anchor=anchor)
+    if kind == "lqr":
+        return LinearQuantile(quantiles)
+    if kind == "cond_by_hour":
+        return CondByHour(quantiles)
+    if kind == "persistence":
+        return Persistence(quantiles)
+    raise ModelError(f"unknown model kind {kind!r}; choose one of {', '.join(KINDS)}")
+
+
+def load_regressor(
+    kind: str, quantiles: Sequence[float], folder: Path, state: dict[str, Any], params: dict[str, Any]
+) -> QuantileRegressor:
+    """A fitted regressor from its manifest entry and files."""
+    if kind == "gbt":
+        return GradientBoosted.load(quantiles, folder, state, params)
+    if kind == "lqr":
+        return LinearQuantile.load(quantiles, folder, state)
+    if kind == "cond_by_hour":
+        return CondByHour.load(quantiles, folder, state)
+    if kind == "persistence":
+        return Persistence.load(quantiles, folder, state)
+    raise ModelError(
+        f"{folder}: unknown model kind {kind!r} in the manifest; expected one of {', '.join(KINDS)}"
+    )

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import importlib
 import json
-from enum import Enum
+from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
@@ -14,7 +14,7 @@ import yaml
 from wetwell.errors import ConfigError, ModelError, WetwellError
 
 
-class Forecasts(str, Enum):
+class Forecasts(StrEnum):
     none = "none"
     probabilistic = "probabilistic"
     perfect = "perfect"

@@ -68,11 +68,27 @@ def beta_log_prob(action: Array, alpha: Array, beta: Array) -> Array:
 
 def beta_log_prob_grad(action: Array, alpha: Array, beta: Array) -> tuple[Array, Array]:
     """(∂ log p/∂α, ∂ log p/∂β) = (ln x − ψ(α) + ψ(α+β), ln(1−x) − ψ(β) + ψ(α+β)); ψ = digamma."""
+    _, d_alpha, d_beta = beta_log_prob_with_grad(action, alpha, beta)
+    return d_alpha, d_beta
+
+
+def beta_log_prob_with_grad(action: Array, alpha: Array, beta: Array) -> tuple[Array, Array, Array]:
+    """:func:`beta_log_prob` and :func:`beta_log_prob_grad` together, sharing the logarithms.
+
+    The arguments of lnΓ and ψ are stacked so each special function is called once.
+    """
     x = _clip_action(action)
-    psi_ab = special.digamma(alpha + beta)
-    d_alpha = np.log(x) - special.digamma(alpha) + psi_ab
-    d_beta = np.log1p(-x) - special.digamma(beta) + psi_ab
-    return d_alpha.astype(alpha.dtype, copy=False), d_beta.astype(alpha.dtype, copy=False)
+    log_x, log_1mx = np.log(x), np.log1p(-x)
+    args = np.stack([alpha, beta, alpha + beta])
+    lg, psi = special.gammaln(args), special.digamma(args)
+    log_b = lg[0] + lg[1] - lg[2]
+    logp = (alpha - 1.0) * log_x + (beta - 1.0) * log_1mx - log_b
+    dt = alpha.dtype
+    return (
+        logp.astype(dt, copy=False),
+        (log_x - psi[0] + psi[2]).astype(dt, copy=False),
+        (log_1mx - psi[1] + psi[2]).astype(dt, copy=False),
+    )
 
 
 def beta_entropy(alpha: Array, beta: Array) -> Array:

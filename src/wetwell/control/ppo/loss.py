@@ -18,8 +18,7 @@ import numpy.typing as npt
 from wetwell.control.ppo.distribution import (
     beta_entropy,
     beta_entropy_grad,
-    beta_log_prob,
-    beta_log_prob_grad,
+    beta_log_prob_with_grad,
     beta_params,
     sigmoid,
 )
@@ -78,7 +77,8 @@ def ppo_loss_and_grad(
     dtype = params["w0"].dtype
     z, v, cache = forward(layout, params, batch.obs)
     alpha, beta = beta_params(z)
-    logp = beta_log_prob(batch.actions, alpha, beta).sum(axis=1)
+    logp_each, dl_alpha, dl_beta = beta_log_prob_with_grad(batch.actions, alpha, beta)
+    logp = logp_each.sum(axis=1)
     log_ratio = logp - batch.logp_old
     ratio = np.exp(log_ratio)
     adv = batch.advantages
@@ -89,7 +89,6 @@ def ppo_loss_and_grad(
     # ∂(−mean min(ρÂ, clip(ρ)Â))/∂logp: ρÂ/n where the unclipped term is the minimum (inside the
     # clip range both terms coincide), 0 where the clipped constant wins.
     d_logp = ((-1.0 / n) * unclipped * (unclipped <= clipped)).astype(dtype, copy=False)
-    dl_alpha, dl_beta = beta_log_prob_grad(batch.actions, alpha, beta)
     d_alpha = d_logp[:, None] * dl_alpha
     d_beta = d_logp[:, None] * dl_beta
     if ent_coef != 0.0:

@@ -16,7 +16,7 @@ numpy: one observation takes a few tens of microseconds.
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -98,12 +98,12 @@ class PPOPolicy:
 
 
 def save_policy(
-    out_dir: str | Path, weights: dict[str, Array], obs_mean: Array, obs_std: Array, meta: PolicyMeta
+    out_dir: str | Path, weights: Mapping[str, Array], obs_mean: Array, obs_std: Array, meta: PolicyMeta
 ) -> Path:
     """Write ``policy.npz`` and ``policy.json`` into ``out_dir``; returns the folder."""
     d = Path(out_dir)
     d.mkdir(parents=True, exist_ok=True)
-    arrays = {k: np.asarray(v) for k, v in weights.items()}
+    arrays: dict[str, Any] = {k: np.asarray(v) for k, v in weights.items()}
     np.savez(d / _WEIGHTS, obs_mean=obs_mean, obs_std=obs_std, **arrays)
     doc = {
         "format": POLICY_FORMAT,

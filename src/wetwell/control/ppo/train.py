@@ -151,6 +151,7 @@ class TrainResult:
     rollout_s: float
     update_s: float
     eval_s: float
+    cpu_s: float
     policy_dir: Path
     curves_csv: Path
     final_eval: EvalStats | None
@@ -159,6 +160,12 @@ class TrainResult:
     def steps_per_s(self) -> float:
         """Trained transitions per second of rollout + update (evaluation excluded)."""
         return self.env_steps / max(self.rollout_s + self.update_s, 1e-9)
+
+    @property
+    def steps_per_cpu_s(self) -> float:
+        """Trained transitions per CPU-second of rollout + update: what one idle core reaches
+        (the loop is single-threaded), insensitive to other load on a shared machine."""
+        return self.env_steps / max(self.cpu_s, 1e-9)
 
 
 class RunningMeanStd:
@@ -257,7 +264,7 @@ def train(
     buf_act = np.zeros((horizon, n_envs, env.act_dim), dtype=dtype)
     buf_logp, buf_val, buf_next_val, buf_rew = (np.zeros((horizon, n_envs), dtype=dtype) for _ in range(4))
     buf_term, buf_end = np.zeros((horizon, n_envs), dtype=bool), np.zeros((horizon, n_envs), dtype=bool)
-    buf_ent = np.zeros(horizon)
+    buf_ab = np.zeros((2, horizon, n_envs, env.act_dim), dtype=dtype)  # α, β: entropy for the curve
 
     def norm(x: Array) -> Array:
         if not cfg.normalize_obs:
@@ -269,7 +276,7 @@ def train(
     def deterministic_policy(x: Array) -> Array:
         return beta_mean(*beta_params(policy_forward(layout.policy_weights(params), norm(x))))
 
-    t_roll = t_upd = t_eval = 0.0
+    t_roll = t_upd = t_eval = t_cpu = 0.0
     t_start = time.perf_counter()
     final_eval: EvalStats | None = None
     end_iter = cfg.iterations if stop_after is None else min(cfg.iterations, stop_after)
@@ -279,7 +286,7 @@ def train(
             lr = cfg.learning_rate * cfg.lr_final_frac ** (it / cfg.iterations)
 
             # ---- 1. rollout: T steps of n_envs slots, stochastic Beta actions
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             ended = alarms = 0
             for t in range(horizon):
                 x = norm(obs_raw)
@@ -291,7 +298,7 @@ def train(
                 buf_logp[t] = beta_log_prob(action, alpha, beta).sum(axis=1)
                 buf_rew[t] = reward / cfg.reward_scale
                 buf_term[t], buf_end[t] = term, term | trunc
-                buf_ent[t] = beta_entropy(alpha, beta).sum(axis=1).mean()
+                buf_ab[0, t], buf_ab[1, t] = alpha, beta
                 if trunc.any():  # bootstrap a time-limit end from the obs before the auto-reset
                     _, v_final, _ = forward(layout, p_views, norm(info["final_obs"][trunc]))
                     buf_next_val[t, trunc] = v_final
@@ -335,6 +342,7 @@ def train(
             if cfg.normalize_obs:  # statistics for the NEXT rollout: this batch's ratios stay exact
                 obs_rms.update(buf_raw.reshape(-1, env.obs_dim)[keep_idx])
             t2 = time.perf_counter()
+            t_cpu += time.process_time() - c0
             t_roll += t1 - t0
             t_upd += t2 - t1
 
@@ -350,7 +358,7 @@ def train(
                 "value_loss": float(np.mean([s.value_loss for s in stats])),
                 "approx_kl": stats[-1].approx_kl,
                 "clip_frac": float(np.mean([s.clip_frac for s in stats])),
-                "entropy": float(buf_ent.mean()),
+                "entropy": float(beta_entropy(buf_ab[0], buf_ab[1]).sum(axis=-1).mean()),
                 "eval_reward": math.nan,
                 "eval_alarms": math.nan,
                 "eval_energy_kwh": math.nan,
@@ -410,6 +418,7 @@ def train(
         rollout_s=t_roll,
         update_s=t_upd,
         eval_s=t_eval,
+        cpu_s=t_cpu,
         policy_dir=policy_dir,
         curves_csv=curves,
         final_eval=final_eval,

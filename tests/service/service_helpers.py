@@ -93,6 +93,7 @@ class TcpProxy:
         self.target_port = target_port
         self.port = free_port()
         self.refuse = False
+        self.blackhole = False  # swallow bytes silently: a link that hangs without closing
         self._writers: list[asyncio.StreamWriter] = []
         self._server: asyncio.base_events.Server | None = None
 
@@ -125,6 +126,8 @@ class TcpProxy:
         async def pipe(src: asyncio.StreamReader, dst: asyncio.StreamWriter) -> None:
             with contextlib.suppress(Exception):
                 while data := await src.read(65536):
+                    if self.blackhole:
+                        continue
                     dst.write(data)
                     await dst.drain()
             with contextlib.suppress(Exception):

@@ -29,7 +29,14 @@ RECOVERY_STEPS = 10
 
 
 def run_scenario(
-    station: Station, tagmap: TagMap, pki: Path, db: Path, inject: Action, repair: Action
+    station: Station,
+    tagmap: TagMap,
+    pki: Path,
+    db: Path,
+    inject: Action,
+    repair: Action,
+    timeout_s: float = 1.0,
+    watchdog_s: float = 10.0,
 ) -> tuple[int, int, list[sqlite3.Row]]:
     """Run the service through the proxy; returns (first fault step, first repaired step, rows)."""
     policy = LevelPolicy()
@@ -45,7 +52,8 @@ def run_scenario(
                 log=db,
                 endpoint=f"opc.tcp://127.0.0.1:{proxy.port}",
                 speedup=SPEEDUP,
-                timeout_s=1.0,
+                timeout_s=timeout_s,
+                watchdog_s=watchdog_s,
             )
             task = asyncio.create_task(service.run())
             try:
@@ -158,3 +166,21 @@ def test_connection_dropped(station: Station, tagmap: TagMap, pki: Path, tmp_pat
     check_fallback_and_recovery(got, s_in, s_out, "connection_lost")
     events = [e["kind"] for e in rows(db, "SELECT kind FROM events ORDER BY event_id")]
     assert events.count("reconnect_failed") >= 1 and "reconnected" in events
+
+
+def test_watchdog_on_a_hung_link(station: Station, tagmap: TagMap, pki: Path, tmp_path: Path) -> None:
+    """Requests that never get an answer (request timeout 5 s) are cut by the 0.5 s watchdog."""
+
+    async def inject(server: PlantServer, policy: LevelPolicy, proxy: TcpProxy) -> None:
+        proxy.blackhole = True
+
+    async def repair(server: PlantServer, policy: LevelPolicy, proxy: TcpProxy) -> None:
+        proxy.blackhole = False
+        proxy.cut()
+
+    db = tmp_path / "log.sqlite"
+    s_in, s_out, got = run_scenario(station, tagmap, pki, db, inject, repair, timeout_s=5.0, watchdog_s=0.5)
+    hit = check_fallback_and_recovery(got, s_in, s_out, "watchdog:0.5s")
+    assert all(r["wrote"] == 0 for r in hit)
+    events = [e["kind"] for e in rows(db, "SELECT kind FROM events ORDER BY event_id")]
+    assert "watchdog" in events and "reconnected" in events

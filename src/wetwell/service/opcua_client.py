@@ -211,7 +211,7 @@ class ScadaClient:
         client, self._client = self._client, None
         if client is not None:
             with contextlib.suppress(Exception):
-                await asyncio.wait_for(client.disconnect(), timeout=self.timeout_s)
+                await asyncio.wait_for(client.disconnect(), timeout=min(self.timeout_s, 1.0))
 
     def _require(self) -> Client:
         if self._client is None:

@@ -106,6 +106,7 @@ def main() -> None:
     args = parser.parse_args()
 
     station = load_station(default_station_path())
+    load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory(prefix="bench-ingest-") as tmp:
         root = Path(tmp)
         t0 = time.perf_counter()
@@ -174,6 +175,8 @@ def main() -> None:
         f"Date: {datetime.now(UTC):%Y-%m-%d %H:%M} UTC  ",
         f"Machine: {cpu_model()}, {os.cpu_count()} cores, {platform.system()} {platform.release()}  ",
         "Versions: " + ", ".join(f"{k} {v}" for k, v in versions.items()) + "  ",
+        f"Load average (1 min) before / after: {load_before:.1f} / {os.getloadavg()[0]:.1f} "
+        "(a shared machine: other jobs slow every row alike)  ",
         "Command: `.venv/bin/python benchmarks/bench_ingest.py`",
         "",
         f"Input: {args.records:,} synthetic records (`wetwell.data.synthetic`, seed {args.seed}), "

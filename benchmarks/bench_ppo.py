@@ -98,8 +98,11 @@ def _minibatch(layout: NetLayout, rng: np.random.Generator, dtype: Any) -> tuple
     return flat, Minibatch(obs, act, logp, adv, ret)
 
 
-def measure_update_step(n: int = 1000) -> dict[str, tuple[float, float]]:
-    """(wall, CPU) microseconds per gradient step (loss, gradient, Adam) of minibatch 250."""
+def measure_update_step(n: int = 2000, budget_s: float = 3.0) -> dict[str, tuple[float, float]]:
+    """(wall, CPU) microseconds per gradient step (loss, gradient, Adam) of minibatch 250.
+
+    Each variant runs ``n`` steps or ``budget_s`` seconds, whichever ends first.
+    """
     layout = NetLayout(72, 5)
     out: dict[str, tuple[float, float]] = {}
     for dtype in (np.float32, np.float64):
@@ -112,12 +115,14 @@ def measure_update_step(n: int = 1000) -> dict[str, tuple[float, float]]:
                 for _ in range(20):
                     ppo_loss_and_grad(layout, pv, mb, 0.2, 1.0, 0.0, gv)
                 t, c = time.perf_counter(), time.process_time()
-                for _ in range(n):
+                k = 0
+                while k < n and time.perf_counter() - t < budget_s:
                     ppo_loss_and_grad(layout, pv, mb, 0.2, 1.0, 0.0, gv)
                     adam.step(flat, grad, 1e-6)
+                    k += 1
                 out[f"numpy {np.dtype(dtype).name}, {threads} BLAS thread(s)"] = (
-                    (time.perf_counter() - t) / n * 1e6,
-                    (time.process_time() - c) / n * 1e6,
+                    (time.perf_counter() - t) / k * 1e6,
+                    (time.process_time() - c) / k * 1e6,
                 )
     try:
         import torch
@@ -142,11 +147,13 @@ def measure_update_step(n: int = 1000) -> dict[str, tuple[float, float]]:
         for _ in range(20):
             step()
         t, c = time.perf_counter(), time.process_time()
-        for _ in range(n // 2):
+        k = 0
+        while k < n and time.perf_counter() - t < budget_s:
             step()
+            k += 1
         out[f"torch eager float32, {threads} thread(s)"] = (
-            (time.perf_counter() - t) / (n // 2) * 1e6,
-            (time.process_time() - c) / (n // 2) * 1e6,
+            (time.perf_counter() - t) / k * 1e6,
+            (time.process_time() - c) / k * 1e6,
         )
     return out
 
@@ -194,7 +201,7 @@ def measure_sb3(total_steps: int, epochs: int) -> dict[str, Any] | None:
         def close(self) -> None: ...
 
         def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
-            return [getattr(self.env, attr_name)] * n_envs
+            return [getattr(self.env, attr_name, None)] * n_envs
 
         def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None: ...
 

@@ -133,7 +133,9 @@ def test_cli_reports_the_missing_emulator_and_trains_the_toy(tmp_path):
         capture_output=True,
         text=True,
     )
-    assert r.returncode == 2 and "make_batched_env" in r.stderr, r.stderr
+    # Before issue 5 lands: "needs wetwell.emulator.env.make_batched_env"; after: the emulator's own
+    # message about the empty folder. Either way one clear line, no traceback.
+    assert r.returncode == 2 and r.stderr.startswith("error:") and "Traceback" not in r.stderr, r.stderr
     r = subprocess.run(
         [
             exe,

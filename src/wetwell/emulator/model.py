@@ -1,0 +1,158 @@
+"""The learned emulator: outflow, level and power models chained into one step, saved and loaded.
+
+One control step (DIGEST §4): power set-points [kW] and level → outflow model → level
+model → next level. :meth:`Emulator.advance` is that step for a batch of states; the
+batched environment, the single Gymnasium environment and :class:`EmulatorPlant` all call it,
+so they cannot disagree.
+
+On disk (``MODEL_DIR``): ``outflow.lgb.txt`` (LightGBM text model), ``model.json`` (format,
+station name, pump count, step, feature order, level and power coefficients),
+``station.json`` (the station file the emulator was fitted for, so the environment can be
+built from the folder alone) and ``emulator.json`` (the out-of-sample scores).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Final
+
+import lightgbm as lgb
+import numpy as np
+import numpy.typing as npt
+
+from wetwell.config import Station, station_from_dict
+from wetwell.emulator.level import LEVEL_TERMS, LevelModel
+from wetwell.emulator.outflow import ACTIVE_FRAC, outflow_feature_names, outflow_features
+from wetwell.emulator.power import POWER_TERMS, PowerModel
+from wetwell.emulator.trees import TreeArrays, predict_trees, tree_arrays
+from wetwell.errors import ModelError
+
+FloatArray = npt.NDArray[np.float64]
+
+FORMAT: Final = 1
+OUTFLOW_FILE: Final = "outflow.lgb.txt"
+MODEL_JSON: Final = "model.json"
+STATION_JSON: Final = "station.json"
+SCORES_JSON: Final = "emulator.json"
+
+
+@dataclass(frozen=True)
+class Emulator:
+    """The station learned from its data. ``trees`` is the numpy form of ``booster``."""
+
+    station: Station
+    booster: lgb.Booster
+    trees: TreeArrays
+    level: LevelModel
+    power: PowerModel
+
+    @classmethod
+    def build(cls, station: Station, booster: lgb.Booster, level: LevelModel, power: PowerModel) -> Emulator:
+        n_feat = len(outflow_feature_names(station.n_pumps))
+        if booster.num_feature() != n_feat:
+            raise ModelError(
+                f"outflow model takes {booster.num_feature()} inputs, station {station.name!r} needs {n_feat} "
+                f"({station.n_pumps} pumps); refit with `wetwell emulator fit`"
+            )
+        return cls(station, booster, tree_arrays(booster), level, power)
+
+    @property
+    def rated_kw(self) -> FloatArray:
+        return self.power.rated_kw
+
+    def outflow_m3h(self, power_kw: npt.ArrayLike, level_m: npt.ArrayLike) -> FloatArray:
+        """Outflow [m³/h] (n,) of power (n, n_pumps) [kW] at level (n,) [m]; 0 with every pump stopped."""
+        p = np.asarray(power_kw, dtype=float)
+        q = predict_trees(self.trees, outflow_features(p, level_m, self.rated_kw))
+        return np.where(p.sum(axis=1) > 0, np.maximum(q, 0.0), 0.0)
+
+    def advance(
+        self, power_kw: npt.ArrayLike, level_m: npt.ArrayLike, inflow_m3h: npt.ArrayLike
+    ) -> tuple[FloatArray, FloatArray]:
+        """One control step: (outflow [m³/h], next level [m]), each (n,).
+
+        Above ``levels.alarm_m`` the station's bypass share of the intake skips the tank; the
+        next level is kept within [0, ``levels.overflow_m``] (above it the tank spills).
+        """
+        lv = self.station.levels
+        h = np.asarray(level_m, dtype=float)
+        q_out = self.outflow_m3h(power_kw, h)
+        q_in = np.asarray(inflow_m3h, dtype=float)
+        q_in = np.where(h > lv.alarm_m, q_in * (1.0 - self.station.bypass.share), q_in)
+        h_next = np.clip(self.level.next_level_m(h, q_in, q_out), 0.0, lv.overflow_m)
+        return q_out, h_next
+
+
+def check_station(station: Station, meta: dict[str, Any], source: str) -> None:
+    """Refuse an emulator fitted for another pump count or control step."""
+    problems = []
+    if meta.get("n_pumps") != station.n_pumps:
+        problems.append(f"{meta.get('n_pumps')} pumps, station has {station.n_pumps}")
+    if meta.get("step_s") != station.step_s:
+        problems.append(f"step_s {meta.get('step_s')} s, station has {station.step_s} s")
+    if problems:
+        raise ModelError(
+            f"{source}: emulator fitted for station {meta.get('station')!r} does not fit station "
+            f"{station.name!r} ({'; '.join(problems)}); refit with `wetwell emulator fit --station ...`"
+        )
+
+
+def save_emulator(emulator: Emulator, model_dir: str | Path) -> Path:
+    """Write the model files of ``emulator`` into ``model_dir`` (created)."""
+    out = Path(model_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    st = emulator.station
+    emulator.booster.save_model(str(out / OUTFLOW_FILE))
+    meta = {
+        "format": FORMAT,
+        "station": st.name,
+        "n_pumps": st.n_pumps,
+        "step_s": st.step_s,
+        "outflow_features": outflow_feature_names(st.n_pumps),
+        "outflow_active_frac": ACTIVE_FRAC,
+        "level_terms": list(LEVEL_TERMS),
+        "level_coef": emulator.level.coef.tolist(),
+        "power_terms": list(POWER_TERMS),
+        "power_coef": emulator.power.coef.tolist(),
+    }
+    (out / MODEL_JSON).write_text(json.dumps(meta, indent=2) + "\n")
+    (out / STATION_JSON).write_text(json.dumps(st.model_dump(mode="json"), indent=2) + "\n")
+    return out
+
+
+def load_emulator(model_dir: str | Path, station: Station | None = None) -> Emulator:
+    """Read an emulator saved by :func:`save_emulator`; with ``station`` given, check that it fits.
+
+    Without ``station`` the one saved beside the model (``station.json``) is used.
+    """
+    root = Path(model_dir)
+    meta_path = root / MODEL_JSON
+    for path in (meta_path, root / OUTFLOW_FILE, root / STATION_JSON):
+        if not path.is_file():
+            raise ModelError(
+                f"{path}: not found; fit the emulator with `wetwell emulator fit --data DIR --out {root}`"
+            )
+    try:
+        meta = json.loads(meta_path.read_text())
+    except json.JSONDecodeError as err:
+        raise ModelError(f"{meta_path}: not valid JSON ({err}); refit the emulator") from None
+    if meta.get("format") != FORMAT:
+        raise ModelError(
+            f"{meta_path}: format {meta.get('format')!r}, this version reads {FORMAT}; refit the emulator"
+        )
+    saved = station_from_dict(json.loads((root / STATION_JSON).read_text()), str(root / STATION_JSON))
+    st = station if station is not None else saved
+    check_station(st, meta, str(meta_path))
+    names = outflow_feature_names(st.n_pumps)
+    if meta.get("outflow_features") != names or meta.get("outflow_active_frac") != ACTIVE_FRAC:
+        raise ModelError(
+            f"{meta_path}: outflow inputs {meta.get('outflow_features')} differ from {names}; refit"
+        )
+    if tuple(meta.get("level_terms", ())) != LEVEL_TERMS or tuple(meta.get("power_terms", ())) != POWER_TERMS:
+        raise ModelError(f"{meta_path}: level/power terms differ from this version's; refit the emulator")
+    booster = lgb.Booster(model_file=str(root / OUTFLOW_FILE))
+    level = LevelModel(coef=np.asarray(meta["level_coef"], dtype=float))
+    power = PowerModel.from_coef(st, meta["power_coef"])
+    return Emulator.build(st, booster, level, power)

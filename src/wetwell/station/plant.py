@@ -127,3 +127,42 @@ class VirtualStation:
             bypass_m3=bypass_total_m3,
             overflow_m3=spill_total_m3,
         )
+
+
+class PhysicsStepModel:
+    """The virtual station's physics evaluated on many (level, action) pairs at once.
+
+    The batched counterpart of :meth:`VirtualStation.step` for planners (the
+    perfect-information optimum): one control step of one physics substep, power set-points
+    met at the operating point by two rounds of the drive's power loop.
+    """
+
+    def __init__(self, station: Station, wear_frac: npt.ArrayLike | None = None) -> None:
+        plant = VirtualStation(station, wear_frac)
+        self.station = station
+        self.pumps, self.drives, self.tank = plant.pumps, plant.drives, plant.tank
+        self._v_max_m3 = float(self.tank.volume(station.levels.overflow_m))
+
+    def outflow_power(
+        self, level_m: FloatArray, power_frac: FloatArray, online: npt.NDArray[np.bool_]
+    ) -> tuple[FloatArray, FloatArray]:
+        """Outflow [m³/h] and electrical power [kW], both (L, A), for levels (L,) × set-points (A, P)."""
+        lv = np.asarray(level_m, dtype=float)[:, None] * np.ones(power_frac.shape[0])  # (L, A)
+        frac = np.broadcast_to(power_frac, (*lv.shape, power_frac.shape[1]))
+        head = self.station.rising_main.discharge_elevation_m - lv
+        speed = np.zeros(frac.shape)
+        for _ in range(2):
+            speed = speed_from_power(frac, online, head, self.drives, self.pumps)
+            head, _ = operating_point(speed, lv, self.pumps)
+        speed = np.where((lv > self.station.levels.bottom_m)[..., None], speed, 0.0)
+        head, flows = operating_point(speed, lv, self.pumps)
+        power = electrical_power_kw(flows, head[..., None], speed, self.pumps).sum(axis=-1)
+        return flows.sum(axis=-1) * 3600.0, power
+
+    def next_level(self, level_m: FloatArray, inflow_m3h: float, outflow_m3h: FloatArray) -> FloatArray:
+        lv = self.station.levels
+        bypass = bypass_m3h(inflow_m3h, level_m, lv.alarm_m, self.station.bypass.share)
+        v, _ = mass_balance(
+            self.tank.volume(level_m), inflow_m3h, outflow_m3h, bypass, self.station.step_s, self._v_max_m3
+        )
+        return self.tank.level(v)

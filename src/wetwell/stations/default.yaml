@@ -51,7 +51,7 @@ rules:
 
 scada:
   timestamp: {column: timestamp, timezone: UTC}
-  gap_tolerance_s: 600
+  gap_tolerance_s: 1800         # the historian writes up to 20-min intervals in normal operation
   columns: {}   # the virtual station writes canonical names and units
 
 virtual:

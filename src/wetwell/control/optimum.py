@@ -1,0 +1,250 @@
+"""The perfect-information optimum: the least energy that keeps the level in the band.
+
+Given the actual intake of an episode, dynamic programming over the tank level finds the
+pump schedule that first minimises alarm records (level above ``levels.alarm_m`` or below
+``levels.band_low_m``) and then energy — the physical limit every controller is measured
+against. It is solved on a *model* of the station (the learned emulator or the virtual
+station's physics, both through :class:`StepModel`), so a controller and the optimum are
+compared on the same model.
+
+Method
+------
+* Levels on a uniform grid of ``level_step_m`` from ``levels.bottom_m`` to
+  ``levels.overflow_m``; the value function between grid points is linearly interpolated.
+* Actions: ``k`` variable-speed pumps sharing one power set-point ``p`` (``k`` = 0 … the
+  VFD pumps online, ``p`` on a grid of ``power_levels``), with the fixed-speed pump on or
+  off. Equal sharing is optimal for identical pumps with convex power curves; for a station
+  whose pumps differ it is a restriction, stated in the result.
+* Stage cost: energy [kWh] plus ``alarm_cost_kwh`` for an end-of-step level outside the
+  band; ``alarm_cost_kwh`` exceeds any episode's energy, so alarms are minimised first.
+  An episode that starts above the alarm level keeps its unavoidable alarm records.
+* The result is a policy (value tables per step), applied in closed loop by
+  :class:`OptimumController` through the same controller protocol as every other
+  controller: at each step it picks the action that minimises stage cost plus the
+  interpolated value of the next level, from the level it actually observes.
+
+Discretisation error: estimated by solving again with every other power level and
+comparing the cost-to-go at the initial level (``OptimumPlan.discretisation_kwh``); tests
+check the plan against brute-force enumeration on short episodes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from wetwell.config import Station
+from wetwell.control.base import Observation, PumpCommand
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+
+
+class StepModel(Protocol):
+    """A station model evaluated on many (level, action) pairs at once."""
+
+    station: Station
+
+    def outflow_power(
+        self, level_m: FloatArray, power_frac: FloatArray, online: BoolArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """Outflow [m³/h] and total electrical power [kW] for every level × action.
+
+        ``level_m`` (L,), ``power_frac`` (A, n_pumps) → two arrays of shape (L, A).
+        """
+        ...
+
+    def next_level(self, level_m: FloatArray, inflow_m3h: float, outflow_m3h: FloatArray) -> FloatArray:
+        """End-of-step level [m] for levels and outflows of shape (L, A)."""
+        ...
+
+
+def action_set(station: Station, power_levels: npt.ArrayLike) -> tuple[FloatArray, npt.NDArray[np.int64]]:
+    """Candidate power set-point vectors (A, n_pumps) and, per action, the VFD pumps it needs.
+
+    Action ``(k, p, fixed)``: the first ``k`` VFD pumps *in online order* at set-point ``p``
+    — the concrete pumps are chosen per step by :func:`assign_online`.
+    """
+    levels = np.asarray(power_levels, dtype=float)
+    n_vfd = int(station.is_vfd.sum())
+    has_fixed = bool((~station.is_vfd).any())
+    rows: list[tuple[int, float, bool]] = [(0, 0.0, False)]
+    for fixed in (False, True) if has_fixed else (False,):
+        for k in range(0, n_vfd + 1):
+            if k == 0:
+                if fixed:
+                    rows.append((0, 0.0, True))
+                continue
+            rows.extend((k, float(p), fixed) for p in levels)
+    k_arr = np.array([r[0] for r in rows])
+    p_arr = np.array([r[1] for r in rows])
+    f_arr = np.array([r[2] for r in rows])
+    return np.column_stack([k_arr, p_arr, f_arr]).astype(float), k_arr
+
+
+def assign_online(spec: FloatArray, is_vfd: BoolArray, online: BoolArray) -> tuple[FloatArray, BoolArray]:
+    """Concrete set-points (A, n_pumps) for action specs ``(k, p, fixed)`` given the pumps online,
+    and which actions are feasible (enough VFD pumps online; the fixed pump online if used)."""
+    vfd_online = np.flatnonzero(is_vfd & online)
+    fixed_online = np.flatnonzero(~is_vfd & online)
+    n_actions, n_pumps = spec.shape[0], is_vfd.size
+    out = np.zeros((n_actions, n_pumps))
+    k = spec[:, 0].astype(int)
+    feasible = k <= vfd_online.size
+    for j, idx in enumerate(vfd_online):
+        out[:, idx] = np.where(k > j, spec[:, 1], 0.0)
+    uses_fixed = spec[:, 2] > 0
+    if fixed_online.size:
+        out[:, fixed_online[0]] = np.where(uses_fixed, 1.0, 0.0)
+    else:
+        feasible &= ~uses_fixed
+    return out, feasible
+
+
+@dataclass(frozen=True)
+class OptimumPlan:
+    """Value tables of one episode: ``value_kwh[t, i]`` = optimal cost-to-go from grid level i at step t."""
+
+    levels_m: FloatArray
+    value_kwh: FloatArray  # (N + 1, L)
+    step_s: float
+    alarm_cost_kwh: float
+    discretisation_kwh: float
+
+
+class PerfectInformationOptimum:
+    """Dynamic programming over the level for one episode's actual intake."""
+
+    def __init__(
+        self,
+        model: StepModel,
+        level_step_m: float = 0.02,
+        power_levels: npt.ArrayLike = tuple(np.round(np.arange(0.30, 1.0001, 0.05), 2)),
+        alarm_cost_kwh: float | None = None,
+        alarm_margin_m: float | None = None,
+    ) -> None:
+        st = model.station
+        self.model = model
+        self.station = st
+        lv = st.levels
+        self.level_step_m = level_step_m
+        self.power_levels = tuple(float(p) for p in np.asarray(power_levels, dtype=float))
+        # Plan one grid step inside the band, so the closed loop (continuous levels, a plant
+        # a hair different from the model) does not graze the alarm level the plan rides on.
+        self.alarm_margin_m = level_step_m if alarm_margin_m is None else alarm_margin_m
+        n = int(round((lv.overflow_m - lv.bottom_m) / level_step_m)) + 1
+        self.levels_m = np.linspace(lv.bottom_m, lv.overflow_m, n)
+        self.spec, _ = action_set(st, power_levels)
+        self.alarm_cost_kwh = alarm_cost_kwh if alarm_cost_kwh is not None else 1e3 * st.installed_power_kw
+        self._tables: dict[bytes, tuple[FloatArray, FloatArray, FloatArray, BoolArray]] = {}
+
+    def _table(self, online: BoolArray) -> tuple[FloatArray, FloatArray, FloatArray, BoolArray]:
+        """(set-points, outflow, energy, feasible) of every level × action for a pattern of online pumps."""
+        key = np.asarray(online, dtype=bool).tobytes()
+        if key not in self._tables:
+            frac, feasible = assign_online(self.spec, self.station.is_vfd, np.asarray(online, dtype=bool))
+            q, p = self.model.outflow_power(self.levels_m, frac, np.asarray(online, dtype=bool))
+            energy = p * self.station.step_s / 3600.0
+            self._tables[key] = (frac, q, energy, feasible)
+        return self._tables[key]
+
+    def _out_of_band(self, level: FloatArray) -> FloatArray:
+        lv = self.station.levels
+        return ((level > lv.alarm_m - self.alarm_margin_m) | (level < lv.band_low_m)).astype(float)
+
+    def _backward(self, q_in: FloatArray, avail: BoolArray) -> FloatArray:
+        n = q_in.size
+        value = np.zeros((n + 1, self.levels_m.size))
+        lv = self.levels_m
+        for t in range(n - 1, -1, -1):
+            _, q, energy, feasible = self._table(avail[t])
+            nxt = self.model.next_level(np.broadcast_to(lv[:, None], q.shape), float(q_in[t]), q)
+            cost = energy + self.alarm_cost_kwh * self._out_of_band(nxt) + np.interp(nxt, lv, value[t + 1])
+            cost[:, ~feasible] = np.inf
+            value[t] = cost.min(axis=1)
+        return value
+
+    def solve(
+        self, inflow_m3h: npt.ArrayLike, online: npt.ArrayLike, initial_level_m: float | None = None
+    ) -> OptimumPlan:
+        """Backward recursion over the episode; ``online`` is (N, n_pumps).
+
+        The discretisation error is estimated Richardson-style: the same problem with every
+        other power level, compared at ``initial_level_m`` (the set-point if not given). A
+        convergence study (docs/evaluation.md) shows the action grid dominates the error at a
+        2 cm level step: halving the level step moves the optimum by < 0.1 %.
+        """
+        q_in = np.asarray(inflow_m3h, dtype=float)
+        avail = np.asarray(online, dtype=bool)
+        value = self._backward(q_in, avail)
+        coarse = PerfectInformationOptimum(
+            self.model, self.level_step_m, self.power_levels[::2], self.alarm_cost_kwh, self.alarm_margin_m
+        )
+        v_coarse = coarse._backward(q_in, avail)
+        l0 = self.station.levels.setpoint_m if initial_level_m is None else initial_level_m
+        err = abs(float(np.interp(l0, coarse.levels_m, v_coarse[0]) - np.interp(l0, self.levels_m, value[0])))
+        return OptimumPlan(
+            levels_m=self.levels_m,
+            value_kwh=value,
+            step_s=self.station.step_s,
+            alarm_cost_kwh=self.alarm_cost_kwh,
+            discretisation_kwh=err % self.alarm_cost_kwh,
+        )
+
+    def best_action(
+        self, plan: OptimumPlan, t: int, level_m: float, inflow_m3h: float, online: BoolArray
+    ) -> FloatArray:
+        """The set-points minimising stage cost + value of the next level, from ``level_m``.
+
+        Outflow and energy at ``level_m`` are interpolated between the two grid rows of the
+        table around it, so acting costs no model evaluation.
+        """
+        frac, q_tab, e_tab, feasible = self._table(online)
+        lv = plan.levels_m
+        i = int(np.clip(np.searchsorted(lv, level_m) - 1, 0, lv.size - 2))
+        w = float(np.clip((level_m - lv[i]) / (lv[i + 1] - lv[i]), 0.0, 1.0))
+        q = (1 - w) * q_tab[i] + w * q_tab[i + 1]
+        energy = (1 - w) * e_tab[i] + w * e_tab[i + 1]
+        nxt = self.model.next_level(np.full((1, q.size), level_m), inflow_m3h, q[None, :])[0]
+        cost = (
+            energy + self.alarm_cost_kwh * self._out_of_band(nxt) + np.interp(nxt, lv, plan.value_kwh[t + 1])
+        )
+        cost[~feasible] = np.inf
+        return frac[int(np.argmin(cost))]
+
+
+class OptimumController:
+    """The optimum as a controller: one-step lookahead on the DP value tables, closed loop.
+
+    It is given the episode's actual intake and pump availability up front (perfect
+    information) and solves at :meth:`reset`; :meth:`act` then works from the observed level,
+    so the same plan can be run on the model it was solved on or on another plant.
+    """
+
+    def __init__(
+        self,
+        optimum: PerfectInformationOptimum,
+        inflow_m3h: npt.ArrayLike,
+        online: npt.ArrayLike,
+        initial_level_m: float | None = None,
+    ) -> None:
+        self.optimum = optimum
+        self.initial_level_m = initial_level_m
+        self.inflow_m3h = np.asarray(inflow_m3h, dtype=float)
+        self.online = np.asarray(online, dtype=bool)
+        self.plan: OptimumPlan | None = None
+
+    def reset(self, station: Station) -> None:
+        if self.plan is None:
+            self.plan = self.optimum.solve(self.inflow_m3h, self.online, self.initial_level_m)
+
+    def act(self, obs: Observation) -> PumpCommand:
+        assert self.plan is not None, "reset() solves the plan first"
+        t = min(obs.step, self.inflow_m3h.size - 1)
+        frac = self.optimum.best_action(
+            self.plan, t, obs.level_m, float(self.inflow_m3h[t]), np.asarray(obs.online, dtype=bool)
+        )
+        return PumpCommand(power_frac=frac)

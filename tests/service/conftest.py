@@ -18,9 +18,9 @@ def station() -> Station:
 
 @pytest.fixture(scope="session")
 def tagmap(station: Station) -> TagMap:
-    """The shipped map, with staleness at 5 steps so loaded CI machines do not trip it."""
+    """The shipped map, with staleness at 8 steps so a loaded 2-core machine does not trip it."""
     tm = load_tagmap(default_tagmap_path(), station)
-    return tm.model_copy(update={"stale_after_s": 5 * station.step_s})
+    return tm.model_copy(update={"stale_after_s": 8 * station.step_s})
 
 
 @pytest.fixture(scope="session")

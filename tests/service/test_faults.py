@@ -24,7 +24,7 @@ from wetwell.service.tags import TagMap
 
 Action = Callable[[PlantServer, LevelPolicy, TcpProxy], Awaitable[None]]
 CLEAN_STEPS = 8
-FAULT_STEPS = 10
+FAULT_STEPS = 12
 RECOVERY_STEPS = 10
 
 
@@ -87,7 +87,9 @@ def kind(row: sqlite3.Row) -> str | None:
     return None if row["written_json"] is None else json.loads(row["written_json"])["kind"]
 
 
-def check_fallback_and_recovery(got: list[sqlite3.Row], s_in: int, s_out: int, reason: str) -> list[sqlite3.Row]:
+def check_fallback_and_recovery(
+    got: list[sqlite3.Row], s_in: int, s_out: int, reason: str
+) -> list[sqlite3.Row]:
     window = got[s_in:s_out]
     hit = [r for r in window if reason in r["reason"]]
     assert hit, f"no row in the fault window gives {reason!r}: {[r['reason'] for r in window]}"

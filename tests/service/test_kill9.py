@@ -43,7 +43,9 @@ def test_kill_9_then_resume(station: Station, pki: Path, tmp_path: Path) -> None
     async def main() -> tuple[int, int, int]:
         async with make_server(station, pki) as server:
             proc = await asyncio.create_subprocess_exec(
-                *control_args(server.endpoint, db), stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.PIPE
+                *control_args(server.endpoint, db),
+                stdout=asyncio.subprocess.DEVNULL,
+                stderr=asyncio.subprocess.PIPE,
             )
             try:
                 await wait_until(lambda: count_rows(db) >= 40, 60, "40 committed steps")

@@ -44,10 +44,11 @@ def test_out_of_range(tagmap: TagMap) -> None:
 
 
 def test_stale_timestamp(tagmap: TagMap) -> None:
-    # The source time stops at 1 step; 5 steps (tagmap.stale_after_s) later it is stale.
-    series = [(6.0 + 0.01 * k, min(k, 1) * STEP_S, True) for k in range(8)]
+    # The source time stops at step 1; tagmap.stale_after_s later the reading is stale.
+    n = int(tagmap.stale_after_s / STEP_S) + 3
+    series = [(6.0 + 0.01 * k, min(k, 1) * STEP_S, True) for k in range(n)]
     got = run(tagmap, series)
-    ages = [k * STEP_S + 1.0 - min(k, 1) * STEP_S for k in range(8)]
+    ages = [k * STEP_S + 1.0 - min(k, 1) * STEP_S for k in range(n)]
     expect = [a <= tagmap.stale_after_s for a in ages]
     assert [r.valid for r in got] == expect and not all(expect)
     assert got[-1].reason.startswith("stale")

@@ -190,7 +190,7 @@ async def _report(service: object) -> None:
         d = service.last_decision
         if d is None:
             continue
-        who = "fallback (rules)" if d.fallback else "policy"
+        who = "fallback (rules)" if d.fallback else service.config.policy
         reason = "; ".join(d.reasons) or "-"
         level = service.log.next_step
         console.print(f"step {d.step} (logged {level}): {who}; {reason}")

@@ -53,6 +53,11 @@ def build_service(
         )
     fc_model = load_forecaster(forecaster) if isinstance(forecaster, str | Path) else forecaster
     rolling = RollingForecast(fc_model) if fc_model is not None else None
+    needs = needs_forecasts(controller)
+    if needs and rolling is None:
+        raise ConfigError(
+            f"--policy {name} uses intake forecasts; give --forecaster MODEL_DIR (the folder `wetwell forecast fit` wrote)"
+        )
     supervisor = SafetySupervisor(controller, fallback, tagmap.safety)
     client = ScadaClient(endpoint, tagmap, security or ClientSecurity(), timeout_s=timeout_s)
     config = ServiceConfig(endpoint, name, shadow=shadow, steps=steps, speedup=speedup, watchdog_s=watchdog_s)
@@ -64,5 +69,5 @@ def build_service(
         TransitionLog(log),
         config,
         forecast=rolling,
-        needs_forecasts=needs_forecasts(controller),
+        needs_forecasts=needs,
     )

@@ -62,7 +62,12 @@ def test_kill_9_then_resume(station: Station, pki: Path, tmp_path: Path) -> None
                 stdout=asyncio.subprocess.DEVNULL,
                 stderr=asyncio.subprocess.PIPE,
             )
-            _, err = await asyncio.wait_for(again.communicate(), 60)
+            try:
+                _, err = await asyncio.wait_for(again.communicate(), 60)
+            finally:
+                if again.returncode is None:
+                    again.kill()
+                    await again.wait()
             assert again.returncode == 0, err.decode()[-2000:]
             assert killed_rc == -signal.SIGKILL
             return seen, after_kill, count_rows(db)

@@ -42,13 +42,14 @@ def make_server(
     allow_anonymous: bool = True,
     speedup: float = SPEEDUP,
     seed: int = 0,
+    trusted_clients: Path | None = None,
 ) -> PlantServer:
     endpoint = f"opc.tcp://127.0.0.1:{port or free_port()}"
     return PlantServer(
         station,
         VirtualStation(station),
         endpoint,
-        ServerSecurity(pki, users or {}, allow_anonymous),
+        ServerSecurity(pki, users or {}, allow_anonymous, trusted_clients),
         speedup=speedup,
         rng=np.random.default_rng(seed),
         local_controller=RuleController(),

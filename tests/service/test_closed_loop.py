@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -12,8 +13,9 @@ from service_helpers import SPEEDUP, LevelPolicy, make_server, rows
 
 from wetwell.config import Station
 from wetwell.errors import ConfigError
+from wetwell.service.opcua_client import ScadaClient
 from wetwell.service.runner import build_service
-from wetwell.service.security import ClientSecurity, hash_password
+from wetwell.service.security import CLIENT_URI, ClientSecurity, ensure_certificate, hash_password
 from wetwell.service.tags import TagMap
 
 
@@ -159,3 +161,34 @@ def test_credentials_required(station: Station, tagmap: TagMap, pki: Path, tmp_p
     assert "BadUserAccessDenied" in outcomes["wrong_password"]
     assert outcomes["good"] == "ok"
     assert len(rows(tmp_path / "good.sqlite")) == 3
+
+
+def test_client_certificate_trust_list(station: Station, tagmap: TagMap, pki: Path, tmp_path: Path) -> None:
+    """With --trusted-clients only listed certificates get a channel; the password alone is not enough."""
+    users = {"operator": hash_password("pw")}
+    trusted, client_pki, stranger_pki = tmp_path / "trusted", tmp_path / "client", tmp_path / "stranger"
+    trusted.mkdir()
+    sec = ClientSecurity("Basic256Sha256", pki_dir=client_pki, username="operator", password="pw")
+
+    async def main() -> tuple[str, int]:
+        mine = await ensure_certificate(client_pki, "client", CLIENT_URI, server=False)
+        other = await ensure_certificate(stranger_pki, "client", CLIENT_URI, server=False)
+        shutil.copy(other.cert_der, trusted / "someone_else.der")
+        server = make_server(station, pki, users=users, allow_anonymous=False, trusted_clients=trusted)
+        async with server:
+            client = ScadaClient(server.endpoint, tagmap, sec)
+            try:
+                await client.connect()
+                refused = "connected"
+            except ConfigError as err:
+                refused = str(err)
+            shutil.copy(mine.cert_der, trusted / "service.der")
+            await server.restart_endpoint()
+            await client.connect()
+            n = len(await client.read())
+            await client.close()
+        return refused, n
+
+    refused, n = asyncio.run(main())
+    assert "does not trust this client's certificate" in refused
+    assert n == len(tagmap.reads)

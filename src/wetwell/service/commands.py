@@ -57,6 +57,11 @@ def register(app: typer.Typer) -> None:
             "--allow-anonymous",
             help="also offer an unencrypted endpoint and anonymous login (tests, demos)",
         ),
+        trusted_clients: Path | None = typer.Option(
+            None,
+            "--trusted-clients",
+            help="folder of client certificates to admit (default: any, password decides)",
+        ),
         seed: int = typer.Option(0, "--seed", help="seed of the intake generator"),
         local_timeout_steps: int = typer.Option(
             3,
@@ -76,7 +81,7 @@ def register(app: typer.Typer) -> None:
         pw = _password(user)
         if user is not None and pw is not None:
             table[user] = hash_password(pw)
-        security = ServerSecurity(pki, table, allow_anonymous)
+        security = ServerSecurity(pki, table, allow_anonymous, trusted_clients)
         server = PlantServer(
             station,
             VirtualStation(station),

@@ -118,6 +118,11 @@ class ScadaClient:
             await client.connect()
         except ua.uaerrors.UaStatusCodeError as err:
             name = type(err).__name__
+            if name == "BadCertificateUntrusted" and sec.pki_dir is not None:
+                raise ConfigError(
+                    f"{self.endpoint}: the server does not trust this client's certificate; copy "
+                    f"{sec.pki_dir / 'client_cert.der'} into the server's --trusted-clients folder"
+                ) from None
             if name in _REFUSED:
                 raise ConfigError(
                     f"{self.endpoint}: the server refused the login ({name}); give --user and the "

@@ -38,7 +38,13 @@ from asyncua.common.node import Node
 from wetwell.config import Station
 from wetwell.control.base import Controller, Observation, PumpCommand
 from wetwell.plant import Plant, PlantStep
-from wetwell.service.security import SERVER_URI, PasswordUserManager, ServerSecurity, ensure_certificate
+from wetwell.service.security import (
+    SERVER_URI,
+    PasswordUserManager,
+    ServerSecurity,
+    client_validator,
+    ensure_certificate,
+)
 from wetwell.station.intake import generate_intake
 
 NAMESPACE_URI = "urn:wetwell:station"
@@ -160,6 +166,8 @@ class PlantServer:
             tokens.insert(0, ua.AnonymousIdentityToken)
         server.set_security_policy(policies)
         server.set_identity_tokens(tokens)
+        if sec.trusted_clients is not None:
+            server.set_certificate_validator(await client_validator(sec.trusted_clients))
         idx = await server.register_namespace(NAMESPACE_URI)
         if idx != 2:  # the tag map's node ids assume ns=2
             raise RuntimeError(f"namespace {NAMESPACE_URI} got index {idx}, expected 2")

@@ -21,6 +21,8 @@ from typing import Any
 import yaml
 from asyncua.crypto import cert_gen
 from asyncua.crypto.permission_rules import User, UserRole
+from asyncua.crypto.truststore import TrustStore
+from asyncua.crypto.validator import CertificateValidator, CertificateValidatorOptions
 from asyncua.server.user_managers import UserManager
 from cryptography.x509.oid import ExtendedKeyUsageOID
 
@@ -91,6 +93,14 @@ class CertPair:
     key_pem: Path
 
 
+async def client_validator(trusted: Path) -> CertificateValidator:
+    """A validator that admits only the client certificates found in ``trusted``."""
+    store = TrustStore([trusted], [])
+    await store.load()
+    options = CertificateValidatorOptions.TRUSTED_VALIDATION | CertificateValidatorOptions.PEER_CLIENT
+    return CertificateValidator(options, store)
+
+
 async def ensure_certificate(pki_dir: str | Path, name: str, app_uri: str, server: bool) -> CertPair:
     """The application certificate and key in ``pki_dir``, generated when missing or invalid."""
     d = Path(pki_dir)
@@ -109,18 +119,29 @@ class ServerSecurity:
 
     Sign & Encrypt with Basic256Sha256 is always offered (a certificate is generated in
     ``pki_dir``); users authenticate by name and password. The unencrypted endpoint and
-    anonymous logins exist only with ``allow_anonymous`` (loopback tests and demos).
+    anonymous logins exist only with ``allow_anonymous`` (loopback tests and demos). With
+    ``trusted_clients``, only clients whose certificate is in that folder may open a secure
+    channel; without it any client certificate is accepted and the password is the gate.
     """
 
     pki_dir: Path
     users: dict[str, str] = field(default_factory=dict)
     allow_anonymous: bool = False
+    trusted_clients: Path | None = None  # folder of trusted client certificates (.der/.pem)
 
     def check(self) -> None:
         if not self.users and not self.allow_anonymous:
             raise ConfigError(
                 "the server has no users and anonymous access is off, so nobody could connect; "
                 "give --user NAME (password from $WETWELL_OPCUA_PASSWORD) or --users FILE, or --allow-anonymous"
+            )
+        d = self.trusted_clients
+        if d is not None and (
+            not d.is_dir() or not any(p.suffix.lower() in {".der", ".pem"} for p in d.iterdir())
+        ):
+            raise ConfigError(
+                f"--trusted-clients {d}: no .der/.pem client certificates there; copy each client's "
+                f"<pki>/client_cert.der into it"
             )
 
 

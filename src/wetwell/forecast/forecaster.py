@@ -78,7 +78,7 @@ class Forecaster:
         n_lags: int = 8,
         features: Sequence[str] | None = None,
         params: dict[str, Any] | None = None,
-        n_jobs: int = 2,
+        n_jobs: int = 1,
         seed: int = 0,
         max_rows: int | None = None,
         only_leads: Sequence[int] | None = None,
@@ -174,9 +174,7 @@ class Forecaster:
             sel = np.flatnonzero(ok)
             if self.max_rows is not None and sel.size > self.max_rows:
                 sel = np.sort(rng.choice(sel, size=self.max_rows, replace=False))
-            reg = make_regressor(
-                self.kind, self.quantiles, self.params, self.n_jobs, self.seed + k, self.features
-            )
+            reg = make_regressor(self.kind, self.quantiles, self.params, self.n_jobs, self.seed + k)
             reg.fit(x[sel], y[sel])
             self.regressors.append(reg)
             used.append(int(sel.size))
@@ -278,10 +276,8 @@ class Forecaster:
             rows = [a for a, r in enumerate(regs) for _ in r.boosters]
             self._fast = fastpath.FastBoosters(boosters, rows, len(self.features))
         raw = self._fast.predict(x).reshape(len(self.leads), len(self.quantiles))
-        anchor = regs[0].anchor
-        if anchor is not None:
-            raw = raw + x[:, anchor][:, None]
-        return np.sort(raw, axis=1).T
+        base = np.array([r._offset(x[a : a + 1])[0] for a, r in enumerate(regs)])
+        return np.sort(raw + base[:, None], axis=1).T
 
     # ------------------------------------------------------------ persistence of the model
 
@@ -308,7 +304,7 @@ class Forecaster:
         out = Path(folder)
         out.mkdir(parents=True, exist_ok=True)
         man = self.manifest()
-        man["leads"] = [
+        man["lead_models"] = [
             reg.save(out, f"k{k:02d}") for k, reg in zip(self.leads, self.regressors, strict=True)
         ]
         man.update(extra or {})

@@ -83,3 +83,60 @@ def virtual_inflow(
     w = frame["inflow_m3h"].to_numpy()
     w = w * (1.0 + meter_noise_frac * rng.standard_normal(n))
     return pd.Series(w, index=frame.index, name="inflow_m3h")
+
+
+def write_virtual_ingest(
+    folder: str | Path, series: pd.Series, episode_days: float = 1.0, gaps: int = 3, seed: int = 0
+) -> pd.DataFrame:
+    """A stand-in ingest folder (grid.parquet + episodes.parquet, by the contract) for a series.
+
+    For tests, benchmarks and trying the stage on its own. ``gaps`` invalid stretches of
+    1 h are cut into the grid; episodes are the valid stretches cut into pieces of
+    ``episode_days``; a seeded random 20 % of them are ``test``. Returns the episodes.
+    """
+    rng = np.random.default_rng(seed)
+    n = len(series)
+    step_s = (series.index[1] - series.index[0]).total_seconds()
+    valid = np.ones(n, dtype=bool)
+    gap_len = int(3600 / step_s)
+    for start in rng.choice(np.arange(n // 10, n - n // 10), size=gaps, replace=False):
+        valid[start : start + gap_len] = False
+    grid = pd.DataFrame(
+        {
+            "timestamp": series.index,
+            "inflow_m3h": np.where(valid, series.to_numpy(), np.nan),
+            "level_m": 6.0,
+            "valid": valid,
+        }
+    )
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    grid.to_parquet(folder / GRID, index=False)
+    per_ep = int(episode_days * 86400 / step_s)
+    rows, ep = [], 0
+    d = np.diff(np.concatenate([[0], valid.astype(int), [0]]))
+    for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True):
+        for s in range(a, b, per_ep):
+            e = min(b, s + per_ep)
+            if e - s >= 20:
+                rows.append((ep, s, e))
+                ep += 1
+    n_ep = len(rows)
+    test_ids = set(rng.choice(n_ep, size=max(1, round(0.2 * n_ep)), replace=False).tolist())
+    parts = []
+    for ep_id, s, e in rows:
+        parts.append(
+            pd.DataFrame(
+                {
+                    "episode_id": ep_id,
+                    "step": np.arange(e - s),
+                    "timestamp": series.index[s:e],
+                    "split": "test" if ep_id in test_ids else "train",
+                    "inflow_m3h": series.to_numpy()[s:e],
+                    "level_m": 6.0,
+                }
+            )
+        )
+    episodes = pd.concat(parts, ignore_index=True)
+    episodes.to_parquet(folder / EPISODES, index=False)
+    return episodes

@@ -39,10 +39,10 @@ KINDS = ("gbt", "lqr", "cond_by_hour", "persistence")
 # Defaults chosen for speed on a year of 2-min data on 2 cores; tuning replaces them.
 GBT_DEFAULTS: dict[str, Any] = {
     "learning_rate": 0.08,
-    "num_leaves": 31,
-    "min_data_in_leaf": 200,
+    "num_leaves": 15,
+    "min_data_in_leaf": 500,
     "feature_fraction": 0.9,
-    "lambda_l2": 1.0,
+    "lambda_l2": 5.0,
     "n_estimators": 200,
 }
 
@@ -168,30 +168,35 @@ class LinearQuantile:
 class GradientBoosted:
     """LightGBM with the quantile (pinball) loss, one booster per quantile.
 
-    With ``anchor`` (the column of ``lag1``, the issue-time value), the trees learn the
-    change ``W(t+k) − W(t)`` and the issue-time value is added back. Shifting by a known
-    value maps quantiles to quantiles, so nothing is lost; trees, which are piecewise
-    constant, then need not rebuild the level from bins of ``lag1``.
+    Boosting starts from a linear least-squares fit of the target on the same features
+    (LightGBM's ``init_score``) instead of a constant: the trees learn the quantiles of
+    what the linear model leaves. Shifting by a known value maps quantiles to quantiles,
+    so nothing is lost; piecewise-constant trees then need not rebuild the level from
+    bins of the lags (without it they trail LQR at short leads). ``base`` holds the
+    intercept and slopes ``(1 + n_features,)``.
     """
 
     def __init__(
         self,
         quantiles: Sequence[float],
         params: dict[str, Any] | None = None,
-        n_jobs: int = 2,
+        n_jobs: int = 1,
         seed: int = 0,
         boosters: list[lgb.Booster] | None = None,
-        anchor: int | None = None,
+        base: FloatArray | None = None,
     ) -> None:
         self.quantiles = tuple(quantiles)
         self.params = {**GBT_DEFAULTS, **(params or {})}
         self.n_jobs = n_jobs
         self.seed = seed
         self.boosters = boosters or []
-        self.anchor = anchor
+        self.base = base
 
     def _offset(self, x: FloatArray) -> FloatArray:
-        return x[:, self.anchor] if self.anchor is not None else np.zeros(len(x))
+        """The linear base [m³/h] for rows ``x``."""
+        if self.base is None:
+            raise ModelError("gbt: predict before fit")
+        return np.asarray(self.base[0] + x @ self.base[1:], dtype=float)
 
     def _lgb_params(self, tau: float) -> dict[str, Any]:
         p = {k: v for k, v in self.params.items() if k != "n_estimators"}
@@ -207,10 +212,10 @@ class GradientBoosted:
         }
 
     def fit(self, x: FloatArray, y: FloatArray) -> None:
+        design = np.column_stack([np.ones(len(x)), x])
+        self.base = np.linalg.lstsq(design, y, rcond=None)[0]
         # One binned Dataset serves every quantile of this lead.
-        data = lgb.Dataset(
-            x, y - self._offset(x), free_raw_data=False, params={"max_bin": 127, "verbose": -1}
-        )
+        data = lgb.Dataset(x, y - self._offset(x), free_raw_data=False, params={"max_bin": 127, "verbose": -1})
         rounds = int(self.params["n_estimators"])
         self.boosters = [
             lgb.train(self._lgb_params(tau), data, num_boost_round=rounds) for tau in self.quantiles
@@ -228,7 +233,8 @@ class GradientBoosted:
             name = f"{prefix}_{qlabel(tau)}.txt"
             b.save_model(str(folder / name))
             files.append(name)
-        return {"files": files, "anchor": self.anchor}
+        assert self.base is not None
+        return {"files": files, "base": self.base.tolist()}
 
     @classmethod
     def load(
@@ -240,7 +246,7 @@ class GradientBoosted:
             if not path.is_file():
                 raise ModelError(f"{path}: booster file missing; refit with `wetwell forecast fit`")
             boosters.append(lgb.Booster(model_file=str(path)))
-        return cls(quantiles, params, boosters=boosters, anchor=state.get("anchor"))
+        return cls(quantiles, params, boosters=boosters, base=np.asarray(state["base"], dtype=float))
 
 
 def make_regressor(
@@ -249,12 +255,10 @@ def make_regressor(
     params: dict[str, Any] | None,
     n_jobs: int,
     seed: int,
-    features: Sequence[str] = (),
 ) -> QuantileRegressor:
-    """A fresh, unfitted regressor of ``kind`` reading columns ``features``."""
+    """A fresh, unfitted regressor of ``kind``."""
     if kind == "gbt":
-        anchor = list(features).index("lag1") if "lag1" in features else None
-        return GradientBoosted(quantiles, params, n_jobs=n_jobs, seed=seed, anchor=anchor)
+        return GradientBoosted(quantiles, params, n_jobs=n_jobs, seed=seed)
     if kind == "lqr":
         return LinearQuantile(quantiles)
     if kind == "cond_by_hour":

@@ -79,9 +79,9 @@ def mean_pinball(forecaster: Forecaster, series: pd.Series, rows: BoolArray) -> 
 GBT_SPACE: dict[str, tuple[str, float, float]] = {
     "learning_rate": ("log", 0.02, 0.2),
     "num_leaves": ("int", 7, 63),
-    "min_data_in_leaf": ("logint", 20, 1000),
+    "min_data_in_leaf": ("logint", 50, 3000),
     "feature_fraction": ("float", 0.5, 1.0),
-    "lambda_l2": ("log", 1e-3, 30.0),
+    "lambda_l2": ("log", 0.01, 30.0),
     "n_estimators": ("int", 60, 300),
 }
 

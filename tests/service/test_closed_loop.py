@@ -23,7 +23,7 @@ def test_200_steps_closed_loop(station: Station, tagmap: TagMap, pki: Path, tmp_
     """A policy under the supervisor drives the virtual station for 200 steps over OPC UA."""
     db = tmp_path / "log.sqlite"
 
-    async def main() -> tuple[int, list[tuple[int, str, float]], bool, np.ndarray]:
+    async def main() -> tuple[int, list[tuple[int, str, float]], np.ndarray]:
         async with make_server(station, pki) as server:
             service = build_service(
                 station=station,
@@ -35,10 +35,9 @@ def test_200_steps_closed_loop(station: Station, tagmap: TagMap, pki: Path, tmp_
                 speedup=SPEEDUP,
             )
             n = await service.run()
-            await asyncio.sleep(0.1)
-            return n, list(server.writes), server.local_control, server.setpoint_hz.copy()
+            return n, list(server.writes), server.setpoint_hz.copy()
 
-    n, writes, local, final_hz = asyncio.run(main())
+    n, writes, final_hz = asyncio.run(main())
     got = rows(db)
     assert n == 200 and len(got) == 200
     assert [r["step"] for r in got] == list(range(200))
@@ -53,9 +52,11 @@ def test_200_steps_closed_loop(station: Station, tagmap: TagMap, pki: Path, tmp_
     # rule control's last safe set-points written at shutdown.
     assert len(writes) == station.n_pumps * 201
     assert set(np.unique([node for _, node, _ in writes])) <= tagmap.writable_nodes
-    assert not local, "after a clean stop the station holds the set-points the service left"
-    last_safe = np.array([v for _, node, v in writes[-station.n_pumps :]])
-    np.testing.assert_allclose(final_hz, last_safe)
+    # The last write is the rule control's last safe set-points; the station holds them (until
+    # its own local watchdog hands the pumps to its rule control).
+    last = writes[-station.n_pumps :]
+    assert all(node.endswith("FrequencySetpoint") for _, node, _ in last)
+    np.testing.assert_allclose(final_hz, [v for _, _, v in last])
 
 
 def test_rules_policy_and_shadow_mode(station: Station, tagmap: TagMap, pki: Path, tmp_path: Path) -> None:

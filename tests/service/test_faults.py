@@ -14,7 +14,6 @@ import sqlite3
 from collections.abc import Awaitable, Callable
 from pathlib import Path
 
-import pytest
 from service_helpers import SPEEDUP, LevelPolicy, TcpProxy, count_rows, make_server, rows, wait_until
 
 from wetwell.config import Station
@@ -28,20 +27,23 @@ FAULT_STEPS = 12
 RECOVERY_STEPS = 10
 
 
-def run_scenario(
+def run_phases(
     station: Station,
     tagmap: TagMap,
     pki: Path,
     db: Path,
-    inject: Action,
-    repair: Action,
+    phases: list[tuple[Action, Action]],
     timeout_s: float = 1.0,
     watchdog_s: float = 10.0,
-) -> tuple[int, int, list[sqlite3.Row]]:
-    """Run the service through the proxy; returns (first fault step, first repaired step, rows)."""
+) -> tuple[list[tuple[int, int]], list[sqlite3.Row]]:
+    """One service run through the proxy, one (inject, repair) fault after another.
+
+    Each phase starts only once the last three steps are clean; returns, per phase, (first
+    fault step, first repaired step), and all rows.
+    """
     policy = LevelPolicy()
 
-    async def main() -> tuple[int, int]:
+    async def main() -> list[tuple[int, int]]:
         async with make_server(station, pki) as server:
             proxy = TcpProxy(int(server.endpoint.rsplit(":", 1)[1]))
             await proxy.start()
@@ -56,26 +58,45 @@ def run_scenario(
                 watchdog_s=watchdog_s,
             )
             task = asyncio.create_task(service.run())
+            spans = []
             try:
                 await wait_until(lambda: count_rows(db) >= CLEAN_STEPS, 30, "clean steps")
-                s_in = count_rows(db)
-                await inject(server, policy, proxy)
-                await wait_until(lambda: count_rows(db) >= s_in + FAULT_STEPS, 30, "fault steps")
-                s_out = count_rows(db)
-                await repair(server, policy, proxy)
-                await wait_until(lambda: count_rows(db) >= s_out + RECOVERY_STEPS, 60, "recovery")
-                await wait_until(lambda: all(clean(r) for r in rows(db)[-3:]), 60, "three clean steps")
+                for inject, repair in phases:
+                    await wait_until(lambda: all(clean(r) for r in rows(db)[-3:]), 60, "three clean steps")
+                    s_in = count_rows(db)
+                    await inject(server, policy, proxy)
+                    await wait_until(lambda n=s_in + FAULT_STEPS: count_rows(db) >= n, 30, "fault steps")
+                    s_out = count_rows(db)
+                    await repair(server, policy, proxy)
+                    await wait_until(lambda n=s_out + RECOVERY_STEPS: count_rows(db) >= n, 60, "recovery")
+                    await wait_until(lambda: all(clean(r) for r in rows(db)[-3:]), 60, "three clean steps")
+                    spans.append((s_in, s_out))
             finally:
                 service.request_stop()
                 await asyncio.wait_for(task, 30)
                 await proxy.stop()
-            return s_in, s_out
+            return spans
 
-    s_in, s_out = asyncio.run(main())
+    spans = asyncio.run(main())
     got = rows(db)
     assert [r["step"] for r in got] == list(range(len(got))), "every step is logged"
-    assert not any(r["fallback"] for r in got[:s_in]), "clean before the fault"
-    return s_in, s_out, got
+    assert not any(r["fallback"] for r in got[: spans[0][0]]), "clean before the first fault"
+    return spans, got
+
+
+def run_scenario(
+    station: Station,
+    tagmap: TagMap,
+    pki: Path,
+    db: Path,
+    inject: Action,
+    repair: Action,
+    timeout_s: float = 1.0,
+    watchdog_s: float = 10.0,
+) -> tuple[int, int, list[sqlite3.Row]]:
+    """One fault: returns (first fault step, first repaired step, rows)."""
+    spans, got = run_phases(station, tagmap, pki, db, [(inject, repair)], timeout_s, watchdog_s)
+    return spans[0][0], spans[0][1], got
 
 
 def clean(row: sqlite3.Row) -> bool:
@@ -109,22 +130,29 @@ SENSOR_FAULTS = [
 ]
 
 
-@pytest.mark.parametrize(("name", "fault", "raw_reason"), SENSOR_FAULTS, ids=[f[0] for f in SENSOR_FAULTS])
-def test_level_sensor_faults(
-    station: Station, tagmap: TagMap, pki: Path, tmp_path: Path, name: str, fault: Fault, raw_reason: str
-) -> None:
-    async def inject(server: PlantServer, policy: LevelPolicy, proxy: TcpProxy) -> None:
-        server.inject("Level", fault)
+def test_level_sensor_faults(station: Station, tagmap: TagMap, pki: Path, tmp_path: Path) -> None:
+    """Level NaN, stuck, out of range, stale and bad status, one after another in one run."""
 
-    async def repair(server: PlantServer, policy: LevelPolicy, proxy: TcpProxy) -> None:
-        server.inject("Level", None)
+    def phase(fault: Fault) -> tuple[Action, Action]:
+        async def inject(server: PlantServer, policy: LevelPolicy, proxy: TcpProxy) -> None:
+            server.inject("Level", fault)
 
-    s_in, s_out, got = run_scenario(station, tagmap, pki, tmp_path / "log.sqlite", inject, repair)
-    hit = check_fallback_and_recovery(got, s_in, s_out, "sensor_invalid:level_m")
-    raw = json.loads(hit[0]["raw_json"])["level_m"]
-    assert raw["invalid"].startswith(raw_reason)
-    # The held (last valid) level is what the state carried, never the corrupted value.
-    assert all(3.0 < r["level_m"] < 7.5 for r in hit)
+        async def repair(server: PlantServer, policy: LevelPolicy, proxy: TcpProxy) -> None:
+            server.inject("Level", None)
+
+        return inject, repair
+
+    spans, got = run_phases(
+        station, tagmap, pki, tmp_path / "log.sqlite", [phase(f) for _, f, _ in SENSOR_FAULTS]
+    )
+    for k, ((name, _, raw_reason), (s_in, s_out)) in enumerate(zip(SENSOR_FAULTS, spans, strict=True)):
+        # Rows up to the next phase: the fault window, the recovery, and clean steps after it.
+        upto = got[: spans[k + 1][0]] if k + 1 < len(spans) else got
+        hit = check_fallback_and_recovery(upto, s_in, s_out, "sensor_invalid:level_m")
+        reasons = {json.loads(r["raw_json"])["level_m"].get("invalid", "")[: len(raw_reason)] for r in hit}
+        assert reasons == {raw_reason}, (name, reasons)
+        # The held (last valid) level is what the state carried, never the corrupted value.
+        assert all(3.0 < r["level_m"] < 7.5 for r in hit), name
 
 
 def test_policy_exception(station: Station, tagmap: TagMap, pki: Path, tmp_path: Path) -> None:
@@ -171,7 +199,7 @@ def test_connection_dropped(station: Station, tagmap: TagMap, pki: Path, tmp_pat
 
 
 def test_watchdog_on_a_hung_link(station: Station, tagmap: TagMap, pki: Path, tmp_path: Path) -> None:
-    """Requests that never get an answer (request timeout 5 s) are cut by the 0.5 s watchdog."""
+    """Requests that never get an answer (request timeout 5 s) are cut by the 0.3 s watchdog."""
 
     async def inject(server: PlantServer, policy: LevelPolicy, proxy: TcpProxy) -> None:
         proxy.blackhole = True
@@ -181,8 +209,8 @@ def test_watchdog_on_a_hung_link(station: Station, tagmap: TagMap, pki: Path, tm
         proxy.cut()
 
     db = tmp_path / "log.sqlite"
-    s_in, s_out, got = run_scenario(station, tagmap, pki, db, inject, repair, timeout_s=5.0, watchdog_s=0.5)
-    hit = check_fallback_and_recovery(got, s_in, s_out, "watchdog:0.5s")
+    s_in, s_out, got = run_scenario(station, tagmap, pki, db, inject, repair, timeout_s=5.0, watchdog_s=0.3)
+    hit = check_fallback_and_recovery(got, s_in, s_out, "watchdog:0.3s")
     assert all(r["wrote"] == 0 for r in hit)
     events = [e["kind"] for e in rows(db, "SELECT kind FROM events ORDER BY event_id")]
     assert "watchdog" in events and "reconnected" in events

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from wetwell.errors import ConfigError
+from wetwell.errors import ConfigError, WetwellError
 from wetwell.sweep.job import count_attempts, prepare_station, read_result, run_job, write_json_atomic
 from wetwell.sweep.spec import Job, SweepSpec, expand
 
@@ -75,12 +75,29 @@ def ray_session(
         ray.shutdown()
 
 
-def _job_task(fn: JobFn, job: Job, job_dir: str, prepared: dict[str, str] | None) -> dict[str, Any]:
+def _job_task(fn: JobFn, job: Job, job_dir: str, prepared: dict[str, Any] | None) -> dict[str, Any]:
+    if prepared is not None and "error" in prepared:  # the station's preparation failed for good
+        return {
+            "status": "failed",
+            "job_id": job.job_id,
+            "label": job.label,
+            "stage": "prepare",
+            **prepared,
+        }
     return fn(job, job_dir, prepared)
 
 
-def _prepare_task(prepare: dict[str, Any], folder: str, need_forecasts: bool) -> dict[str, str]:
-    return prepare_station(prepare, folder, need_forecasts)
+def _prepare_task(prepare: dict[str, Any], folder: str, need_forecasts: bool) -> dict[str, Any]:
+    # A project error (bad history, too little data) is the same on every attempt: hand it to
+    # the station's jobs as their failure instead of raising it into Ray's retries.
+    try:
+        return prepare_station(prepare, folder, need_forecasts)
+    except WetwellError as err:
+        return {
+            "error": f"{type(err).__name__}: {err}",
+            "retryable": False,
+            "attempts": count_attempts(Path(folder)),
+        }
 
 
 def station_folder(out_dir: Path, job: Job) -> Path:

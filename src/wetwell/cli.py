@@ -10,6 +10,7 @@ from wetwell.control.ppo import commands as ppo_commands
 from wetwell.data import commands as data_commands
 from wetwell.emulator import commands as emulator_commands
 from wetwell.errors import WetwellError
+from wetwell.evaluate import commands as evaluate_commands
 from wetwell.forecast import commands as forecast_commands
 from wetwell.service import commands as service_commands
 from wetwell.station import commands as station_commands
@@ -28,6 +29,7 @@ for _module in (
     emulator_commands,
     ppo_commands,
     service_commands,
+    evaluate_commands,
 ):
     _module.register(app)
 

@@ -76,13 +76,19 @@ class Emulator:
         Above ``levels.alarm_m`` the station's bypass share of the intake skips the tank; the
         next level is kept within [0, ``levels.overflow_m``] (above it the tank spills).
         """
-        lv = self.station.levels
         h = np.asarray(level_m, dtype=float)
         q_out = self.outflow_m3h(power_kw, h)
+        return q_out, self.next_level_m(h, inflow_m3h, q_out)
+
+    def next_level_m(
+        self, level_m: npt.ArrayLike, inflow_m3h: npt.ArrayLike, outflow_m3h: npt.ArrayLike
+    ) -> FloatArray:
+        """The level model's next level [m] (inputs broadcast), with the bypass above the alarm level."""
+        lv = self.station.levels
+        h = np.asarray(level_m, dtype=float)
         q_in = np.asarray(inflow_m3h, dtype=float)
         q_in = np.where(h > lv.alarm_m, q_in * (1.0 - self.station.bypass.share), q_in)
-        h_next = np.clip(self.level.next_level_m(h, q_in, q_out), 0.0, lv.overflow_m)
-        return q_out, h_next
+        return np.clip(self.level.next_level_m(h, q_in, outflow_m3h), 0.0, lv.overflow_m)
 
 
 def check_station(station: Station, meta: dict[str, Any], source: str) -> None:

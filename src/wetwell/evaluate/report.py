@@ -1,0 +1,414 @@
+"""The evaluation report: ``evaluation.json`` and one self-contained HTML page.
+
+The JSON is shaped ``{"scenarios": {NAME: {"emulator": FIGURES, "plant": FIGURES}}}``
+(``history`` has the plant side only), plus the optimum's discretisation error, the
+paper's table and the training quartiles. The HTML embeds its figures (PNG, base64), so
+it can be mailed or archived as one file.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from wetwell.config import Station  # noqa: E402
+from wetwell.evaluate.kpis import EpisodeResult, figures, quartiles, saving_captured  # noqa: E402
+from wetwell.evaluate.scenarios import TestEpisode  # noqa: E402
+
+#: DIGEST §7: the paper's test set (90 days), its emulator. Alarms as q25/q50/q75 where given.
+PAPER_TABLE: dict[str, dict[str, Any]] = {
+    "rules": {"alarms": "1671", "energy_mwh": 379.8, "vs_rules_pct": None, "level": "6.05 ± 0.39"},
+    "ppo_none": {
+        "alarms": "6.47 / 7.05 / 7.54",
+        "energy_mwh": 464.0,
+        "vs_rules_pct": -22.19,
+        "level": "6.06 ± 0.35",
+    },
+    "ppo_probabilistic": {
+        "alarms": "4.36 / 4.55 / 4.68",
+        "energy_mwh": 369.7,
+        "vs_rules_pct": 2.66,
+        "level": "6.36 ± 0.21",
+    },
+    "ppo_perfect": {"alarms": "4 / 4 / 4", "energy_mwh": 342.3, "vs_rules_pct": 9.95, "level": "6.58 ± 0.15"},
+}
+
+SCENARIO_LABELS = {
+    "history": "recorded history (today's rules as they ran)",
+    "rules": "rule controller",
+    "ppo_none": "PPO, no forecasts",
+    "ppo_probabilistic": "PPO, probabilistic forecasts",
+    "ppo_perfect": "PPO, perfect forecasts",
+    "optimum": "perfect-information optimum",
+}
+
+
+def scenario_figures(
+    station: Station, results: dict[str, dict[str, list[EpisodeResult]]]
+) -> dict[str, dict[str, dict[str, Any]]]:
+    """FIGURES per scenario and side, with the saving captured against the same side's rules and optimum."""
+    out = {
+        name: {side: figures(station, rs) for side, rs in sides.items()} for name, sides in results.items()
+    }
+    for side in ("emulator", "plant"):
+        rules = out.get("rules", {}).get(side)
+        best = out.get("optimum", {}).get(side)
+        if rules is None or best is None:
+            continue
+        for sides in out.values():
+            if side in sides:
+                sides[side]["saving_captured"] = saving_captured(
+                    float(sides[side]["energy_mwh"] or 0.0),
+                    float(rules["energy_mwh"] or 0.0),
+                    float(best["energy_mwh"] or 0.0),
+                )
+    return out
+
+
+def training_quartiles(run_dirs: dict[str, Path], last_frac: float = 1 / 3) -> dict[str, dict[str, Any]]:
+    """Quartiles of alarms and energy over the last third of each run's evaluations (the paper: last 5,000 of 15,000)."""
+    out: dict[str, dict[str, Any]] = {}
+    for variant, rd in run_dirs.items():
+        path = rd / "curves.csv"
+        if not path.is_file():
+            continue
+        c = pd.read_csv(path).dropna(subset=["eval_alarms"])
+        tail = c[c["iteration"] > c["iteration"].max() * (1 - last_frac)]
+        out[f"ppo_{variant}"] = {
+            "evaluations": int(len(tail)),
+            "alarm_records": quartiles(tail["eval_alarms"]),
+            "energy_mwh": quartiles(tail["eval_energy_kwh"] / 1000.0),
+        }
+    return out
+
+
+def _png(fig: Any) -> str:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return base64.b64encode(buf.getvalue()).decode()
+
+
+def _save_and_embed(fig: Any, out_dir: Path, name: str) -> str:
+    fig.savefig(out_dir / f"{name}.png", dpi=110, bbox_inches="tight")
+    return _png(fig)
+
+
+def training_curves_figure(run_dirs: dict[str, Path]) -> Any | None:
+    if not run_dirs:
+        return None
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.6))
+    for variant, rd in run_dirs.items():
+        path = rd / "curves.csv"
+        if not path.is_file():
+            continue
+        c = pd.read_csv(path).dropna(subset=["eval_alarms"])
+        if c.empty:
+            continue
+        win = max(3, len(c) // 12)
+        for ax, col, scale in ((axes[0], "eval_alarms", 1.0), (axes[1], "eval_energy_kwh", 1e-3)):
+            s = c[col] * scale
+            roll = s.rolling(win, min_periods=1)
+            (line,) = ax.plot(c["iteration"], roll.median(), label=variant)
+            ax.fill_between(
+                c["iteration"], roll.quantile(0.25), roll.quantile(0.75), color=line.get_color(), alpha=0.25
+            )
+    axes[0].set(title="alarm records on the test episodes", xlabel="iteration", ylabel="records")
+    axes[1].set(title="energy on the test episodes", xlabel="iteration", ylabel="MWh")
+    axes[0].legend(title="forecasts")
+    fig.suptitle("Training curves: rolling median with the interquartile band")
+    return fig
+
+
+def episode_figure(
+    station: Station,
+    episodes: Sequence[TestEpisode],
+    results: dict[str, dict[str, list[EpisodeResult]]],
+    side: str,
+    max_steps: int,
+) -> Any:
+    """Level and cumulative energy of rules, PPO and the optimum over the longest test episode."""
+    e = int(np.argmax([ep.level_m.size for ep in episodes]))
+    ep = episodes[e]
+    n = min(max_steps, ep.level_m.size)
+    t = ep.timestamp[:n]
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(11, 5.5), sharex=True)
+    for name in ("rules", "ppo_probabilistic", "ppo_perfect", "ppo_none", "optimum"):
+        if name not in results or side not in results[name]:
+            continue
+        r = results[name][side][e]
+        a1.plot(t, r.level_m[:n], lw=1, label=SCENARIO_LABELS[name])
+        a2.plot(t[1:], np.cumsum(r.energy_kwh[: n - 1]) / 1000.0, lw=1.2, label=SCENARIO_LABELS[name])
+    lv = station.levels
+    a1.axhline(lv.alarm_m, color="red", ls="--", lw=0.8)
+    a1.axhline(lv.setpoint_m, color="grey", ls=":", lw=0.8)
+    a1.set(ylabel="level [m]", title=f"test episode {ep.episode_id} on the {side}")
+    a2.set(ylabel="cumulative energy [MWh]")
+    a1.legend(fontsize=8, loc="lower left")
+    return fig
+
+
+def storm_figure(
+    station: Station,
+    episodes: Sequence[TestEpisode],
+    results: dict[str, dict[str, list[EpisodeResult]]],
+    side: str,
+) -> Any:
+    """The stormiest day of the test set: does PPO draw the tank down ahead of the surge?"""
+    window = int(round(12 * 3600 / station.step_s))
+    best = (0, 0, -np.inf)
+    for e, ep in enumerate(episodes):
+        q = ep.inflow_m3h
+        if q.size <= 2 * window:
+            continue
+        rise = q[window:] - q[:-window]
+        k = int(np.argmax(rise))
+        if rise[k] > best[2]:
+            best = (e, k, float(rise[k]))
+    e, k, _ = best
+    ep = episodes[e]
+    a, b = max(0, k - window), min(ep.inflow_m3h.size, k + 2 * window)
+    t = ep.timestamp[a:b]
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(11, 5.5), sharex=True)
+    a1.plot(t, ep.inflow_m3h[a:b], color="k", lw=1)
+    a1.set(ylabel="intake [m³/h]", title=f"storm in test episode {ep.episode_id} ({side})")
+    for name in ("rules", "ppo_none", "ppo_probabilistic", "ppo_perfect", "optimum"):
+        if name in results and side in results[name]:
+            a2.plot(t, results[name][side][e].level_m[a:b], lw=1, label=SCENARIO_LABELS[name])
+    a2.axhline(station.levels.alarm_m, color="red", ls="--", lw=0.8)
+    a2.set(ylabel="level [m]")
+    a2.legend(fontsize=8, loc="lower left")
+    return fig
+
+
+def _fmt(v: Any, digits: int = 3) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, float):
+        if not np.isfinite(v):
+            return "–"
+        return f"{v:,.{digits}g}" if abs(v) < 1000 else f"{v:,.0f}"
+    return f"{v:,}" if isinstance(v, int) else html.escape(str(v))
+
+
+def headline_rows(figs: dict[str, dict[str, dict[str, Any]]], side: str) -> list[dict[str, Any]]:
+    rules = figs.get("rules", {}).get(side)
+    rows = []
+    for name, sides in figs.items():
+        f = sides.get(side)
+        if f is None:
+            continue
+        vs = (
+            None
+            if rules is None or rules["energy_mwh"] == 0
+            else 100.0 * (rules["energy_mwh"] - f["energy_mwh"]) / rules["energy_mwh"]
+        )
+        rows.append(
+            {
+                "scenario": name,
+                "alarm_records": f["alarm_records"],
+                "alarm_events": f["alarm_events"],
+                "energy_mwh": f["energy_mwh"],
+                "saving_vs_rules_pct": vs,
+                "level": f"{f['level_mean_m']:.2f} ± {f['level_std_m']:.2f}",
+                "saving_captured": f["saving_captured"],
+            }
+        )
+    return rows
+
+
+def headline_markdown(figs: dict[str, dict[str, dict[str, Any]]], side: str) -> str:
+    lines = [
+        "| scenario | alarm records | alarm events | energy [MWh] | saving vs rules | level [m] | saving captured |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in headline_rows(figs, side):
+        vs = "–" if r["saving_vs_rules_pct"] is None else f"{r['saving_vs_rules_pct']:+.1f} %"
+        cap = "–" if r["saving_captured"] is None else f"{r['saving_captured']:.2f}"
+        lines.append(
+            f"| {r['scenario']} | {r['alarm_records']} | {r['alarm_events']} | {r['energy_mwh']:.1f} | {vs} | {r['level']} | {cap} |"
+        )
+    return "\n".join(lines)
+
+
+def _table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in headers)
+    body = "".join("<tr>" + "".join(f"<td>{_fmt(c)}</td>" for c in r) + "</tr>" for r in rows)
+    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def write_report(
+    out_dir: str | Path,
+    station: Station,
+    episodes: Sequence[TestEpisode],
+    results: dict[str, dict[str, list[EpisodeResult]]],
+    run_dirs: dict[str, Path],
+    discretisation_kwh: dict[str, float],
+    extra_sections: Sequence[tuple[str, str]] = (),
+) -> dict[str, Any]:
+    """Write ``evaluation.json``, ``index.html`` and the figures (PNG) into ``out_dir``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    figs = scenario_figures(station, results)
+    doc: dict[str, Any] = {
+        "station": station.name,
+        "test_episodes": len(episodes),
+        "test_steps": int(sum(ep.level_m.size for ep in episodes)),
+        "test_days": float(sum(ep.level_m.size for ep in episodes) * station.step_s / 86400.0),
+        "scenarios": figs,
+        "optimum_discretisation_mwh": {k: v / 1000.0 for k, v in discretisation_kwh.items()},
+        "training_quartiles": training_quartiles(run_dirs),
+        "paper": PAPER_TABLE,
+    }
+    tmp = out / "evaluation.json.tmp"
+    tmp.write_text(json.dumps(doc, indent=2, default=float) + "\n")
+    tmp.replace(out / "evaluation.json")
+
+    images = []
+    curves = training_curves_figure(run_dirs)
+    if curves is not None:
+        images.append(("Training curves", _save_and_embed(curves, out, "training_curves")))
+    images.append(
+        (
+            "An episode: level and cumulative energy",
+            _save_and_embed(
+                episode_figure(station, episodes, results, "emulator", int(3 * 86400 / station.step_s)),
+                out,
+                "episode",
+            ),
+        )
+    )
+    images.append(
+        (
+            "A storm: drawing the tank down ahead of time",
+            _save_and_embed(storm_figure(station, episodes, results, "emulator"), out, "storm"),
+        )
+    )
+
+    ours = {r["scenario"]: r for r in headline_rows(figs, "emulator")}
+    paper_rows = []
+    for name, p in PAPER_TABLE.items():
+        o = ours.get(name)
+        paper_rows.append(
+            [
+                SCENARIO_LABELS[name],
+                p["alarms"],
+                p["energy_mwh"],
+                "–" if p["vs_rules_pct"] is None else f"{p['vs_rules_pct']:+.2f} %",
+                p["level"],
+                "–" if o is None else o["alarm_records"],
+                "–" if o is None else o["energy_mwh"],
+                "–"
+                if o is None or o["saving_vs_rules_pct"] is None
+                else f"{o['saving_vs_rules_pct']:+.1f} %",
+                "–" if o is None else o["level"],
+            ]
+        )
+    gap_rows = []
+    for name, sides in figs.items():
+        if "emulator" in sides and "plant" in sides:
+            em, pl = sides["emulator"], sides["plant"]
+            gap_rows.append(
+                [
+                    SCENARIO_LABELS[name],
+                    em["energy_mwh"],
+                    pl["energy_mwh"],
+                    f"{100 * (pl['energy_mwh'] - em['energy_mwh']) / em['energy_mwh']:+.1f} %"
+                    if em["energy_mwh"]
+                    else "–",
+                    em["alarm_records"],
+                    pl["alarm_records"],
+                    f"{em['level_mean_m']:.2f} / {pl['level_mean_m']:.2f}",
+                ]
+            )
+    side_tables = "".join(
+        f"<h3>on the {side}</h3>"
+        + _table(
+            [
+                "scenario",
+                "alarm records",
+                "alarm events",
+                "unavoidable",
+                "overflow records",
+                "spilled m³",
+                "energy MWh",
+                "kWh/m³",
+                "level mean",
+                "level std",
+                "starts/day",
+                "saving captured",
+            ],
+            [
+                [
+                    SCENARIO_LABELS[n],
+                    *(
+                        s[side][k]
+                        for k in (
+                            "alarm_records",
+                            "alarm_events",
+                            "unavoidable_alarms",
+                            "overflow_records",
+                            "overflow_m3",
+                            "energy_mwh",
+                            "kwh_per_m3",
+                            "level_mean_m",
+                            "level_std_m",
+                            "starts_per_day",
+                            "saving_captured",
+                        )
+                    ),
+                ]
+                for n, s in figs.items()
+                if side in s
+            ],
+        )
+        for side in ("emulator", "plant")
+    )
+    tq = doc["training_quartiles"]
+    tq_rows = [
+        [
+            SCENARIO_LABELS.get(k, k),
+            v["evaluations"],
+            f"{v['alarm_records']['q25']:.1f} / {v['alarm_records']['q50']:.1f} / {v['alarm_records']['q75']:.1f}",
+            f"{v['energy_mwh']['q25']:.2f} / {v['energy_mwh']['q50']:.2f} / {v['energy_mwh']['q75']:.2f}",
+        ]
+        for k, v in tq.items()
+    ]
+    extra = "".join(f"<h2>{html.escape(title)}</h2>{body}" for title, body in extra_sections)
+    page = f"""<!doctype html><html><head><meta charset="utf-8"><title>wetwell evaluation — {html.escape(station.name)}</title>
+<style>body{{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;color:#222}}table{{border-collapse:collapse;margin:0.5em 0 1.5em}}
+td,th{{border:1px solid #ccc;padding:3px 8px;text-align:right}}th{{background:#f2f2f2}}td:first-child{{text-align:left}}img{{max-width:100%}}</style></head><body>
+<h1>Evaluation of station “{html.escape(station.name)}”</h1>
+<p>{len(episodes)} test episodes, {doc["test_days"]:.1f} days, full length from their recorded initial levels; every scenario
+on the learned emulator and on the virtual station's physics (closed loop, same intake and pump availability).
+The optimum is solved on the model it runs on; its estimated discretisation error is
+{doc["optimum_discretisation_mwh"].get("emulator", 0):.3f} MWh (emulator) and {doc["optimum_discretisation_mwh"].get("plant", 0):.3f} MWh (plant).</p>
+<h2>The paper's table beside ours (emulator side)</h2>
+<p>The paper's figures are over its own 90-day test set on its emulator of the Lisbon station (DIGEST §7); ours over the test
+episodes here. Compare the relative columns.</p>
+{_table(["scenario", "paper alarms", "paper MWh", "paper vs rules", "paper level", "our alarm records", "our MWh", "our vs rules", "our level"], paper_rows)}
+<h2>All figures</h2>{side_tables}
+<h2>Model versus plant</h2>
+<p>The same controllers on the learned emulator and on the physics; the gap is what a utility would see between the model and the real station.</p>
+{_table(["scenario", "MWh emulator", "MWh plant", "plant vs emulator", "alarms emulator", "alarms plant", "level emulator / plant"], gap_rows)}
+<h2>Training variability</h2><p>Quartiles (q25 / q50 / q75) over the last third of each run's deterministic evaluations.</p>
+{_table(["agent", "evaluations", "alarm records", "energy MWh"], tq_rows)}
+{"".join(f'<h2>{html.escape(t)}</h2><img src="data:image/png;base64,{b}">' for t, b in images)}
+{extra}
+</body></html>"""
+    tmp_html = out / "index.html.tmp"
+    tmp_html.write_text(page)
+    tmp_html.replace(out / "index.html")
+    return doc

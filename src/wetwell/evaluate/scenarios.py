@@ -1,0 +1,263 @@
+"""Every controller on the same test days, on the learned emulator and on the physics.
+
+Scenarios (issue 7): ``history`` (today's rules as they ran — the record itself, plant side
+only), ``rules`` (the rule controller), ``ppo_none`` / ``ppo_probabilistic`` /
+``ppo_perfect`` (trained policies, found in the run folders given), and ``optimum`` (the
+perfect-information optimum solved on the same model it runs on). Each runs on the test
+episodes, full length, from their recorded initial level, with their recorded intake and
+pump availability — on the emulator (``EmulatorPlant``) and on the virtual station's
+physics (``VirtualStation``), through the one loop :func:`run_closed_loop`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+import pandas as pd
+
+from wetwell.config import Station
+from wetwell.control.base import Controller
+from wetwell.control.optimum import OptimumController, PerfectInformationOptimum, StepModel
+from wetwell.control.ppo.policy import PolicyController, load_policy
+from wetwell.control.rules import RuleController
+from wetwell.data.episodes import load_episodes
+from wetwell.emulator.env import observation_encoder
+from wetwell.emulator.episodes import EpisodeBank, load_bank
+from wetwell.emulator.model import Emulator
+from wetwell.emulator.plant import EmulatorPlant
+from wetwell.errors import ModelError
+from wetwell.evaluate.kpis import EpisodeResult
+from wetwell.plant import Plant
+from wetwell.station.plant import PhysicsStepModel, VirtualStation
+from wetwell.station.simulate import run_closed_loop
+
+FloatArray = npt.NDArray[np.float64]
+SIDES = ("emulator", "plant")
+PPO_VARIANTS = ("none", "probabilistic", "perfect")
+
+
+@dataclass(frozen=True)
+class TestEpisode:
+    """One test episode: records (N,) and per-step inputs; forecasts per variant (N, rows, H)."""
+
+    episode_id: int
+    inflow_m3h: FloatArray
+    online: npt.NDArray[np.bool_]
+    level_m: FloatArray
+    power_kw: FloatArray
+    outflow_m3h: FloatArray
+    timestamp: pd.DatetimeIndex
+    forecasts: dict[str, FloatArray]
+
+
+def _forecast_rows(bank: EpisodeBank, e: int) -> FloatArray:
+    a, n = int(bank.start[e]), int(bank.length[e])
+    rows = {"probabilistic": 3, "perfect": 1, "none": 0}[bank.variant]
+    return bank.forecast[a : a + n].reshape(n, rows, bank.horizon)
+
+
+def load_test_episodes(
+    data_dir: str | Path, station: Station, variants: Iterable[str], horizon: int | None = None
+) -> list[TestEpisode]:
+    """The test episodes of an ingest folder, with the forecasts each variant needs."""
+    frame = load_episodes(data_dir, station)
+    frame = frame[frame["split"] == "test"].sort_values(["episode_id", "step"])
+    banks = {v: load_bank(data_dir, station, v, horizon).select("test") for v in set(variants) if v != "none"}
+    out = []
+    for e, (eid, ep) in enumerate(frame.groupby("episode_id", sort=True)):
+        fc = {}
+        for v, bank in banks.items():
+            if int(bank.episode_id[e]) != int(eid):
+                raise ModelError(
+                    f"{data_dir}: episode order differs between episodes.parquet and the forecasts"
+                )
+            fc[v] = _forecast_rows(bank, e)
+        out.append(
+            TestEpisode(
+                episode_id=int(eid),
+                inflow_m3h=ep["inflow_m3h"].to_numpy(dtype=float),
+                online=np.column_stack(
+                    [ep[station.pump_columns(i)[2]].to_numpy() > 0 for i in range(station.n_pumps)]
+                ),
+                level_m=ep["level_m"].to_numpy(dtype=float),
+                power_kw=np.column_stack(
+                    [ep[station.pump_columns(i)[0]].to_numpy(dtype=float) for i in range(station.n_pumps)]
+                ),
+                outflow_m3h=ep["outflow_m3h"].to_numpy(dtype=float),
+                timestamp=pd.DatetimeIndex(ep["timestamp"]),
+                forecasts=fc,
+            )
+        )
+    if not out:
+        raise ModelError(f"{data_dir}: no test episodes; re-run `wetwell ingest` with a test split")
+    return out
+
+
+def history_result(ep: TestEpisode, station: Station) -> EpisodeResult:
+    """The record itself: recorded levels, and the recorded power over each step."""
+    dt_h = station.step_s / 3600.0
+    p = ep.power_kw[:-1]
+    return EpisodeResult(
+        level_m=ep.level_m,
+        energy_kwh=p.sum(axis=1) * dt_h,
+        outflow_m3h=np.nan_to_num(ep.outflow_m3h[:-1]),
+        power_kw=p,
+        overflow_m3=None,
+    )
+
+
+def run_episode(
+    plant: Plant,
+    controller: Controller,
+    ep: TestEpisode,
+    variant: str | None = None,
+    estimates_spill: bool = True,
+) -> EpisodeResult:
+    """One controller on one plant over one episode, from the recorded initial level."""
+    st = plant.station
+    n = ep.inflow_m3h.size - 1
+    fc = ep.forecasts.get(variant) if variant else None
+    forecast_fn: Callable[[int], FloatArray | None] | None = (lambda k: fc[k]) if fc is not None else None
+    traj = run_closed_loop(
+        plant, controller, ep.inflow_m3h[:n], ep.online[:n], float(ep.level_m[0]), forecast_fn
+    )
+    power = traj[[st.pump_columns(i)[0] for i in range(st.n_pumps)]].to_numpy()
+    return EpisodeResult(
+        level_m=np.concatenate([[ep.level_m[0]], traj["level_m"].to_numpy()]),
+        energy_kwh=traj["energy_kwh"].to_numpy(),
+        outflow_m3h=traj["outflow_m3h"].to_numpy(),
+        power_kw=power,
+        overflow_m3=traj["overflow_m3"].to_numpy() if estimates_spill else None,
+    )
+
+
+class EmulatorStepModel:
+    """The learned emulator on many (level, action) pairs at once, for the optimum's DP."""
+
+    def __init__(self, emulator: Emulator) -> None:
+        self.emulator = emulator
+        self.station = emulator.station
+
+    def outflow_power(
+        self, level_m: FloatArray, power_frac: FloatArray, online: npt.NDArray[np.bool_]
+    ) -> tuple[FloatArray, FloatArray]:
+        n_l, n_a = level_m.size, power_frac.shape[0]
+        h = np.repeat(np.asarray(level_m, dtype=float), n_a)
+        frac = np.tile(power_frac, (n_l, 1))
+        p_kw = self.emulator.power.from_setpoint(frac, np.broadcast_to(online, frac.shape), h)
+        q = self.emulator.outflow_m3h(p_kw, h)
+        return q.reshape(n_l, n_a), p_kw.sum(axis=1).reshape(n_l, n_a)
+
+    def next_level(self, level_m: FloatArray, inflow_m3h: float, outflow_m3h: FloatArray) -> FloatArray:
+        return self.emulator.next_level_m(level_m, inflow_m3h, outflow_m3h)
+
+
+@dataclass(frozen=True)
+class PolicyRun:
+    variant: str
+    run_dir: Path
+
+
+def find_policy_runs(run_dirs: Iterable[str | Path]) -> dict[str, PolicyRun]:
+    """Map each run folder to its observation variant (read from the saved policy's layout)."""
+    found: dict[str, PolicyRun] = {}
+    for rd in run_dirs:
+        rd = Path(rd)
+        candidates = (
+            [rd]
+            if (rd / "policy").is_dir()
+            else sorted(p for p in rd.iterdir() if (p / "policy").is_dir())
+            if rd.is_dir()
+            else []
+        )
+        if not candidates:
+            raise ModelError(f"{rd}: no trained policy (expected {rd}/policy/ written by `wetwell train`)")
+        for c in candidates:
+            policy = load_policy(c / "policy")
+            names = policy.meta.obs_names
+            variant = (
+                "probabilistic"
+                if any(n.startswith("fc_q") for n in names)
+                else "perfect"
+                if any(n.startswith("fc_true") for n in names)
+                else "none"
+            )
+            if variant in found:
+                raise ModelError(
+                    f"{c}: a second '{variant}' policy (the first is {found[variant].run_dir}); give one run per variant"
+                )
+            found[variant] = PolicyRun(variant, c)
+    return found
+
+
+def policy_controller(run: PolicyRun, station: Station) -> tuple[PolicyController, int]:
+    policy = load_policy(run.run_dir / "policy", station=station)
+    names = policy.meta.obs_names
+    horizon = sum(1 for n in names if n.startswith("fc_q50") or n.startswith("fc_true"))
+    enc = observation_encoder(station, run.variant, horizon)
+    return PolicyController(policy, enc, names), horizon
+
+
+def _constant_factory(ctl: Controller) -> Callable[[TestEpisode, str], Controller]:
+    """A factory that hands out one stateless controller (a policy keeps no state between steps)."""
+
+    def make(ep: TestEpisode, side: str) -> Controller:
+        return ctl
+
+    return make
+
+
+def scenario_controllers(
+    station: Station, emulator: Emulator, runs: dict[str, PolicyRun]
+) -> dict[str, tuple[Callable[[TestEpisode, str], Controller], str | None]]:
+    """Each scenario's controller factory (per episode and side) and its forecast variant."""
+    models: dict[str, StepModel] = {
+        "emulator": EmulatorStepModel(emulator),
+        "plant": PhysicsStepModel(station),
+    }
+    optima = {side: PerfectInformationOptimum(m) for side, m in models.items()}
+    out: dict[str, tuple[Callable[[TestEpisode, str], Controller], str | None]] = {
+        "rules": (lambda ep, side: RuleController(), None),
+    }
+    for variant, run in runs.items():
+        ctl, _ = policy_controller(run, station)
+        out[f"ppo_{variant}"] = (_constant_factory(ctl), variant)
+    out["optimum"] = (
+        lambda ep, side: OptimumController(
+            optima[side], ep.inflow_m3h[:-1], ep.online[:-1], float(ep.level_m[0])
+        ),
+        None,
+    )
+    return out
+
+
+def run_scenarios(
+    station: Station,
+    emulator: Emulator,
+    episodes: list[TestEpisode],
+    runs: dict[str, PolicyRun],
+    progress: Callable[[str], None] | None = None,
+) -> tuple[dict[str, dict[str, list[EpisodeResult]]], dict[str, float]]:
+    """Results per scenario and side, and the optimum's discretisation error per side [kWh]."""
+    results: dict[str, dict[str, list[EpisodeResult]]] = {
+        "history": {"plant": [history_result(e, station) for e in episodes]}
+    }
+    disc = {side: 0.0 for side in SIDES}
+    for name, (make, variant) in scenario_controllers(station, emulator, runs).items():
+        results[name] = {}
+        for side in SIDES:
+            rs = []
+            for ep in episodes:
+                plant: Plant = EmulatorPlant(emulator) if side == "emulator" else VirtualStation(station)
+                ctl = make(ep, side)
+                rs.append(run_episode(plant, ctl, ep, variant, estimates_spill=side == "plant"))
+                if isinstance(ctl, OptimumController) and ctl.plan is not None:
+                    disc[side] += ctl.plan.discretisation_kwh
+                if progress is not None:
+                    progress(f"{name} on the {side}")
+            results[name][side] = rs
+    return results, disc

@@ -1,0 +1,116 @@
+"""The main job: the whole chain on one station, laid out as the stages' own commands write it.
+
+``DIR/history.parquet`` (+ ``.summary.json``) → ``DIR/data/`` (ingest) → ``DIR/forecast/``
+(models, ``forecast.json``) and ``DIR/data/forecasts.parquet`` → ``DIR/emulator/`` →
+``DIR/runs/{none,probabilistic,perfect}/`` → ``DIR/report/`` (``evaluation.json``,
+``index.html``). Every stage is called as a function, so the demo and the stage commands
+cannot drift apart.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+
+from wetwell.config import Station, default_station_path, load_station
+
+#: Default budget: enough training for the agents to pass the rules on a 2-core machine in
+#: well under 30 minutes for the whole chain (docs/evaluation.md has the timings).
+DEMO_DAYS = 150.0
+DEMO_ITERATIONS = 2000
+FULL_DAYS = 365.0
+FULL_ITERATIONS = 15_000
+
+
+def _stage(console: Console, title: str) -> float:
+    console.rule(f"[bold]{title}")
+    return time.perf_counter()
+
+
+def run_demo(
+    out: str | Path,
+    station: str | Path | Station | None = None,
+    *,
+    days: float | None = None,
+    budget: float = 1.0,
+    seed: int = 0,
+    full: bool = False,
+    forecast_trials: int | None = None,
+    console: Console | None = None,
+) -> dict[str, Any]:
+    """Simulate → ingest → forecast → emulate → train three agents → evaluate; returns evaluation.json."""
+    from wetwell.control.ppo.train import PPOConfig, train
+    from wetwell.data.ingest import ingest
+    from wetwell.emulator.env import make_batched_env, make_eval_env
+    from wetwell.emulator.fit import fit_emulator
+    from wetwell.evaluate.evaluate import evaluate
+    from wetwell.forecast.pipeline import evaluate_suite, fit_suite
+    from wetwell.station.simulate import simulate_history, write_history
+
+    con = console or Console()
+    root = Path(out)
+    st = station if isinstance(station, Station) else load_station(station or default_station_path())
+    days = days if days is not None else (FULL_DAYS if full else DEMO_DAYS)
+    iterations = max(1, int(round((FULL_ITERATIONS if full else DEMO_ITERATIONS) * budget)))
+    timings: dict[str, float] = {}
+    if root.exists():
+        for sub in ("data", "forecast", "emulator", "runs", "report"):
+            shutil.rmtree(root / sub, ignore_errors=True)
+    root.mkdir(parents=True, exist_ok=True)
+
+    t = _stage(con, f"1/6 virtual station: {days:g} days under today's rules")
+    sim = simulate_history(st, days, seed=seed, show_progress=True)
+    write_history(sim, root / "history.parquet")
+    timings["simulate"] = time.perf_counter() - t
+
+    t = _stage(con, "2/6 ingest")
+    result = ingest(root / "history.parquet", st, root / "data", seed=seed, overwrite=True, progress=con.log)
+    con.log(f"{result.summary['n_episodes'] if hasattr(result, 'summary') else ''} episodes")
+    timings["ingest"] = time.perf_counter() - t
+
+    t = _stage(con, "3/6 intake forecasts")
+    fit_suite(
+        root / "data",
+        root / "forecast",
+        trials=forecast_trials if forecast_trials is not None else (8 if full else 2),
+        seed=seed,
+        progress=con.log,
+    )
+    evaluate_suite(root / "data", root / "forecast", root / "forecast", progress=con.log)
+    timings["forecast"] = time.perf_counter() - t
+
+    t = _stage(con, "4/6 learned emulator")
+    fit_emulator(root / "data", st, root / "emulator", progress=con.log)
+    timings["emulator"] = time.perf_counter() - t
+
+    t = _stage(con, f"5/6 PPO: three agents × {iterations:,} iterations")
+    run_dirs = []
+    for variant in ("none", "probabilistic", "perfect"):
+        cfg = PPOConfig.validated(
+            {"iterations": iterations, "seed": seed, "eval_every": max(1, iterations // 40)}, "demo"
+        )
+        common = dict(
+            data_dir=root / "data",
+            emulator_dir=root / "emulator",
+            forecasts=variant,
+            **cfg.reward.model_dump(),
+        )
+        env = make_batched_env(n_envs=cfg.n_envs, seed=cfg.seed, **common)
+        eval_env = make_eval_env(**common)
+        con.log(f"training the agent with forecasts = {variant}")
+        train(env, eval_env, cfg, root / "runs" / variant, progress=True)
+        run_dirs.append(root / "runs" / variant)
+    timings["train"] = time.perf_counter() - t
+
+    t = _stage(con, "6/6 evaluation on the emulator and on the physics")
+    doc = evaluate(root / "data", root / "emulator", run_dirs, root / "report", st, progress=None)
+    timings["evaluate"] = time.perf_counter() - t
+    timings["total"] = sum(timings.values())
+    doc["demo"] = {"days": days, "iterations_per_agent": iterations, "seed": seed, "seconds": timings}
+    (root / "report" / "evaluation.json").write_text(json.dumps(doc, indent=2, default=float) + "\n")
+    return doc

@@ -69,10 +69,13 @@ def test_wal_schema_resume_and_view(tmp_path: Path) -> None:
 
 def test_reward_terms_follow_the_paper(station: Station) -> None:
     p = np.array([110.0, 55.0, 0.0, 0.0, 0.0])
-    assert reward_terms(6.0, p, station) == (3.0, pytest.approx(-165.0 / 550.0))
+    # DIGEST §6: +3 in band, −600 outside, −ΣP/P_installed; r = 1·r_level + 0.4·r_power.
+    r_level, r_power, r = reward_terms(6.0, p, station)
+    assert (r_level, r_power) == (3.0, pytest.approx(-165.0 / 550.0))
+    assert r == pytest.approx(3.0 - 0.4 * 165.0 / 550.0)
     assert reward_terms(7.3, p, station)[0] == -600.0
     assert reward_terms(2.9, p, station)[0] == -600.0
-    assert np.isnan(reward_terms(float("nan"), p, station)[0])
+    assert np.isnan(reward_terms(float("nan"), p, station)[2])
 
 
 def test_committed_steps_survive_kill_9(tmp_path: Path) -> None:

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from wetwell.config import Station
+from wetwell.emulator.reward import reward
 
 SCHEMA_VERSION = 1
 
@@ -78,15 +79,19 @@ CREATE VIEW IF NOT EXISTS sars AS
 """
 
 
-def reward_terms(level_m: float, power_kw: np.ndarray, station: Station) -> tuple[float, float]:
-    """(r_level, r_power) of one state (DIGEST §6); NaN terms when the inputs are NaN."""
-    lv = station.levels
-    if math.isfinite(level_m):
-        r_level = 3.0 if lv.band_low_m <= level_m <= lv.band_high_m else -600.0
-    else:
-        r_level = float("nan")
-    r_power = -float(np.sum(power_kw)) / station.installed_power_kw
-    return r_level, r_power
+def reward_terms(level_m: float, power_kw: np.ndarray, station: Station) -> tuple[float, float, float]:
+    """(r_level, r_power, reward) of one state with the paper's constants (DIGEST §6).
+
+    Computed by :func:`wetwell.emulator.reward.reward`, the same function training uses;
+    NaN where the level is NaN.
+    """
+    total_kw = float(np.sum(power_kw))
+    r_power = -total_kw / station.installed_power_kw
+    if not math.isfinite(level_m):
+        return float("nan"), r_power, float("nan")
+    # With c1 = 1 and c2 = 0 the reward is the level term alone.
+    r_level = float(reward(level_m, 0.0, station, c1=1.0, c2=0.0))
+    return r_level, r_power, float(reward(level_m, total_kw, station))
 
 
 def utc_iso(t_s: float | None = None) -> str:

@@ -42,10 +42,6 @@ from wetwell.service.opcua_client import Backoff, ScadaClient, ScadaUnavailable
 from wetwell.service.tags import TagMap
 from wetwell.service.validate import RawReading, Reading, ReadingValidator
 
-#: Reward weights of DIGEST §6 (c1 on the level term, c2 on the power term).
-C1_LEVEL = 1.0
-C2_POWER = 0.4
-
 
 @dataclass(frozen=True)
 class ServiceConfig:
@@ -122,8 +118,7 @@ class ControlService:
                 "speedup": cfg.speedup,
                 "safety": self.supervisor.limits.model_dump(),
                 "forecaster": None if self.forecast is None else type(self.forecast.forecaster).__name__,
-                "c1": C1_LEVEL,
-                "c2": C2_POWER,
+                "reward": "wetwell.emulator.reward.reward with its defaults (c1 = 1, c2 = 0.4)",
             },
         )
         loop = asyncio.get_running_loop()
@@ -287,10 +282,11 @@ class ControlService:
     ) -> None:
         level_ok = readings["level_m"].valid
         power_ok = all(readings[self.station.pump_columns(i)[0]].valid for i in range(self.station.n_pumps))
-        r_level, r_power = reward_terms(obs.level_m if level_ok else math.nan, obs.power_kw, self.station)
+        r_level, r_power, reward = reward_terms(
+            obs.level_m if level_ok else math.nan, obs.power_kw, self.station
+        )
         if not power_ok:
-            r_power = math.nan
-        reward = C1_LEVEL * r_level + C2_POWER * r_power
+            r_power = reward = math.nan
         raw_out = {
             name: {
                 "value": rr.value if isinstance(rr.value, int | float | bool) else None,

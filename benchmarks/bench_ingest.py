@@ -20,7 +20,6 @@ import argparse
 import json
 import os
 import platform
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -30,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from common import cpu_model, median_time
 
 from wetwell.config import default_station_path, load_station
 from wetwell.data.ingest import ingest
@@ -62,25 +62,6 @@ ingest(sys.argv[1], station, sys.argv[2], overwrite=True)
 traced = tracemalloc.get_traced_memory()[1] / 2**20 if trace else 0.0
 print(json.dumps({"base_mb": base, "peak_mb": high_water_mb(), "traced_mb": traced}))
 """
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
-def timed(fn, repeats: int = 3) -> tuple[float, list[float]]:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), times
 
 
 def plain_script(path: Path, step: str) -> pd.DataFrame:
@@ -138,9 +119,9 @@ def main() -> None:
         def peer() -> None:
             results["peer"] = plain_script(csv_path, step)
 
-        ours_med, ours_all = timed(ours_csv)
-        pq_med, pq_all = timed(ours_parquet)
-        peer_med, peer_all = timed(peer)
+        ours_med, ours_all = median_time(ours_csv)
+        pq_med, pq_all = median_time(ours_parquet)
+        peer_med, peer_all = median_time(peer)
         mem = memory(csv_path, root / "out-mem", "rss")
         traced = memory(csv_path, root / "out-mem", "trace")
 

@@ -60,13 +60,14 @@ def register(app: typer.Typer) -> None:
         data: Path = typer.Option(..., "--data", help="ingest folder with grid.parquet"),
         model: Path = typer.Option(..., "--model", help="model folder from `wetwell forecast fit`"),
         out: Path = typer.Option(..., "--out", help="report folder to write"),
+        max_lags: int = typer.Option(16, help="longest lag count on the MAE-versus-lags curve"),
     ) -> None:
         """Score the models out of sample: forecast.json, CSV tables, PNG figures."""
         from wetwell.forecast.pipeline import evaluate_suite
 
         try:
             with console.status("evaluating…"):
-                result = evaluate_suite(data, model, out, progress=lambda m: console.log(m))
+                result = evaluate_suite(data, model, out, max_lags=max_lags, progress=lambda m: console.log(m))
         except WetwellError as err:
             console.print(f"[red]error:[/red] {err}")
             raise typer.Exit(2) from None

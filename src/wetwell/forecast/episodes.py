@@ -72,7 +72,7 @@ def span_mask(n: int, pos: IntArray, groups: npt.ArrayLike) -> BoolArray:
     return mask
 
 
-def test_period(
+def out_of_sample_rows(
     index: pd.DatetimeIndex, episodes: pd.DataFrame | None, test_frac: float = 0.25
 ) -> tuple[BoolArray, str]:
     """Out-of-sample grid rows: the spans of the test episodes, or else the last ``test_frac``."""

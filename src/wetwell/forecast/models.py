@@ -38,12 +38,12 @@ KINDS = ("gbt", "lqr", "cond_by_hour", "persistence")
 
 # Defaults chosen for speed on a year of 2-min data on 2 cores; tuning replaces them.
 GBT_DEFAULTS: dict[str, Any] = {
-    "learning_rate": 0.08,
+    "learning_rate": 0.12,
     "num_leaves": 15,
     "min_data_in_leaf": 500,
     "feature_fraction": 0.9,
     "lambda_l2": 5.0,
-    "n_estimators": 200,
+    "n_estimators": 120,
 }
 
 
@@ -120,14 +120,24 @@ class CondByHour:
 
 
 class LinearQuantile:
-    """Linear quantile regression with an intercept, one fit per quantile (statsmodels)."""
+    """Linear quantile regression with an intercept, one fit per quantile (statsmodels).
+
+    The IRLS solver stops when no coefficient (of standardised features, so in [m³/h])
+    moves by more than ``p_tol_m3h``; 1e-3 m³/h is far below any score's resolution and
+    needs a fraction of the iterations of statsmodels' default 1e-6.
+    """
 
     def __init__(
-        self, quantiles: Sequence[float], coef: FloatArray | None = None, max_iter: int = 2000
+        self,
+        quantiles: Sequence[float],
+        coef: FloatArray | None = None,
+        max_iter: int = 2000,
+        p_tol_m3h: float = 1e-3,
     ) -> None:
         self.quantiles = tuple(quantiles)
         self.coef = coef  # (n_quantiles, 1 + n_features), intercept first
         self.max_iter = max_iter
+        self.p_tol_m3h = p_tol_m3h
         self.not_converged = 0
 
     def fit(self, x: FloatArray, y: FloatArray) -> None:
@@ -143,7 +153,7 @@ class LinearQuantile:
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always", IterationLimitWarning)
                 warnings.simplefilter("ignore", RuntimeWarning)
-                res = QuantReg(y, design).fit(q=tau, max_iter=self.max_iter, p_tol=1e-6)
+                res = QuantReg(y, design).fit(q=tau, max_iter=self.max_iter, p_tol=self.p_tol_m3h)
             self.not_converged += sum(isinstance(w.message, IterationLimitWarning) for w in caught)
             beta = np.asarray(res.params, dtype=float)
             # Back to raw feature units: intercept' = b0 - Σ b_j μ_j / σ_j, slope' = b_j / σ_j.

@@ -29,7 +29,7 @@ import pandas as pd
 from wetwell.errors import ModelError
 from wetwell.forecast import features as ft
 from wetwell.forecast import io, plots, report
-from wetwell.forecast.episodes import STATE_QUANTILES, episode_forecasts, test_period, training_rows
+from wetwell.forecast.episodes import STATE_QUANTILES, episode_forecasts, out_of_sample_rows, training_rows
 from wetwell.forecast.forecaster import DEFAULT_QUANTILES, Forecaster, load_forecaster
 from wetwell.forecast.models import GBT_DEFAULTS, KINDS
 from wetwell.forecast.tuning import choose_lags, lag_curve, time_folds, tune_gbt
@@ -88,7 +88,7 @@ def fit_suite(
     ft.check_horizon(step_s, horizon)
     eps = io.load_episodes(data_dir)
     index = pd.DatetimeIndex(series.index)
-    test, test_source = test_period(index, eps, test_frac)
+    test, test_source = out_of_sample_rows(index, eps, test_frac)
     history = ft.history_steps(step_s, max(max_lags, lags or 1))
     train = training_rows(test, horizon, history)
     say(f"grid: {len(series)} rows of {step_s:g} s, {counts['invalid']} invalid; out of sample: {test_source} "

@@ -77,20 +77,45 @@ def checks(result: dict, ablation: pd.DataFrame) -> list[tuple[str, bool, str]]:
     out = []
     g, lq, cb, pe = m["gbt"], m["lqr"], m["cond_by_hour"], m["persistence"]
     ok = [a < b for a, b in zip(g["crps_m3h"], lq["crps_m3h"], strict=True)]
-    out.append(("GBT CRPS < LQR CRPS at every lead", all(ok), f"fails at leads {[k for k, o in zip(leads, ok, strict=True) if not o]}"))
+    out.append(
+        (
+            "GBT CRPS < LQR CRPS at every lead",
+            all(ok),
+            f"fails at leads {[k for k, o in zip(leads, ok, strict=True) if not o]}",
+        )
+    )
     ok = [a < b for a, b in zip(lq["crps_m3h"], cb["crps_m3h"], strict=True)]
-    out.append(("LQR CRPS < CondByHour CRPS at every lead", all(ok), f"fails at leads {[k for k, o in zip(leads, ok, strict=True) if not o]}"))
+    out.append(
+        (
+            "LQR CRPS < CondByHour CRPS at every lead",
+            all(ok),
+            f"fails at leads {[k for k, o in zip(leads, ok, strict=True) if not o]}",
+        )
+    )
     ok = [a < b for k, a, b in zip(leads, g["mae_m3h"], pe["mae_m3h"], strict=True) if k > 1]
     out.append(("GBT median MAE < persistence at every lead > 1", all(ok), f"{sum(ok)}/{len(ok)} leads"))
     dev = g["calibration_dev"]
     worst = max(abs(v) for v in dev.values())
     out.append(("GBT calibration within ±3 points", worst <= 0.03, f"worst {100 * worst:.2f} points"))
     a = ablation.set_index("model")
-    out.append(("ablation: lags (M3) beat calendar (M4) on MAE and CRPS",
-                bool(a.loc["M3", "mae_m3h"] < a.loc["M4", "mae_m3h"] and a.loc["M3", "crps_m3h"] < a.loc["M4", "crps_m3h"]), ""))
+    out.append(
+        (
+            "ablation: lags (M3) beat calendar (M4) on MAE and CRPS",
+            bool(
+                a.loc["M3", "mae_m3h"] < a.loc["M4", "mae_m3h"]
+                and a.loc["M3", "crps_m3h"] < a.loc["M4", "crps_m3h"]
+            ),
+            "",
+        )
+    )
     best = a["crps_m3h"].min()
-    out.append(("ablation: M10 best or within 1 % (CRPS)", bool(a.loc["M10", "crps_m3h"] <= 1.01 * best),
-                f"M10 {a.loc['M10', 'crps_m3h']:.1f} vs best {best:.1f} ({a['crps_m3h'].idxmin()})"))
+    out.append(
+        (
+            "ablation: M10 best or within 1 % (CRPS)",
+            bool(a.loc["M10", "crps_m3h"] <= 1.01 * best),
+            f"M10 {a.loc['M10', 'crps_m3h']:.1f} vs best {best:.1f} ({a['crps_m3h'].idxmin()})",
+        )
+    )
     return out
 
 
@@ -110,45 +135,154 @@ def latency(model_dir: Path, series: pd.Series, n: int = 300) -> dict[str, float
     ms = 1e3 * np.asarray(times)
     # Booster.predict path for comparison (one call per booster).
     e = int(ends[0])
-    x = ft.feature_block(w[e - need + 1 : e + 1], int(series.index[e - need + 1].value), f.step_s or 0.0,
-                         np.array([need - 1]), f.leads, f.features)[:, 0, :]
+    x = ft.feature_block(
+        w[e - need + 1 : e + 1],
+        int(series.index[e - need + 1].value),
+        f.step_s or 0.0,
+        np.array([need - 1]),
+        f.leads,
+        f.features,
+    )[:, 0, :]
     t = time.perf_counter()
     for _ in range(20):
         for a, reg in enumerate(f.regressors):
             reg.predict(x[a : a + 1])
     slow = 1e3 * (time.perf_counter() - t) / 20
-    return {"median_ms": float(np.median(ms)), "p95_ms": float(np.percentile(ms, 95)), "max_ms": float(ms.max()),
-            "booster_predict_ms": slow, "n_boosters": sum(len(getattr(r, "boosters", [])) for r in f.regressors)}
+    return {
+        "median_ms": float(np.median(ms)),
+        "p95_ms": float(np.percentile(ms, 95)),
+        "max_ms": float(ms.max()),
+        "booster_predict_ms": slow,
+        "n_boosters": sum(len(getattr(r, "boosters", [])) for r in f.regressors),
+    }
 
 
-def peer(series: pd.Series) -> str:
+def peer(series: pd.Series, n_lags: int, horizon: int, quantiles: list[float], n_issue: int = 200) -> str:
+    """skforecast ForecasterDirect + LGBMRegressor(objective="quantile") on the same inputs.
+
+    One ForecasterDirect per quantile, lags 1…L, exog = calendar of the target time and the
+    value 24 h before it (cot/god are functions of the lags and are not passed). Both sides
+    fit on the first 70 % of the series (gaps forward-filled for skforecast, which needs a
+    complete series) and forecast ``n_issue`` issue times from the rest.
+    """
     if importlib.util.find_spec("skforecast") is None:
         return "peer not installed (skforecast is not importable here; `make bench` installs it)"
-    return "skforecast importable, but the comparison run is not implemented in this version"
+    try:
+        from lightgbm import LGBMRegressor
+
+        try:
+            from skforecast.direct import ForecasterDirect
+        except ImportError:  # skforecast < 0.14
+            from skforecast.ForecasterAutoregDirect import ForecasterAutoregDirect as ForecasterDirect
+
+        from wetwell.forecast.forecaster import Forecaster
+        from wetwell.forecast.metrics import crps_quantiles, mae
+
+        s, step_s = ft.uniform_series(series)
+        y = s.ffill().bfill()
+        y.index = pd.RangeIndex(len(y))  # skforecast works on positions here
+        day = ft.steps_per_day(step_s)
+        t_ns = s.index.as_unit("ns").asi8
+        exog = pd.DataFrame(ft.calendar_of(t_ns), index=y.index)
+        exog["day_lag"] = y.shift(day).bfill()
+        cut = int(0.7 * len(y))
+        f_ours = Forecaster("gbt", horizon=horizon, quantiles=quantiles, n_lags=n_lags)
+        rows = np.zeros(len(s), dtype=bool)
+        rows[:cut] = True
+        t = time.perf_counter()
+        f_ours.fit(s, rows)
+        ours_fit = time.perf_counter() - t
+        peers, t = [], time.perf_counter()
+        for tau in quantiles:
+            reg = LGBMRegressor(
+                objective="quantile",
+                alpha=tau,
+                n_estimators=120,
+                learning_rate=0.12,
+                num_leaves=15,
+                min_child_samples=500,
+                n_jobs=1,
+                verbose=-1,
+            )
+            fd = ForecasterDirect(regressor=reg, steps=horizon, lags=n_lags)
+            fd.fit(y=y.iloc[:cut], exog=exog.iloc[:cut])
+            peers.append(fd)
+        peer_fit = time.perf_counter() - t
+        rng = np.random.default_rng(0)
+        issues = np.sort(rng.integers(cut + day, len(y) - horizon - 1, size=n_issue))
+        w = s.to_numpy()
+        qs_p, qs_o, obs, lat_p, lat_o = [], [], [], [], []
+        for i in issues:
+            last = y.iloc[i - max(n_lags, day) + 1 : i + 1]
+            ex = exog.iloc[i + 1 : i + 1 + horizon]
+            t = time.perf_counter()
+            qp = np.column_stack(
+                [np.asarray(fd.predict(steps=horizon, last_window=last, exog=ex)) for fd in peers]
+            )
+            lat_p.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            qo = f_ours.predict_one(w[i - f_ours.history_steps + 1 : i + 1], s.index[i]).T
+            lat_o.append(time.perf_counter() - t)
+            qs_p.append(np.sort(qp, axis=1))
+            qs_o.append(qo)
+            obs.append(w[i + 1 : i + 1 + horizon])
+        yv = np.concatenate(obs)
+        ok = np.isfinite(yv)
+        med = quantiles.index(0.5)
+        res = {}
+        for name, q in (("skforecast", np.concatenate(qs_p)), ("wetwell", np.concatenate(qs_o))):
+            res[name] = (mae(yv[ok], q[ok, med]), crps_quantiles(yv[ok], q[ok], quantiles))
+        return "\n".join(
+            [
+                "| | fit (s) | single predict (ms, median) | MAE | CRPS |",
+                "|---|---|---|---|---|",
+                f"| skforecast ForecasterDirect x {len(quantiles)} | {peer_fit:.0f} | {1e3 * np.median(lat_p):.1f} | "
+                f"{res['skforecast'][0]:.1f} | {res['skforecast'][1]:.1f} |",
+                f"| wetwell gbt | {ours_fit:.0f} | {1e3 * np.median(lat_o):.2f} | {res['wetwell'][0]:.1f} | {res['wetwell'][1]:.1f} |",
+                f"(first 70 % of the series to fit, {n_issue} issue times from the rest, {horizon} leads)",
+            ]
+        )
+    except Exception as err:  # report, do not hide, a peer API mismatch
+        return f"skforecast importable but the comparison failed: {err!r}"
 
 
 def run_case(label: str, work: Path, series: pd.Series, trials: int, horizon: int) -> dict:
     data, models, rep = work / "data", work / "model", work / "report"
     write_virtual_ingest(data, series, episode_days=2.0, gaps=6, seed=1)
     t = time.perf_counter()
-    suite = fit_suite(data, models, horizon=horizon, trials=trials, progress=lambda m: print(f"[{label}] {m}", flush=True))
+    suite = fit_suite(
+        data, models, horizon=horizon, trials=trials, progress=lambda m: print(f"[{label}] {m}", flush=True)
+    )
     fit_s = time.perf_counter() - t
     t = time.perf_counter()
     result = evaluate_suite(data, models, rep, progress=lambda m: print(f"[{label}] {m}", flush=True))
     eval_s = time.perf_counter() - t
     ablation = pd.read_csv(rep / "ablation.csv")
-    return {"suite": suite, "result": result, "ablation": ablation, "fit_s": fit_s, "eval_s": eval_s,
-            "checks": checks(result, ablation), "report": rep, "models": models, "data": data}
+    return {
+        "suite": suite,
+        "result": result,
+        "ablation": ablation,
+        "fit_s": fit_s,
+        "eval_s": eval_s,
+        "checks": checks(result, ablation),
+        "report": rep,
+        "models": models,
+        "data": data,
+    }
 
 
 def markdown(frame: pd.DataFrame) -> str:
     head = "| " + " | ".join(frame.columns) + " |\n" + "|---" * len(frame.columns) + "|"
-    return head + "".join("\n| " + " | ".join(str(v) for v in row) + " |" for row in frame.itertuples(index=False))
+    return head + "".join(
+        "\n| " + " | ".join(str(v) for v in row) + " |" for row in frame.itertuples(index=False)
+    )
 
 
 def table(result: dict) -> str:
-    lines = ["| lead | " + " | ".join(f"{n} MAE / CRPS" for n in result["models"]) + " |",
-             "|---" * (len(result["models"]) + 1) + "|"]
+    lines = [
+        "| lead | " + " | ".join(f"{n} MAE / CRPS" for n in result["models"]) + " |",
+        "|---" * (len(result["models"]) + 1) + "|",
+    ]
     for i, k in enumerate(result["leads"]):
         cells = []
         for m in result["models"].values():
@@ -194,7 +328,8 @@ def main() -> None:
         "| what | measured | target |",
         "|---|---|---|",
         f"| GBT fit, {len(g['mae_m3h'])} leads x {len(suite['quantiles'])} quantiles, "
-        f"{suite['in_sample_rows']} in-sample rows | {suite['fit_seconds']['gbt']:.0f} s | < 600 s |",
+        f"{suite['in_sample_rows']} in-sample rows | {suite['fit_seconds']['gbt']:.0f} s wall, "
+        f"{suite['fit_cpu_seconds']['gbt']:.0f} s CPU (1 thread) | < 600 s |",
         f"| lag choice (LQR median, 1…16 lags) | {suite['seconds'].get('lags', 0):.0f} s | – |",
         f"| Optuna tuning ({args.trials} trials x 3 folds, leads 1 and H, 3 quantiles, <= 40k rows) | "
         f"{suite['seconds'].get('tuning', 0):.0f} s | – |",
@@ -217,7 +352,10 @@ def main() -> None:
         "",
         "## Acceptance checks",
         "",
-        *[f"- [{'x' if ok else ' '}] {name}" + (f" — {note}" if note else "") for name, ok, note in main_case["checks"]],
+        *[
+            f"- [{'x' if ok else ' '}] {name}" + (f" — {note}" if note else "")
+            for name, ok, note in main_case["checks"]
+        ],
         "",
         "## Ablation, lead 1, LQR (this data vs the paper)",
         "",
@@ -227,11 +365,14 @@ def main() -> None:
         "",
         table(case15["result"]),
         "",
-        *[f"- [{'x' if ok else ' '}] {name}" + (f" — {note}" if note else "") for name, ok, note in case15["checks"]],
+        *[
+            f"- [{'x' if ok else ' '}] {name}" + (f" — {note}" if note else "")
+            for name, ok, note in case15["checks"]
+        ],
         "",
         "## Peer: skforecast",
         "",
-        peer(s2),
+        peer(s2, int(suite["n_lags"]), 20, [float(q) for q in suite["quantiles"]]),
         "",
     ]
     RESULTS.parent.mkdir(parents=True, exist_ok=True)

@@ -25,8 +25,24 @@ def test_fit_and_evaluate_on_15_min_data(tmp_path: Path) -> None:
     runner = CliRunner()
     res = runner.invoke(
         app,
-        ["forecast", "fit", "--data", str(data), "--out", str(model), "--horizon", str(H), "--trials", "1",
-         "--episode-folds", "2", "--lags", "4", "--quantiles", "0.05,0.1,0.25,0.5,0.75,0.9,0.95"],
+        [
+            "forecast",
+            "fit",
+            "--data",
+            str(data),
+            "--out",
+            str(model),
+            "--horizon",
+            str(H),
+            "--trials",
+            "1",
+            "--episode-folds",
+            "2",
+            "--lags",
+            "4",
+            "--quantiles",
+            "0.05,0.1,0.25,0.5,0.75,0.9,0.95",
+        ],
     )
     assert res.exit_code == 0, res.output
     man = json.loads((model / "gbt" / "forecaster.json").read_text())
@@ -39,7 +55,21 @@ def test_fit_and_evaluate_on_15_min_data(tmp_path: Path) -> None:
     assert list(fc.columns[:2]) == ["episode_id", "step"] and f"fc_q75_k{H}" in fc.columns
     assert not fc.isna().any().any()
 
-    res = runner.invoke(app, ["forecast", "evaluate", "--data", str(data), "--model", str(model), "--out", str(report), "--max-lags", "5"])
+    res = runner.invoke(
+        app,
+        [
+            "forecast",
+            "evaluate",
+            "--data",
+            str(data),
+            "--model",
+            str(model),
+            "--out",
+            str(report),
+            "--max-lags",
+            "5",
+        ],
+    )
     assert res.exit_code == 0, res.output
     out = json.loads((report / "forecast.json").read_text())
     assert set(out) == {"leads", "models"} and out["leads"] == list(range(1, H + 1))

@@ -96,7 +96,9 @@ def test_predict_one_fills_missing_history(gbt: Forecaster, series_40d: pd.Serie
 @pytest.mark.parametrize("kind", ["gbt", "lqr", "cond_by_hour", "persistence"])
 def test_save_load_round_trip(kind: str, series_40d: pd.Series, tmp_path: Path) -> None:
     s = series_40d.iloc[: 6 * 720]
-    f = Forecaster(kind, horizon=3, quantiles=TAUS, n_lags=3, params={"n_estimators": 20}, max_rows=2000).fit(s)
+    f = Forecaster(kind, horizon=3, quantiles=TAUS, n_lags=3, params={"n_estimators": 20}, max_rows=2000).fit(
+        s
+    )
     f.save(tmp_path / kind)
     g = load_forecaster(tmp_path, kind)
     assert g.step_s == 120.0 and g.history_steps == 720 and g.features == f.features

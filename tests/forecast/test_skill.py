@@ -64,7 +64,9 @@ def test_sharpness_widens_with_coverage(scores: dict[str, dict]) -> None:
 
 def test_ablation_lags_beat_calendar(series_40d: pd.Series, split: tuple[np.ndarray, np.ndarray]) -> None:
     train, test = split
-    table = ablation(series_40d, train, test, n_lags=8, quantiles=(0.1, 0.5, 0.9), max_rows=4000).set_index("model")
+    table = ablation(series_40d, train, test, n_lags=8, quantiles=(0.1, 0.5, 0.9), max_rows=4000).set_index(
+        "model"
+    )
     assert list(table.index) == [f"M{i}" for i in range(1, 11)]
     assert table.loc["M3", "mae_m3h"] < table.loc["M4", "mae_m3h"]
     assert table.loc["M3", "crps_m3h"] < table.loc["M4", "crps_m3h"]

@@ -22,11 +22,15 @@ def _quantiles(text: str) -> tuple[float, ...]:
 
 def register(app: typer.Typer) -> None:
     """Add this stage's commands to ``app``."""
-    forecast = typer.Typer(help="Probabilistic multi-step intake forecasts (quantiles per lead).", no_args_is_help=True)
+    forecast = typer.Typer(
+        help="Probabilistic multi-step intake forecasts (quantiles per lead).", no_args_is_help=True
+    )
 
     @forecast.command("fit")
     def fit(
-        data: Path = typer.Option(..., "--data", help="ingest folder with grid.parquet (and episodes.parquet)"),
+        data: Path = typer.Option(
+            ..., "--data", help="ingest folder with grid.parquet (and episodes.parquet)"
+        ),
         out: Path = typer.Option(..., "--out", help="model folder to write"),
         horizon: int = typer.Option(20, help="lead steps H"),
         quantiles: str = typer.Option("0.05,0.1,0.25,0.5,0.75,0.9,0.95", help="nominal proportions"),
@@ -45,9 +49,18 @@ def register(app: typer.Typer) -> None:
         try:
             with console.status("fitting forecasters…"):
                 suite = fit_suite(
-                    data, out, horizon=horizon, quantiles=_quantiles(quantiles), lags=lags or None,
-                    trials=trials, folds=folds, episode_folds=episode_folds, n_jobs=jobs,
-                    max_rows_gbt=max_rows_gbt or None, seed=seed, episodes=episodes,
+                    data,
+                    out,
+                    horizon=horizon,
+                    quantiles=_quantiles(quantiles),
+                    lags=lags or None,
+                    trials=trials,
+                    folds=folds,
+                    episode_folds=episode_folds,
+                    n_jobs=jobs,
+                    max_rows_gbt=max_rows_gbt or None,
+                    seed=seed,
+                    episodes=episodes,
                     progress=lambda m: console.log(m),
                 )
         except WetwellError as err:
@@ -67,7 +80,9 @@ def register(app: typer.Typer) -> None:
 
         try:
             with console.status("evaluating…"):
-                result = evaluate_suite(data, model, out, max_lags=max_lags, progress=lambda m: console.log(m))
+                result = evaluate_suite(
+                    data, model, out, max_lags=max_lags, progress=lambda m: console.log(m)
+                )
         except WetwellError as err:
             console.print(f"[red]error:[/red] {err}")
             raise typer.Exit(2) from None

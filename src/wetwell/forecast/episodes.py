@@ -165,5 +165,7 @@ def episode_forecasts(
     frame = pd.DataFrame(out, columns=cols)
     frame.insert(0, "step", episodes["step"].to_numpy())
     frame.insert(0, "episode_id", episodes["episode_id"].to_numpy())
-    report.update({"rows": int(len(frame)), "horizon": H, "n_folds": n_folds, "missing_after": int(np.isnan(out).sum())})
+    report.update(
+        {"rows": int(len(frame)), "horizon": H, "n_folds": n_folds, "missing_after": int(np.isnan(out).sum())}
+    )
     return frame, report

@@ -27,8 +27,8 @@ import numpy.typing as npt
 import pandas as pd
 
 from wetwell.errors import ConfigError, DataError, ModelError
-from wetwell.forecast import features as ft
 from wetwell.forecast import fastpath
+from wetwell.forecast import features as ft
 from wetwell.forecast.models import (
     KINDS,
     GradientBoosted,
@@ -92,7 +92,9 @@ class Forecaster:
             raise ConfigError(f"n_lags must be at least 1, got {n_lags}")
         self.kind = kind
         self.horizon = int(horizon)
-        self._leads = sorted(int(k) for k in only_leads) if only_leads is not None else list(range(1, self.horizon + 1))
+        self._leads = (
+            sorted(int(k) for k in only_leads) if only_leads is not None else list(range(1, self.horizon + 1))
+        )
         if not self._leads or self._leads[0] < 1 or self._leads[-1] > self.horizon:
             raise ConfigError(f"only_leads must lie in 1…{self.horizon}, got {only_leads}")
         self.quantiles = q

@@ -113,9 +113,10 @@ def write_virtual_ingest(
     folder.mkdir(parents=True, exist_ok=True)
     grid.to_parquet(folder / GRID, index=False)
     per_ep = int(episode_days * 86400 / step_s)
-    rows, ep = [], 0
+    rows: list[tuple[int, int, int]] = []
+    ep = 0
     d = np.diff(np.concatenate([[0], valid.astype(int), [0]]))
-    for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True):
+    for a, b in zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(), strict=True):
         for s in range(a, b, per_ep):
             e = min(b, s + per_ep)
             if e - s >= 20:

@@ -223,9 +223,11 @@ class GradientBoosted:
 
     def fit(self, x: FloatArray, y: FloatArray) -> None:
         design = np.column_stack([np.ones(len(x)), x])
-        self.base = np.linalg.lstsq(design, y, rcond=None)[0]
+        self.base = np.asarray(np.linalg.lstsq(design, y, rcond=None)[0], dtype=np.float64)
         # One binned Dataset serves every quantile of this lead.
-        data = lgb.Dataset(x, y - self._offset(x), free_raw_data=False, params={"max_bin": 127, "verbose": -1})
+        data = lgb.Dataset(
+            x, y - self._offset(x), free_raw_data=False, params={"max_bin": 127, "verbose": -1}
+        )
         rounds = int(self.params["n_estimators"])
         self.boosters = [
             lgb.train(self._lgb_params(tau), data, num_boost_round=rounds) for tau in self.quantiles

@@ -53,7 +53,9 @@ def _mask_from_runs(runs: list[list[str]], index: pd.DatetimeIndex) -> BoolArray
     return mask
 
 
-def choose_lags_in_sample(series: pd.Series, train: BoolArray, max_lags: int, max_rows: int | None) -> tuple[int, pd.DataFrame]:
+def choose_lags_in_sample(
+    series: pd.Series, train: BoolArray, max_lags: int, max_rows: int | None
+) -> tuple[int, pd.DataFrame]:
     """Lag count from the MAE-versus-lags curve: fit on the first half of ``train``, score the second."""
     (fit_rows, val_rows), *_ = time_folds(train, n_folds=1, purge=1)
     curve = lag_curve(series, fit_rows, val_rows, max_lags=max_lags, max_rows=max_rows)
@@ -91,8 +93,10 @@ def fit_suite(
     test, test_source = out_of_sample_rows(index, eps, test_frac)
     history = ft.history_steps(step_s, max(max_lags, lags or 1))
     train = training_rows(test, horizon, history)
-    say(f"grid: {len(series)} rows of {step_s:g} s, {counts['invalid']} invalid; out of sample: {test_source} "
-        f"({int(test.sum())} rows); in sample {int(train.sum())} rows")
+    say(
+        f"grid: {len(series)} rows of {step_s:g} s, {counts['invalid']} invalid; out of sample: {test_source} "
+        f"({int(test.sum())} rows); in sample {int(train.sum())} rows"
+    )
 
     curve = None
     timings: dict[str, float] = {}
@@ -107,8 +111,15 @@ def fit_suite(
     if trials > 0:
         say(f"tuning GBT: {trials} Optuna trials x {folds} time-ordered folds")
         tuning = tune_gbt(
-            series, train, n_lags=lags, horizon=horizon, n_trials=trials, n_folds=folds,
-            max_rows=max_rows_tune, n_jobs=n_jobs, seed=seed,
+            series,
+            train,
+            n_lags=lags,
+            horizon=horizon,
+            n_trials=trials,
+            n_folds=folds,
+            max_rows=max_rows_tune,
+            n_jobs=n_jobs,
+            seed=seed,
             progress=lambda i, best: say(f"  trial {i}/{trials}: best CV pinball {best:.1f} m³/h"),
         )
         timings["tuning"] = time.perf_counter() - t0
@@ -118,14 +129,21 @@ def fit_suite(
     out.mkdir(parents=True, exist_ok=True)
     fitted: dict[str, Forecaster] = {}
     fit_s: dict[str, float] = {}
+    cpu_s: dict[str, float] = {}
     for kind in KINDS:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         f = Forecaster(
-            kind, horizon=horizon, quantiles=quantiles, n_lags=lags,
-            params=params if kind == "gbt" else None, n_jobs=n_jobs, seed=seed,
+            kind,
+            horizon=horizon,
+            quantiles=quantiles,
+            n_lags=lags,
+            params=params if kind == "gbt" else None,
+            n_jobs=n_jobs,
+            seed=seed,
             max_rows=max_rows_gbt if kind == "gbt" else max_rows_lqr if kind == "lqr" else None,
         ).fit(series, train)
         fit_s[kind] = time.perf_counter() - t0
+        cpu_s[kind] = time.process_time() - c0
         f.save(out / kind, extra={"tuning": tuning if kind == "gbt" else None, "fit_seconds": fit_s[kind]})
         fitted[kind] = f
         say(f"fitted {kind}: {len(f.leads)} leads x {len(quantiles)} quantiles in {fit_s[kind]:.1f} s")
@@ -142,20 +160,36 @@ def fit_suite(
         "grid": counts,
         "gbt_params": params,
         "fit_seconds": fit_s,
+        "fit_cpu_seconds": cpu_s,
         "seconds": timings,
         "models": list(KINDS),
     }
     if episodes and eps is not None:
-        say(f"episode forecasts: {eps['episode_id'].nunique()} episodes, {len(eps)} steps, {episode_folds} folds")
+        say(
+            f"episode forecasts: {eps['episode_id'].nunique()} episodes, {len(eps)} steps, {episode_folds} folds"
+        )
         t0 = time.perf_counter()
         test_model = fitted["gbt"] if set(STATE_QUANTILES) <= set(quantiles) else None
 
         def make() -> Forecaster:
-            return Forecaster("gbt", horizon=horizon, quantiles=STATE_QUANTILES, n_lags=lags, params=params,
-                              n_jobs=n_jobs, seed=seed, max_rows=max_rows_gbt)
+            return Forecaster(
+                "gbt",
+                horizon=horizon,
+                quantiles=STATE_QUANTILES,
+                n_lags=lags,
+                params=params,
+                n_jobs=n_jobs,
+                seed=seed,
+                max_rows=max_rows_gbt,
+            )
 
         frame, ep_report = episode_forecasts(
-            series, eps, make, test, n_folds=episode_folds, test_model=test_model,
+            series,
+            eps,
+            make,
+            test,
+            n_folds=episode_folds,
+            test_model=test_model,
             progress=lambda label: say(f"  forecast {label}"),
         )
         path = Path(data_dir) / io.FORECASTS
@@ -163,7 +197,9 @@ def fit_suite(
         ep_report["seconds"] = timings["episodes"] = time.perf_counter() - t0
         ep_report["path"] = str(path)
         (out / "episodes_forecasts.json").write_text(json.dumps(ep_report, indent=1, default=str))
-        suite["episode_forecasts"] = {k: ep_report[k] for k in ("rows", "n_folds", "imputed_row_leads", "path")}
+        suite["episode_forecasts"] = {
+            k: ep_report[k] for k in ("rows", "n_folds", "imputed_row_leads", "path")
+        }
         say(f"wrote {path} ({len(frame)} rows, {ep_report['imputed_row_leads']} row-leads imputed)")
     timings["total"] = time.perf_counter() - t_start
     (out / SUITE).write_text(json.dumps(suite, indent=1, default=str))
@@ -183,12 +219,16 @@ def evaluate_suite(
     say = progress or (lambda _m: None)
     suite_path = Path(model_dir) / SUITE
     if not suite_path.is_file():
-        raise ModelError(f"{suite_path}: not found; run `wetwell forecast fit --data DIR --out {model_dir}` first")
+        raise ModelError(
+            f"{suite_path}: not found; run `wetwell forecast fit --data DIR --out {model_dir}` first"
+        )
     suite = json.loads(suite_path.read_text())
     raw, counts = io.load_grid_inflow(data_dir)
     series, step_s = ft.uniform_series(raw)
     if abs(step_s - float(suite["step_s"])) > 1e-9:
-        raise ModelError(f"{model_dir}: models fitted at {suite['step_s']} s, the grid in {data_dir} is {step_s:g} s; refit")
+        raise ModelError(
+            f"{model_dir}: models fitted at {suite['step_s']} s, the grid in {data_dir} is {step_s:g} s; refit"
+        )
     index = pd.DatetimeIndex(series.index)
     test = _mask_from_runs(suite["out_of_sample"]["runs"], index)
     horizon, n_lags = int(suite["horizon"]), int(suite["n_lags"])

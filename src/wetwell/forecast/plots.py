@@ -32,7 +32,11 @@ def skill_figure(tables: dict[str, pd.DataFrame], out: Path) -> Path:
         ax[0, 0].plot(g["nominal"], 100 * g["deviation"], marker="o", label=name)
     ax[0, 0].axhline(0, color="red", lw=1)
     ax[0, 0].axhspan(-3, 3, color="grey", alpha=0.15, label="±3 points")
-    ax[0, 0].set(xlabel="nominal proportion", ylabel="empirical − nominal [points]", title="Calibration (mean over leads)")
+    ax[0, 0].set(
+        xlabel="nominal proportion",
+        ylabel="empirical − nominal [points]",
+        title="Calibration (mean over leads)",
+    )
     for name, g in sharp.groupby("model"):
         ax[1, 0].plot(100 * g["coverage"], g["mean_width_m3h"], marker="o", label=name)
     ax[1, 0].set(xlabel="nominal coverage [%]", ylabel="mean interval width [m³/h]", title="Sharpness")

@@ -59,19 +59,28 @@ def score_forecaster(f: Forecaster, series: pd.Series, test: BoolArray) -> dict[
 
 
 def ablation(
-    series: pd.Series, train: BoolArray, test: BoolArray, n_lags: int, quantiles: tuple[float, ...], max_rows: int | None
+    series: pd.Series,
+    train: BoolArray,
+    test: BoolArray,
+    n_lags: int,
+    quantiles: tuple[float, ...],
+    max_rows: int | None,
 ) -> pd.DataFrame:
     """Lead-1 LQR with the feature sets M1–M10, beside the paper's numbers [m³/h]."""
     rows = []
     for name, feats in ft.ablation_sets(n_lags).items():
-        f = Forecaster("lqr", horizon=1, quantiles=quantiles, n_lags=n_lags, features=feats, max_rows=max_rows)
+        f = Forecaster(
+            "lqr", horizon=1, quantiles=quantiles, n_lags=n_lags, features=feats, max_rows=max_rows
+        )
         f.fit(series, train)
         s = score_forecaster(f, series, test)["per_lead"][0]
         paper = ft.PAPER_ABLATION_M3H[name]
         rows.append(
             {
                 "model": name,
-                "features": " ".join(feats) if len(feats) <= 4 else f"{' '.join(x for x in feats if not x.startswith('lag'))} lag1-{n_lags}",
+                "features": " ".join(feats)
+                if len(feats) <= 4
+                else f"{' '.join(x for x in feats if not x.startswith('lag'))} lag1-{n_lags}",
                 "mae_m3h": s["mae_m3h"],
                 "crps_m3h": s["crps_m3h"],
                 "paper_mae_m3h": paper[0],

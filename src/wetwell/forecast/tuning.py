@@ -72,7 +72,9 @@ def score_rows(
 def mean_pinball(forecaster: Forecaster, series: pd.Series, rows: BoolArray) -> float:
     """Mean pinball loss [m³/h] over leads, quantiles and scored rows."""
     q, y, ok = score_rows(forecaster, series, rows)
-    losses = [pinball(y[ok[:, a], a], q[ok[:, a], a, :], forecaster.quantiles).mean() for a in range(q.shape[1])]
+    losses = [
+        pinball(y[ok[:, a], a], q[ok[:, a], a, :], forecaster.quantiles).mean() for a in range(q.shape[1])
+    ]
     return float(np.mean(losses))
 
 
@@ -179,7 +181,15 @@ def lag_curve(
     """
     out = []
     for n in range(1, max_lags + 1):
-        f = Forecaster("lqr", horizon=1, quantiles=(0.5,), n_lags=n, features=ft.lag_names(n), max_rows=max_rows, seed=seed)
+        f = Forecaster(
+            "lqr",
+            horizon=1,
+            quantiles=(0.5,),
+            n_lags=n,
+            features=ft.lag_names(n),
+            max_rows=max_rows,
+            seed=seed,
+        )
         f.fit(series, train)
         q, y, ok = score_rows(f, series, test)
         out.append({"n_lags": n, "mae_m3h": mae(y[ok[:, 0], 0], q[ok[:, 0], 0, 0])})

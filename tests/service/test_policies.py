@@ -24,12 +24,12 @@ class NeedsForecasts:
         raise NotImplementedError
 
 
-def test_rules_and_bad_paths(tmp_path: Path) -> None:
-    assert isinstance(load_controller("rules"), RuleController)
+def test_rules_and_bad_paths(station: Station, tmp_path: Path) -> None:
+    assert isinstance(load_controller("rules", station), RuleController)
     with pytest.raises(ConfigError, match="no such file or folder"):
-        load_controller(str(tmp_path / "nope"))
+        load_controller(str(tmp_path / "nope"), station)
     with pytest.raises(ModelError, match="not a policy folder"):
-        load_controller(str(tmp_path))  # exists, but holds no policy
+        load_controller(str(tmp_path), station)  # exists, but holds no policy
     with pytest.raises(ConfigError, match="no such folder"):
         load_forecaster(tmp_path / "nope")
 

@@ -15,7 +15,7 @@ fitted emulator folder, as ``wetwell train`` calls them.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Literal
@@ -26,6 +26,7 @@ import numpy.typing as npt
 
 from wetwell.config import Station
 from wetwell.control.base import Observation
+from wetwell.control.ppo.policy import PolicyController, load_policy
 from wetwell.control.ppo.protocol import EvalStats, PolicyFn
 from wetwell.emulator.episodes import EpisodeBank, load_bank, obs_names
 from wetwell.emulator.model import Emulator, load_emulator
@@ -479,3 +480,28 @@ if ENV_ID not in gym.registry:
         entry_point="wetwell.emulator.env:WetWellEnv",
         vector_entry_point="wetwell.emulator.vector:WetWellVectorEnv",
     )
+
+
+def policy_variant(obs_names: Sequence[str]) -> tuple[str, int]:
+    """The observation variant (``none``/``probabilistic``/``perfect``) and horizon of a layout."""
+    names = list(obs_names)
+    if any(n.startswith("fc_q") for n in names):
+        return "probabilistic", sum(1 for n in names if n.startswith("fc_q50_"))
+    if any(n.startswith("fc_true") for n in names):
+        return "perfect", sum(1 for n in names if n.startswith("fc_true"))
+    return "none", 0
+
+
+def load_policy_controller(path: str | Path, station: Station) -> PolicyController:
+    """A saved policy (its folder, or the run folder holding ``policy/``) as a :class:`Controller`.
+
+    The controller encodes each :class:`Observation` with this environment's encoder, so it
+    sees exactly the layout it was trained on; a policy for another station or layout is
+    refused by :func:`load_policy`.
+    """
+    p = Path(path)
+    if (p / "policy").is_dir():
+        p = p / "policy"
+    policy = load_policy(p, station=station)
+    variant, horizon = policy_variant(policy.meta.obs_names)
+    return PolicyController(policy, observation_encoder(station, variant, horizon), policy.meta.obs_names)

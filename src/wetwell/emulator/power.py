@@ -179,20 +179,26 @@ def fit_power(
 
 
 def speed_for_power(
-    model: PowerModel, power_kw: npt.ArrayLike, level_m: npt.ArrayLike, n_iter: int = 30
+    model: PowerModel, power_kw: npt.ArrayLike, level_m: npt.ArrayLike, n_iter: int = 20
 ) -> FloatArray:
     """Speed ratio [-] (n, n_pumps) at which each running pump draws ``power_kw`` (n, n_pumps); 0 where stopped.
 
-    Bisection within each drive's speed range on the (monotone) power regression.
+    Bisection within each drive's speed range on the (monotone) power regression, written as
+    the cubic in speed it is at a given level and pump count, so each round is a few array
+    operations (it runs every emulated step).
     """
     p = np.asarray(power_kw, dtype=float)
-    h = np.asarray(level_m, dtype=float)
-    m = (p > 0).sum(axis=-1)
+    h = np.asarray(level_m, dtype=float)[..., None]
+    m = (p > 0).sum(axis=-1)[..., None]
+    c = model.coef
+    # P(s) = c0 s³ + c1 s² + (c2 + c5 h + c7 m) s + (c3 + c4 h + c6 m), per POWER_TERMS
+    a1 = c[:, 2] + c[:, 5] * h + c[:, 7] * m
+    a0 = c[:, 3] + c[:, 4] * h + c[:, 6] * m - p
     lo = np.broadcast_to(model.min_speed, p.shape).copy()
     hi = np.broadcast_to(model.max_speed, p.shape).copy()
     for _ in range(n_iter):
         mid = 0.5 * (lo + hi)
-        too_much = model.power_kw(mid, h, m) > p
+        too_much = ((c[:, 0] * mid + c[:, 1]) * mid + a1) * mid + a0 > 0
         hi = np.where(too_much, mid, hi)
         lo = np.where(too_much, lo, mid)
     return np.where(p > 0, 0.5 * (lo + hi), 0.0)

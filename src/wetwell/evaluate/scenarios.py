@@ -22,10 +22,10 @@ import pandas as pd
 from wetwell.config import Station
 from wetwell.control.base import Controller
 from wetwell.control.optimum import OptimumController, PerfectInformationOptimum, StepModel
-from wetwell.control.ppo.policy import PolicyController, load_policy
+from wetwell.control.ppo.policy import load_policy
 from wetwell.control.rules import RuleController
 from wetwell.data.episodes import load_episodes
-from wetwell.emulator.env import observation_encoder
+from wetwell.emulator.env import load_policy_controller, policy_variant
 from wetwell.emulator.episodes import EpisodeBank, load_bank
 from wetwell.emulator.model import Emulator
 from wetwell.emulator.plant import EmulatorPlant
@@ -163,43 +163,26 @@ class PolicyRun:
 
 
 def find_policy_runs(run_dirs: Iterable[str | Path]) -> dict[str, PolicyRun]:
-    """Map each run folder to its observation variant (read from the saved policy's layout)."""
+    """Map each run folder (or a parent of run folders) to its policy's observation variant."""
     found: dict[str, PolicyRun] = {}
-    for rd in run_dirs:
-        rd = Path(rd)
-        candidates = (
-            [rd]
-            if (rd / "policy").is_dir()
-            else sorted(p for p in rd.iterdir() if (p / "policy").is_dir())
-            if rd.is_dir()
-            else []
-        )
+    for rd in (Path(r) for r in run_dirs):
+        if (rd / "policy").is_dir():
+            candidates = [rd]
+        elif rd.is_dir():
+            candidates = sorted(p for p in rd.iterdir() if (p / "policy").is_dir())
+        else:
+            candidates = []
         if not candidates:
             raise ModelError(f"{rd}: no trained policy (expected {rd}/policy/ written by `wetwell train`)")
         for c in candidates:
-            policy = load_policy(c / "policy")
-            names = policy.meta.obs_names
-            variant = (
-                "probabilistic"
-                if any(n.startswith("fc_q") for n in names)
-                else "perfect"
-                if any(n.startswith("fc_true") for n in names)
-                else "none"
-            )
+            variant, _ = policy_variant(load_policy(c / "policy").meta.obs_names)
             if variant in found:
                 raise ModelError(
-                    f"{c}: a second '{variant}' policy (the first is {found[variant].run_dir}); give one run per variant"
+                    f"{c}: a second '{variant}' policy (the first is {found[variant].run_dir}); "
+                    "give one run per forecast variant"
                 )
             found[variant] = PolicyRun(variant, c)
     return found
-
-
-def policy_controller(run: PolicyRun, station: Station) -> tuple[PolicyController, int]:
-    policy = load_policy(run.run_dir / "policy", station=station)
-    names = policy.meta.obs_names
-    horizon = sum(1 for n in names if n.startswith("fc_q50") or n.startswith("fc_true"))
-    enc = observation_encoder(station, run.variant, horizon)
-    return PolicyController(policy, enc, names), horizon
 
 
 def _constant_factory(ctl: Controller) -> Callable[[TestEpisode, str], Controller]:
@@ -224,8 +207,7 @@ def scenario_controllers(
         "rules": (lambda ep, side: RuleController(), None),
     }
     for variant, run in runs.items():
-        ctl, _ = policy_controller(run, station)
-        out[f"ppo_{variant}"] = (_constant_factory(ctl), variant)
+        out[f"ppo_{variant}"] = (_constant_factory(load_policy_controller(run.run_dir, station)), variant)
     out["optimum"] = (
         lambda ep, side: OptimumController(
             optima[side], ep.inflow_m3h[:-1], ep.online[:-1], float(ep.level_m[0])

@@ -65,7 +65,7 @@ def speed_from_power(
     head_m: npt.ArrayLike,
     drives: DriveSet,
     pumps: PumpSet,
-    n_iter: int = 24,
+    n_iter: int = 18,
 ) -> FloatArray:
     """Speed ratio [-] whose electrical power at ``head_m`` meets ``power_frac`` of rated.
 

@@ -52,8 +52,11 @@ class TankGeometry:
 
 def _interp_extrap(x: FloatArray, xp: FloatArray, fp: FloatArray) -> FloatArray:
     y = np.interp(x, xp, fp)
-    if x.ndim == 0 and xp[0] <= x <= xp[-1]:
-        return y  # the common case on the simulation's hot path
+    if x.ndim == 0:
+        if xp[0] <= x <= xp[-1]:
+            return y  # the common case on the simulation's hot path
+    elif x.size == 0 or (x.min() >= xp[0] and x.max() <= xp[-1]):
+        return y
     lo_slope = (fp[1] - fp[0]) / (xp[1] - xp[0])
     hi_slope = (fp[-1] - fp[-2]) / (xp[-1] - xp[-2])
     y = np.where(x < xp[0], fp[0] + (x - xp[0]) * lo_slope, y)

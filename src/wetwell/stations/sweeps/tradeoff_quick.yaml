@@ -1,5 +1,5 @@
 # The trade-off sweep measured on the 2-core development machine (benchmarks/results/sweep.md):
-# the 8 reward settings of tradeoff.yaml x 2 seeds, 1,500 iterations each, perfect forecasts
+# the 8 reward settings of tradeoff.yaml x 2 seeds, 1,000 iterations each, perfect forecasts
 # (no forecast fit), on a simulated 120-day history.
 #   wetwell sweep --config stations/sweeps/tradeoff_quick.yaml --out out/tradeoff_quick
 name: tradeoff-quick
@@ -11,7 +11,7 @@ base:
   pipeline:
     days: 120
     sim_seed: 0
-  iterations: 1500
+  iterations: 1000
   eval_every: 25
 grid:
   reward:

@@ -111,13 +111,19 @@ def test_power_set_points_follow_the_drive_semantics(fitted):
     assert np.all(dry == 0)  # dry-run protection
 
 
-def test_level_model_reads_a_net_inflow_as_a_rise(fitted):
-    """Mass balance: more intake than outflow raises the level, and by no more than the true tank would."""
+def test_level_model_has_the_true_tank(fitted):
+    """Mass balance: the default fit's response to a net inflow is the tank's, step_s/3600/area (±15 %)."""
     lv = fitted.fit.emulator.level
     st = fitted.station
     rise = lv.next_level_m(6.0, 11000.0, 10000.0) - lv.next_level_m(6.0, 10000.0, 10000.0)
     true_rise = 1000.0 * st.step_s / 3600.0 / st.tank.plan_area_m2
-    assert 0.2 * true_rise < rise <= 1.05 * true_rise
+    assert rise == pytest.approx(true_rise, rel=0.15)
+    assert lv.coef[1] == 1.0  # no mean reversion
+    s = fitted.fit.scores
+    assert s["level_method"] == "windows"
+    assert s["level_net_inflow_slope"] == pytest.approx(s["level_net_inflow_slope_physics"], rel=0.15)
+    # The multi-step score is in emulator.json and beats persistence by far.
+    assert s["level_mae_cm_20_steps"] < 0.7 * s["level_mae_cm_20_steps_persistence"]
 
 
 def test_save_load_round_trip_and_station_mismatch(fitted):

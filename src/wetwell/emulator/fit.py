@@ -8,7 +8,12 @@ test episodes the controller is evaluated on stay unseen by it too.
 
 Scores (``MODEL_DIR/emulator.json``): ``outflow_mae_m3h``, ``outflow_rmse_m3h``,
 ``outflow_nmae`` (MAE / max intake of the test period), ``level_mae_cm``, ``level_rmse_cm``
-(one step ahead from the recorded state, transitions below the alarm level), power-model MAE,
+(one step ahead from the recorded state, transitions below the alarm level),
+``level_mae_cm_20_steps``, ``level_rmse_cm_20_steps`` (the level model alone, 20 steps open
+loop from the recorded level, driven by the recorded flows, windows below the alarm level —
+one-step scores cannot tell an attenuated tank from the true one, these can), the same for
+persistence (``..._persistence``), ``level_method``, ``level_net_inflow_slope`` beside its
+physics value ``level_net_inflow_slope_physics`` (step_s / 3600 / plan area), power-model MAE,
 monotonicity violations on a dense grid, ``rules_vs_record`` and ``open_loop_drift``.
 Figure: ``outflow_vs_power.png``, outflow against total power at four tank levels.
 """
@@ -29,11 +34,21 @@ from wetwell.config import Station
 from wetwell.data.episodes import load_episodes, load_view
 from wetwell.emulator.checks import open_loop_drift, rules_vs_record
 from wetwell.emulator.episodes import load_bank
-from wetwell.emulator.level import fit_level, transitions
+from wetwell.emulator.level import (
+    DEFAULT_LEVEL_METHOD,
+    LEVEL_TERMS,
+    SCORE_STEPS,
+    LevelMethod,
+    LevelModel,
+    fit_level,
+    open_loop_level_errors_m,
+    transitions,
+)
 from wetwell.emulator.model import SCORES_JSON, Emulator, save_emulator
 from wetwell.emulator.outflow import fit_outflow, monotonicity_violations, outflow_features
 from wetwell.emulator.power import fit_power, power_design, power_inputs, steady_mask
 from wetwell.errors import DataError
+from wetwell.station.tank import TankGeometry
 
 FloatArray = npt.NDArray[np.float64]
 FIGURE = "outflow_vs_power.png"
@@ -71,9 +86,13 @@ def fit_emulator(
     checks: bool = True,
     drift: bool = True,
     drift_windows: int = 40,
+    level_method: LevelMethod = DEFAULT_LEVEL_METHOD,
     progress: Callable[[str], None] | None = None,
 ) -> FitResult:
-    """Fit outflow, level and power models on ``data_dir`` (an ingest folder); score; save to ``out_dir``."""
+    """Fit outflow, level and power models on ``data_dir`` (an ingest folder); score; save to ``out_dir``.
+
+    ``level_method``: how the level model is fitted (:func:`wetwell.emulator.level.fit_level`).
+    """
     say = progress or (lambda _msg: None)
     root = Path(data_dir)
     say("reading the 4-min view and the episodes")
@@ -100,7 +119,7 @@ def fit_emulator(
 
     say("fitting the level and power models")
     train_ep = episodes.loc[~test_ep]
-    level = fit_level(train_ep, station, str(root / "episodes.parquet"))
+    level = fit_level(train_ep, station, str(root / "episodes.parquet"), method=level_method)
     power, _ = fit_power(train_ep, station, str(root / "episodes.parquet"))
     emulator = Emulator.build(station, booster, level, power)
 
@@ -126,6 +145,7 @@ def fit_emulator(
         level_rmse_cm=float(np.sqrt(np.mean(lerr**2)) * 100.0),
         level_transitions_test=int(below.sum()),
     )
+    scores.update(_level_scores(level, test_frame, station, level_method))
     s, pw, h, m = power_inputs(test_frame, station)
     for i in range(station.n_pumps):
         sel = steady_mask(test_frame, station, i)
@@ -133,9 +153,7 @@ def fit_emulator(
             pred = power_design(s[sel, i], h[sel], m[sel]) @ power.coef[i]
             scores[f"pump{i + 1}_power_mae_kw"] = float(np.abs(pred - pw[sel, i]).mean())
     scores["monotonicity_violations"] = check_monotone(emulator, power_kw[~held])
-    scores["level_coef"] = dict(
-        zip(("1", "level_m", "inflow_m3h", "outflow_m3h", "net_inflow_m3h"), level.coef.tolist(), strict=True)
-    )
+    scores["level_coef"] = dict(zip(LEVEL_TERMS, level.coef.tolist(), strict=True))
 
     if checks:
         say("rule control on the emulator vs the record (test episodes)")
@@ -152,6 +170,27 @@ def fit_emulator(
         (model_dir / SCORES_JSON).write_text(json.dumps(scores, indent=2) + "\n")
         plot_outflow_vs_power(emulator, power_kw[held], level_m[held], outflow[held], model_dir / FIGURE)
     return FitResult(emulator=emulator, scores=scores, model_dir=model_dir)
+
+
+def _level_scores(level: LevelModel, test: pd.DataFrame, station: Station, method: str) -> dict[str, Any]:
+    """Open-loop level scores over ``SCORE_STEPS`` steps (model and persistence) and the fitted slope."""
+    err = open_loop_level_errors_m(level, test, station, SCORE_STEPS)
+    still = open_loop_level_errors_m(
+        LevelModel(np.array([0.0, 1.0, 0.0, 0.0, 0.0])), test, station, SCORE_STEPS
+    )
+    k = SCORE_STEPS
+    area_m2 = TankGeometry.from_station(station).area_m2(station.levels.setpoint_m)  # at the set-point
+    return {
+        "level_method": method,
+        f"level_mae_cm_{k}_steps": float(np.abs(err).mean() * 100.0) if err.size else float("nan"),
+        f"level_rmse_cm_{k}_steps": float(np.sqrt(np.mean(err**2)) * 100.0) if err.size else float("nan"),
+        f"level_mae_cm_{k}_steps_persistence": float(np.abs(still).mean() * 100.0)
+        if err.size
+        else float("nan"),
+        f"level_windows_{k}_steps_test": int(err.size),
+        "level_net_inflow_slope": level.net_inflow_slope_m_per_m3h,
+        "level_net_inflow_slope_physics": station.step_s / 3600.0 / float(area_m2),
+    }
 
 
 def check_monotone(emulator: Emulator, power_kw: FloatArray, n_backgrounds: int = 24) -> dict[str, int]:

@@ -51,21 +51,62 @@ def test_a_hand_made_mask():
 
 
 @settings(max_examples=200, deadline=None)
-@given(st.integers(0, 500), st.integers(0, 2**31), st.sampled_from(["random", "chronological"]))
-def test_the_split_is_a_partition(n, seed, method):
-    labels = split_episodes(n, method, seed)
+@given(
+    st.lists(st.integers(1, 40_000), min_size=0, max_size=60),
+    st.integers(0, 2**31),
+    st.sampled_from(["random", "chronological"]),
+    st.floats(0.05, 0.45),
+)
+def test_the_split_is_a_partition_by_steps(lengths, seed, method, frac):
+    steps = np.array(lengths)
+    labels = split_episodes(steps, method, seed, frac)
+    n = steps.size
     assert labels.shape == (n,)
     assert set(labels.tolist()) <= {"train", "test"}
-    n_test = int((labels == "test").sum())
-    if n >= 2:
-        assert n_test == min(max(round(0.2 * n), 1), n - 1)
+    test = labels == "test"
+    assert np.array_equal(labels, split_episodes(steps, method, seed, frac)), "not reproducible"
+    if n < 2:
+        assert not test.any()
+        return
+    assert 1 <= test.sum() <= n - 1
+    share = steps[test].sum() / steps.sum()
+    if method == "chronological":
+        # The last episodes, and no other number of last episodes comes closer to the share.
+        assert not test[: n - int(test.sum())].any()
+        tails = [steps[n - m :].sum() / steps.sum() for m in range(1, n)]
+        assert abs(share - frac) <= min(abs(o - frac) for o in tails) + 1e-12
+    elif share < frac:
+        # Every episode left in train was too long to bring the share closer.
+        assert steps[~test].min() / steps.sum() >= 2 * (frac - share) - 1e-12 or test.sum() == n - 1
     else:
-        assert n_test == 0
-    assert np.array_equal(labels, split_episodes(n, method, seed)), "not reproducible"
+        # Overshoot only by an episode that still came closer, or the single forced one.
+        assert share - frac <= frac + 1e-12 or test.sum() == 1
+
+
+def test_the_share_is_of_steps_not_of_episodes():
+    # Eight episodes, the last one 33 days of 2-min steps: by count 2 of 8 would be test and
+    # hold 93 % of the steps; by steps the last one alone is the closest share (still 87 %).
+    lengths = np.array([900, 1200, 700, 1500, 800, 1000, 2000, 23_760])
+    labels = split_episodes(lengths, "chronological", test_frac=0.2)
+    assert labels.tolist() == ["train"] * 7 + ["test"]
+    # Many similar episodes: the share is met closely, and the test episodes are the last ones.
+    rng = np.random.default_rng(4)
+    lengths = rng.integers(200, 3000, 65 * 5)
+    for method in ("chronological", "random"):
+        labels = split_episodes(lengths, method, seed=1)
+        assert lengths[labels == "test"].sum() / lengths.sum() == pytest.approx(0.2, abs=0.005)
+    chrono = split_episodes(lengths, "chronological")
+    assert chrono[-1] == "test" and np.all(np.diff((chrono == "test").astype(int)) >= 0)
+    # A long early episode is weighed by its steps in the random split too.
+    lengths = np.array([50_000] + [1000] * 20)
+    for seed in range(20):
+        labels = split_episodes(lengths, "random", seed)
+        share = lengths[labels == "test"].sum() / lengths.sum()
+        assert share == pytest.approx(0.2, abs=0.15)
 
 
 def test_chronological_puts_test_after_train_and_random_depends_on_the_seed():
-    chrono = split_episodes(10, "chronological")
+    chrono = split_episodes(10, "chronological")  # a count: equal lengths
     assert chrono.tolist() == ["train"] * 8 + ["test"] * 2
     draws = {tuple(split_episodes(50, "random", s).tolist()) for s in range(5)}
     assert len(draws) == 5

@@ -4,10 +4,13 @@ An episode is a run of consecutive valid grid steps at least ``min_steps`` long 
 paper, no upper cap; DIGEST §5). Each step holds the pumps online, their recorded power and
 frequency, intake, outflow and level; the forecasting stage adds forecast columns later.
 
-The split assigns whole episodes, 80 % train / 20 % test by count. Default
-``"chronological"``: the test episodes are the last ones in time, so a model scored on them has
-seen nothing after its training period (neighbouring stretches of one wet week are strongly
-correlated; a random split would leak them). ``"random"``: a seeded permutation.
+The split assigns whole episodes, ≈ 80 % of the steps train / 20 % test (by steps, not by
+episode count: the paper's 80/20 of episodes assumed many similar ones; a record with a
+dozen outages a year has few, long episodes, and 20 % of them could hold most of the
+steps). Default ``"chronological"``: the test episodes are the last ones in time, so a model
+scored on them has seen nothing after its training period (neighbouring stretches of one
+wet week are strongly correlated; a random split would leak them). ``"random"``: episodes
+in a seeded random order.
 
 This module also holds the readers other stages use: :func:`load_grid`,
 :func:`load_episodes`, :func:`load_view`.
@@ -74,31 +77,54 @@ def cut_episodes(grid: pd.DataFrame, min_steps: int = MIN_STEPS) -> pd.DataFrame
 
 
 def split_episodes(
-    n_episodes: int, method: SplitMethod = DEFAULT_SPLIT, seed: int = 0, test_frac: float = TEST_FRAC
+    steps: int | npt.ArrayLike,
+    method: SplitMethod = DEFAULT_SPLIT,
+    seed: int = 0,
+    test_frac: float = TEST_FRAC,
 ) -> npt.NDArray[np.str_]:
-    """``"train"``/``"test"`` for each episode id ``0 … n_episodes-1`` (ids in time order).
+    """``"train"``/``"test"`` for each episode id ``0 … n-1`` (ids in time order).
 
-    ``round(test_frac · n)`` episodes go to test, at least one when there are two or more
-    episodes, and never all of them.
+    ``steps``: the length of each episode [steps] (n,), or a count n of equal-length
+    episodes. The share goes by steps: the test episodes are the ones whose steps make the
+    share of all steps closest to ``test_frac`` — ``"chronological"``: the last episodes in
+    time, as many as bring the share closest; ``"random"``: episodes drawn in a seeded random
+    order (``numpy.random.default_rng(seed)``), each kept when it brings the share closer (the
+    first drawn if none does). At least one episode on each side when there are two
+    or more; so one long last episode is taken even when it alone holds far more than
+    ``test_frac`` (``episodes.json`` reports the share reached, ``test_steps_frac``).
     """
     if not 0.0 < test_frac < 1.0:
         raise ValueError(f"test_frac must lie in (0, 1), got {test_frac}")
+    lengths = np.ones(steps) if isinstance(steps, int | np.integer) else np.asarray(steps, dtype=float)
+    n_episodes = lengths.size
+    if np.any(lengths <= 0):
+        raise ValueError(f"every episode needs at least one step, got lengths {lengths[lengths <= 0][:5]}")
     labels = np.full(n_episodes, "train", dtype="<U5")
     if n_episodes < 2:
         return labels
-    n_test = int(min(max(round(test_frac * n_episodes), 1), n_episodes - 1))
+    target = test_frac * lengths.sum()
     if method == "chronological":
-        test = np.arange(n_episodes - n_test, n_episodes)
+        # The last 1 … n-1 episodes; the fewest of equally close shares wins.
+        tail_steps = np.cumsum(lengths[::-1])[:-1]
+        n_test = int(np.argmin(np.abs(tail_steps - target))) + 1
+        labels[n_episodes - n_test :] = "test"
     elif method == "random":
-        test = np.random.default_rng(seed).permutation(n_episodes)[:n_test]
+        # Draw in a seeded order; keep an episode when it brings the test steps closer to the target.
+        order = np.random.default_rng(seed).permutation(n_episodes)
+        test: list[int] = []
+        taken = 0.0
+        for i in order:
+            if abs(taken + lengths[i] - target) < abs(taken - target) and len(test) < n_episodes - 1:
+                test.append(int(i))
+                taken += lengths[i]
+        labels[test or [order[0]]] = "test"
     else:
         raise ValueError(f"split must be 'chronological' or 'random', got {method!r}")
-    labels[test] = "test"
     return labels
 
 
-def episodes_summary(episodes: pd.DataFrame) -> dict[str, int]:
-    """The figures of ``episodes.json``."""
+def episodes_summary(episodes: pd.DataFrame) -> dict[str, int | float]:
+    """The figures of ``episodes.json``; ``test_steps_frac`` = test steps / all steps."""
     lengths = episodes.groupby("episode_id").size()
     per_split = episodes.drop_duplicates("episode_id")["split"].value_counts()
     return {
@@ -108,6 +134,7 @@ def episodes_summary(episodes: pd.DataFrame) -> dict[str, int]:
         "steps_total": int(lengths.sum()),
         "steps_min": int(lengths.min()) if lengths.size else 0,
         "steps_max": int(lengths.max()) if lengths.size else 0,
+        "test_steps_frac": float((episodes["split"] == "test").mean()) if len(episodes) else 0.0,
     }
 
 

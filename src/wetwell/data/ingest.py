@@ -286,7 +286,7 @@ def ingest(
     n_episodes = int(episodes["episode_id"].max()) + 1 if len(episodes) else 0
     if n_episodes == 0:
         raise DataError(_no_episode_message(source, grid, uncovered, min_steps, station))
-    labels = split_episodes(n_episodes, split, seed, test_frac)
+    labels = split_episodes(episodes.groupby("episode_id").size().to_numpy(), split, seed, test_frac)
     episodes.insert(3, "split", labels[episodes["episode_id"].to_numpy()])
     summary: dict[str, Any] = episodes_summary(episodes)
     summary.update({"step_s": station.step_s, "min_steps": min_steps, "split": split, "seed": seed})

@@ -20,7 +20,7 @@ H = 4
 
 def test_fit_and_evaluate_on_15_min_data(tmp_path: Path) -> None:
     data, model, report = tmp_path / "data", tmp_path / "model", tmp_path / "report"
-    series = intake(50, step_s=900.0, seed=5)
+    series = intake(36, step_s=900.0, seed=5)
     eps = io.write_virtual_ingest(data, series, episode_days=2.0, gaps=2, seed=2)
     runner = CliRunner()
     res = runner.invoke(

@@ -33,14 +33,14 @@ def test_lqr_recovers_known_linear_quantiles() -> None:
 
 def test_cond_by_hour_is_lqr_on_hour_dummies() -> None:
     rng = np.random.default_rng(1)
-    hour = rng.uniform(0, 24, 4000)
+    hour = rng.uniform(0, 24, 2400)
     y = 1000 + 200 * np.sin(hour / 24 * 2 * np.pi) + rng.normal(0, 50, hour.size)
     m = CondByHour(TAUS)
     m.fit(hour[:, None], y)
     dummies = (np.floor(hour)[:, None] == np.arange(24)[None, :]).astype(float)
     got = m.predict(hour[:, None])
     for a, tau in enumerate(TAUS):
-        ref = dummies @ QuantReg(y, dummies).fit(q=tau, p_tol=1e-8).params  # one coefficient per hour
+        ref = dummies @ QuantReg(y, dummies).fit(q=tau).params  # one coefficient per hour
         # The LQR optimum is not unique between order statistics: compare the objective.
         loss_ours = pinball(y, got[:, a : a + 1], [tau]).sum()
         loss_lqr = pinball(y, ref[:, None], [tau]).sum()

@@ -102,7 +102,8 @@ class CondByHour:
             sel = y[hour == h]
             if sel.size == 0:
                 raise ModelError(f"cond_by_hour: no training rows at hour {h}; fit on at least one full day")
-            table[h] = np.quantile(sel, self.quantiles)
+            # inverted_cdf: a minimiser of the pinball loss, as the LQR solution is (no interpolation)
+            table[h] = np.quantile(sel, self.quantiles, method="inverted_cdf")
         self.table = table
 
     def predict(self, x: FloatArray) -> FloatArray:

@@ -154,3 +154,19 @@ def test_fleet_of_two_stations(ray_local: None, tmp_path: Path) -> None:
     md = (tmp_path / "fleet" / "results.md").read_text()
     assert "## Station north" in md and "## Station south" in md and "## Fleet" in md
     assert len(expand(spec, tmp_path)) == 2
+
+
+def test_a_retried_job_resumes_from_its_checkpoint(tmp_path: Path) -> None:
+    """An attempt that died after a checkpoint leaves run/checkpoint.pkl; the retry continues it
+    and ends with exactly the result of an uninterrupted run (no Ray needed: the job function)."""
+    from wetwell.control.ppo.train import train
+    from wetwell.sweep.job import build_envs
+
+    spec = parse_sweep({"base": {**FAST, "iterations": 8, "checkpoint_every": 2, "eval_every": 2}})
+    (job,) = expand(spec, tmp_path)
+    env, eval_env = build_envs(job)
+    train(env, eval_env, job.ppo, tmp_path / "interrupted" / "run", progress=False, stop_after=4)
+    resumed = run_job(job, tmp_path / "interrupted", None)
+    fresh = run_job(job, tmp_path / "fresh", None)
+    assert resumed["resumed"] and not fresh["resumed"]
+    assert resumed["eval"] == fresh["eval"] and resumed["train"]["iterations"] == 8

@@ -209,7 +209,8 @@ def tail_quartiles(curves_csv: Path, iterations: int) -> dict[str, float]:
 def run_job(job: Job, job_dir: str | Path, prepared: dict[str, str] | None = None) -> dict[str, Any]:
     """Train and evaluate ``job`` in ``job_dir``; write and return its result (``status: done``).
 
-    A :class:`WetwellError` (bad config or data — the same on every attempt) is returned as a
+    A run that left a checkpoint in ``job_dir/run`` (an earlier attempt whose worker died) is
+    resumed from it. A :class:`WetwellError` (bad config or data — the same on every attempt) is returned as a
     ``status: failed`` record instead of raised, so it is reported without retries; any other
     exception propagates and the runner retries it.
     """
@@ -221,7 +222,9 @@ def run_job(job: Job, job_dir: str | Path, prepared: dict[str, str] | None = Non
         data = prepared["data"] if prepared else None
         model = prepared["emulator"] if prepared else None
         env, eval_env = build_envs(job, data, model)
-        result = train(env, eval_env, job.ppo, folder / "run", progress=False)
+        # A retried job (its worker died) continues from its last checkpoint, bit-identically.
+        resume = (folder / "run" / "checkpoint.pkl").is_file()
+        result = train(env, eval_env, job.ppo, folder / "run", progress=False, resume=resume)
         evaluation = final_evaluation(eval_env, result.policy_dir, job.station)
         rules = None
         if job.source != "toy":
@@ -257,6 +260,7 @@ def run_job(job: Job, job_dir: str | Path, prepared: dict[str, str] | None = Non
             "steps_per_s": result.steps_per_s,
         },
         "job_wall_s": time.perf_counter() - t0,
+        "resumed": resume,
         "attempts": attempt,
         "host": socket.gethostname(),
         "pid": os.getpid(),

@@ -410,7 +410,7 @@ def main() -> None:
         "",
         f"Environment: the learned emulator (`wetwell.emulator.env`, forecasts={FORECASTS!r}: {obs_dim} "
         f"observations, {act_dim} pumps), fitted on {ws.days:g} simulated days of the default station "
-        f"(seed {ws.seed}; {ws.n_train} train episodes, {ws.train_steps:,} steps; {ws.n_test} test episodes, "
+        f"(seed {ws.seed}; {ws.n_train} train episode(s), {ws.train_steps:,} steps; {ws.n_test} test episode(s), "
         f"{ws.test_steps:,} steps; built in {ws.build_s:.0f} s, not timed). Forecast columns are stand-ins "
         "(the recorded future intake ±5 %, `common.write_standin_forecasts`): this benchmark times the "
         "controller, not the forecast.",
@@ -496,10 +496,13 @@ def main() -> None:
         "",
     ]
     if sb3:
-        better = _med([r.eval.reward for r in ours]) >= _med([r.eval.reward for r in sb3])
+        o_r, s_r = [r.eval.reward for r in ours], [r.eval.reward for r in sb3]
+        better = _med(o_r) >= _med(s_r)
+        overlap = max(min(o_r), min(s_r)) <= min(max(o_r), max(s_r))
         lines += [
             f"After the same number of steps, {'ours reaches the higher' if better else 'SB3 reaches the higher'} "
-            f"median evaluation reward{'' if better else ' (unfavourable to us, reported as measured)'}. "
+            f"median evaluation reward{'' if better else ' (unfavourable to us, reported as measured)'}"
+            f"{'; the runs of the two sides overlap, so at this size and seed count the difference is within the seed-to-seed spread' if overlap else ''}. "
             f"{n_upd} updates is far from the paper's 15,000: this row checks that speed is not bought "
             "with worse early learning, not what either trainer reaches at the end.",
             "",

@@ -98,4 +98,4 @@ def test_missing_folder_is_a_clear_error(tmp_path: Path) -> None:
     res = CliRunner().invoke(app, ["forecast", "fit", "--data", str(tmp_path), "--out", str(tmp_path / "m")])
     assert res.exit_code == 2
     text = " ".join(res.output.split())
-    assert "grid.parquet: not found" in text and "ingest" in text
+    assert "grid.parquet" in text and "not found" in text and "ingest" in text

@@ -1,7 +1,9 @@
-"""Reading the ingest output by its contract (docs/architecture.md), and a virtual series.
+"""Reading the ingest output (through ``wetwell.data``'s checked readers), and a virtual series.
 
-``DIR/grid.parquet``: uniform grid, ``timestamp`` (UTC), ``inflow_m3h``, ``valid``.
+``DIR/grid.parquet``: uniform grid, ``timestamp`` (UTC), canonical columns, ``valid``.
 ``DIR/episodes.parquet``: ``episode_id``, ``step``, ``timestamp``, ``split`` (train/test), ...
+:func:`write_virtual_ingest` writes a stand-in folder by the same contract for tests and
+benchmarks (constant level and pump columns: only the intake matters here).
 """
 
 from __future__ import annotations
@@ -19,18 +21,14 @@ GRID = "grid.parquet"
 EPISODES = "episodes.parquet"
 FORECASTS = "forecasts.parquet"
 
-
-def _read(path: Path, needed: tuple[str, ...]) -> pd.DataFrame:
-    if not path.is_file():
-        raise DataError(f"{path}: not found; run the ingest stage (`wetwell data ...`) to produce it")
-    frame = pd.read_parquet(path)
-    missing = [c for c in needed if c not in frame.columns]
-    if missing:
-        raise DataError(
-            f"{path}: missing column(s) {missing} (found {list(frame.columns)[:10]}); see docs/architecture.md"
-        )
-    frame["timestamp"] = pd.to_datetime(frame["timestamp"], utc=True)
-    return frame
+# Constant stand-ins for the canonical columns this stage does not use (one pump).
+_PLACEHOLDERS = {
+    "level_m": 6.0,
+    "outflow_m3h": 0.0,
+    "pump1_power_kw": 0.0,
+    "pump1_freq_hz": 0.0,
+    "pump1_online": 1,
+}
 
 
 def load_grid_inflow(data_dir: str | Path) -> tuple[pd.Series, dict[str, int]]:
@@ -38,16 +36,14 @@ def load_grid_inflow(data_dir: str | Path) -> tuple[pd.Series, dict[str, int]]:
 
     Returns the series (index ``timestamp``, UTC) and ``{"rows", "invalid"}``.
     """
+    from wetwell.data.episodes import load_grid
+
     path = Path(data_dir) / GRID
-    frame = _read(path, ("timestamp", "inflow_m3h"))
-    frame = frame.sort_values("timestamp")
+    frame = load_grid(data_dir).sort_values("timestamp")
     if frame["timestamp"].duplicated().any():
         raise DataError(f"{path}: duplicate timestamps; re-run ingest")
     values = pd.to_numeric(frame["inflow_m3h"], errors="coerce").to_numpy(dtype=float)
-    valid = (
-        frame["valid"].to_numpy(dtype=bool) if "valid" in frame.columns else np.ones(len(frame), dtype=bool)
-    )
-    values = np.where(valid, values, np.nan)
+    values = np.where(frame["valid"].to_numpy(dtype=bool), values, np.nan)
     series = pd.Series(
         values, index=pd.DatetimeIndex(frame["timestamp"], name="timestamp"), name="inflow_m3h"
     )
@@ -56,14 +52,11 @@ def load_grid_inflow(data_dir: str | Path) -> tuple[pd.Series, dict[str, int]]:
 
 def load_episodes(data_dir: str | Path) -> pd.DataFrame | None:
     """``episodes.parquet`` sorted by (episode_id, step), or None if the folder has none."""
-    path = Path(data_dir) / EPISODES
-    if not path.is_file():
+    from wetwell.data.episodes import load_episodes as load
+
+    if not (Path(data_dir) / EPISODES).is_file():
         return None
-    frame = _read(path, ("episode_id", "step", "timestamp", "split"))
-    bad = sorted(set(frame["split"].unique()) - {"train", "test"})
-    if bad:
-        raise DataError(f"{path}: column 'split' has values {bad}; expected 'train' or 'test'")
-    return frame.sort_values(["episode_id", "step"]).reset_index(drop=True)
+    return load(data_dir).sort_values(["episode_id", "step"]).reset_index(drop=True)
 
 
 def virtual_inflow(
@@ -105,7 +98,7 @@ def write_virtual_ingest(
         {
             "timestamp": series.index,
             "inflow_m3h": np.where(valid, series.to_numpy(), np.nan),
-            "level_m": 6.0,
+            **_PLACEHOLDERS,
             "valid": valid,
         }
     )
@@ -134,7 +127,7 @@ def write_virtual_ingest(
                     "timestamp": series.index[s:e],
                     "split": "test" if ep_id in test_ids else "train",
                     "inflow_m3h": series.to_numpy()[s:e],
-                    "level_m": 6.0,
+                    **_PLACEHOLDERS,
                 }
             )
         )

@@ -200,8 +200,8 @@ def ingest(
     """Ingest the SCADA export ``path`` for ``station`` into ``out_dir``.
 
     ``min_steps``: shortest episode [grid steps]; ``split``: ``"chronological"`` (test after
-    train, the default) or ``"random"`` (seeded by ``seed``); ``test_frac``: share of episodes
-    in test; ``view_step_s`` [s]: step of the smoothed view for the outflow model.
+    train, the default) or ``"random"`` (seeded by ``seed``); ``test_frac``: share of the
+    steps put in test (whole episodes, docs/ingest.md §6); ``view_step_s`` [s]: step of the smoothed view for the outflow model.
     Raises DataError (bad file) or ConfigError (bad column map); writes nothing then.
     """
     say = progress or (lambda _msg: None)

@@ -8,20 +8,29 @@
 | ``tables.py`` | results table, quartiles across seeds, trade-off points, fleet summary |
 | ``plots.py`` | the trade-off (Pareto) figure |
 | ``commands.py`` | ``wetwell sweep`` |
+
+The names below are imported on first use, so ``wetwell --help`` does not pay for pandas or Ray.
 """
 
-from wetwell.sweep.plots import pareto_figure
-from wetwell.sweep.runner import SweepOutcome, run_sweep
-from wetwell.sweep.spec import Job, SweepSpec, expand, load_sweep
-from wetwell.sweep.tables import sweep_tables
+from __future__ import annotations
 
-__all__ = [
-    "Job",
-    "SweepOutcome",
-    "SweepSpec",
-    "expand",
-    "load_sweep",
-    "pareto_figure",
-    "run_sweep",
-    "sweep_tables",
-]
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "Job": "wetwell.sweep.spec",
+    "SweepSpec": "wetwell.sweep.spec",
+    "expand": "wetwell.sweep.spec",
+    "load_sweep": "wetwell.sweep.spec",
+    "SweepOutcome": "wetwell.sweep.runner",
+    "run_sweep": "wetwell.sweep.runner",
+    "pareto_figure": "wetwell.sweep.plots",
+    "sweep_tables": "wetwell.sweep.tables",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'wetwell.sweep' has no attribute {name!r}")

@@ -157,6 +157,29 @@ def latency(model_dir: Path, series: pd.Series, n: int = 300) -> dict[str, float
     }
 
 
+def one_lead_cpu(data: Path, suite: dict) -> dict[str, float]:
+    """Wall and CPU time of fitting one lead (all quantiles) of the GBT, single thread."""
+    from wetwell.forecast import io
+    from wetwell.forecast.episodes import out_of_sample_rows, training_rows
+    from wetwell.forecast.forecaster import Forecaster
+
+    series, _ = io.load_grid_inflow(data)
+    s, step_s = ft.uniform_series(series)
+    test, _ = out_of_sample_rows(pd.DatetimeIndex(s.index), io.load_episodes(data))
+    train = training_rows(test, int(suite["horizon"]), ft.history_steps(step_s, 16))
+    f = Forecaster(
+        "gbt",
+        horizon=int(suite["horizon"]),
+        quantiles=suite["quantiles"],
+        n_lags=int(suite["n_lags"]),
+        params=suite["gbt_params"],
+        only_leads=[int(suite["horizon"])],
+    )
+    t, c = time.perf_counter(), time.process_time()
+    f.fit(s, train)
+    return {"wall_s": time.perf_counter() - t, "cpu_s": time.process_time() - c}
+
+
 def peer(series: pd.Series, n_lags: int, horizon: int, quantiles: list[float], n_issue: int = 200) -> str:
     """skforecast ForecasterDirect + LGBMRegressor(objective="quantile") on the same inputs.
 
@@ -246,13 +269,56 @@ def peer(series: pd.Series, n_lags: int, horizon: int, quantiles: list[float], n
         return f"skforecast importable but the comparison failed: {err!r}"
 
 
-def run_case(label: str, work: Path, series: pd.Series, trials: int, horizon: int) -> dict:
+def resume_suite(data: Path, models: Path) -> dict:
+    """Rebuild suite.json from saved models when a fit was stopped after the models (episodes skipped)."""
+    from wetwell.forecast import io
+    from wetwell.forecast.episodes import out_of_sample_rows
+    from wetwell.forecast.pipeline import SUITE, _runs
+
+    series, counts = io.load_grid_inflow(data)
+    s, step_s = ft.uniform_series(series)
+    eps = io.load_episodes(data)
+    index = pd.DatetimeIndex(s.index)
+    test, source = out_of_sample_rows(index, eps)
+    mans = {
+        k: json.loads((models / k / "forecaster.json").read_text())
+        for k in ("gbt", "lqr", "cond_by_hour", "persistence")
+    }
+    g = mans["gbt"]
+    suite = {
+        "step_s": step_s,
+        "horizon": g["horizon"],
+        "quantiles": g["quantiles"],
+        "n_lags": g["n_lags"],
+        "out_of_sample": {"source": source, "rows": int(test.sum()), "runs": _runs(test, index)},
+        "in_sample_rows": g["fit_report"]["rows_selected"],
+        "grid": counts,
+        "gbt_params": g["params"],
+        "fit_seconds": {k: m.get("fit_seconds", 0.0) for k, m in mans.items()},
+        "fit_cpu_seconds": {k: float("nan") for k in mans},
+        "seconds": {"note": "resumed; episodes skipped"},
+        "models": list(mans),
+    }
+    (models / SUITE).write_text(json.dumps(suite, indent=1, default=str))
+    return suite
+
+
+def run_case(
+    label: str, work: Path, series: pd.Series, trials: int, horizon: int, resume: bool = False
+) -> dict:
     data, models, rep = work / "data", work / "model", work / "report"
-    write_virtual_ingest(data, series, episode_days=2.0, gaps=6, seed=1)
     t = time.perf_counter()
-    suite = fit_suite(
-        data, models, horizon=horizon, trials=trials, progress=lambda m: print(f"[{label}] {m}", flush=True)
-    )
+    if resume and (models / "persistence" / "forecaster.json").is_file():
+        suite = resume_suite(data, models)
+    else:
+        write_virtual_ingest(data, series, episode_days=2.0, gaps=6, seed=1)
+        suite = fit_suite(
+            data,
+            models,
+            horizon=horizon,
+            trials=trials,
+            progress=lambda m: print(f"[{label}] {m}", flush=True),
+        )
     fit_s = time.perf_counter() - t
     t = time.perf_counter()
     result = evaluate_suite(data, models, rep, progress=lambda m: print(f"[{label}] {m}", flush=True))
@@ -298,13 +364,17 @@ def main() -> None:
     ap.add_argument("--days-15min", type=float, default=180.0)
     ap.add_argument("--trials", type=int, default=4)
     ap.add_argument("--work", type=Path, default=Path("/tmp/wetwell-bench-forecast"))
+    ap.add_argument(
+        "--resume", action="store_true", help="reuse models saved by a stopped run (skips episodes)"
+    )
     args = ap.parse_args()
     info = machine()
     model = load_station(ROOT / "stations" / "default.yaml").virtual.intake
 
     s2 = virtual_inflow(model, "2023-01-01", args.days, 120.0, np.random.default_rng(2024))
-    main_case = run_case("2min", args.work / "2min", s2, args.trials, 20)
+    main_case = run_case("2min", args.work / "2min", s2, args.trials, 20, resume=args.resume)
     lat = latency(main_case["models"], s2)
+    lead_cost = one_lead_cpu(main_case["data"], main_case["suite"])
     s15 = virtual_inflow(model, "2023-01-01", args.days_15min, 900.0, np.random.default_rng(7))
     case15 = run_case("15min", args.work / "15min", s15, 0, 8)
 
@@ -334,6 +404,8 @@ def main() -> None:
         f"| Optuna tuning ({args.trials} trials x 3 folds, leads 1 and H, 3 quantiles, <= 40k rows) | "
         f"{suite['seconds'].get('tuning', 0):.0f} s | – |",
         f"| episode forecasts (test + 3 out-of-fold GBT fits, q25/q50/q75) | {suite['seconds'].get('episodes', 0):.0f} s | – |",
+        f"| GBT fit of one lead (7 quantiles), x {len(g['mae_m3h'])} | {lead_cost['wall_s']:.1f} s wall, "
+        f"{lead_cost['cpu_s']:.1f} s CPU -> {len(g['mae_m3h']) * lead_cost['cpu_s']:.0f} s CPU for all leads | < 600 s |",
         f"| LQR fit (20k rows per lead) | {suite['fit_seconds']['lqr']:.0f} s | – |",
         f"| whole `fit` (lags, tuning, 4 models, episode forecasts) | {main_case['fit_s']:.0f} s | – |",
         f"| whole `evaluate` (scores, ablation, lag curve, figures) | {main_case['eval_s']:.0f} s | – |",

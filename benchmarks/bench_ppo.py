@@ -293,9 +293,8 @@ def measure_update_step(obs_dim: int, act_dim: int, budget_s: float = 1.5) -> di
         torch.set_num_threads(threads)
         p = torch.tensor(flat, requires_grad=True)
         opt = torch.optim.Adam([p], lr=1e-6)
-        tmb = Minibatch(
-            *(torch.as_tensor(x) for x in (mb.obs, mb.actions, mb.logp_old, mb.advantages, mb.returns))
-        )
+        tensors = (torch.as_tensor(x) for x in (mb.obs, mb.actions, mb.logp_old, mb.advantages, mb.returns))
+        tmb = Minibatch(*tensors)  # type: ignore[arg-type]  # torch_loss reads the same fields as tensors
 
         def torch_step(opt: Any = opt, p: Any = p, tmb: Any = tmb) -> None:
             opt.zero_grad(set_to_none=True)

@@ -81,7 +81,7 @@ def checks(result: dict, ablation: pd.DataFrame) -> list[tuple[str, bool, str]]:
         (
             "GBT CRPS < LQR CRPS at every lead",
             all(ok),
-            f"fails at leads {[k for k, o in zip(leads, ok, strict=True) if not o]}",
+            "" if all(ok) else f"fails at leads {[k for k, o in zip(leads, ok, strict=True) if not o]}",
         )
     )
     ok = [a < b for a, b in zip(lq["crps_m3h"], cb["crps_m3h"], strict=True)]
@@ -89,7 +89,7 @@ def checks(result: dict, ablation: pd.DataFrame) -> list[tuple[str, bool, str]]:
         (
             "LQR CRPS < CondByHour CRPS at every lead",
             all(ok),
-            f"fails at leads {[k for k, o in zip(leads, ok, strict=True) if not o]}",
+            "" if all(ok) else f"fails at leads {[k for k, o in zip(leads, ok, strict=True) if not o]}",
         )
     )
     ok = [a < b for k, a, b in zip(leads, g["mae_m3h"], pe["mae_m3h"], strict=True) if k > 1]

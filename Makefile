@@ -33,8 +33,14 @@ $(VENV)/.bench-installed: $(STAMP)
 	$(BIN)/python -m pip install -q -e ".[dev,bench]"
 	touch $@
 
-bench: $(VENV)/.bench-installed
+# The forecasting peer (skforecast) pins pandas<3: it gets a venv of its own.
+.venv-peer/.installed: benchmarks/peer-requirements.txt
+	test -x .venv-peer/bin/python || $(PYTHON) -m venv .venv-peer
+	.venv-peer/bin/python -m pip install -q -r benchmarks/peer-requirements.txt
+	touch $@
+
+bench: $(VENV)/.bench-installed .venv-peer/.installed
 	$(BIN)/python benchmarks/run_all.py
 
 clean:
-	rm -rf $(VENV) demo-out .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) .venv-peer demo-out .pytest_cache .mypy_cache .ruff_cache

@@ -90,12 +90,20 @@ class PowerModel:
     def power_kw(
         self, speed_ratio: npt.ArrayLike, level_m: npt.ArrayLike, n_running: npt.ArrayLike
     ) -> FloatArray:
-        """Power [kW] (n, n_pumps) at speed ratios (n, n_pumps), level (n,) [m], pumps running (n,); 0 where stopped."""
+        """Power [kW] (n, n_pumps) at speed ratios (n, n_pumps), level (n,) [m], pumps running (n,); 0 where stopped.
+
+        The regression over :data:`POWER_TERMS`, evaluated as the cubic in speed it is at a given
+        level and pump count (Horner form: it runs every emulated step).
+        """
         s = np.asarray(speed_ratio, dtype=float)
-        p = np.einsum(
-            "...pk,pk->...p",
-            power_design(s, np.asarray(level_m)[..., None], np.asarray(n_running)[..., None]),
-            self.coef,
+        h = np.asarray(level_m, dtype=float)[..., None]
+        m = np.asarray(n_running, dtype=float)[..., None]
+        c = self.coef
+        p = (
+            ((c[:, 0] * s + c[:, 1]) * s + c[:, 2] + c[:, 5] * h + c[:, 7] * m) * s
+            + c[:, 3]
+            + c[:, 4] * h
+            + c[:, 6] * m
         )
         return np.where(s > 0, np.maximum(p, 0.0), 0.0)
 

@@ -7,7 +7,7 @@
 
 A power set-point below ``control.power_stop_frac`` of rated stops the pump; above it the
 drive finds the speed whose electrical power at the current head meets the set-point
-(bisection on a monotone function), clipped to the speed range — so a small set-point runs
+(inverting the monotone power-versus-speed curve), clipped to the speed range — so a small set-point runs
 the pump at minimum speed, as a real drive with a minimum-frequency limit does.
 """
 
@@ -65,27 +65,34 @@ def speed_from_power(
     head_m: npt.ArrayLike,
     drives: DriveSet,
     pumps: PumpSet,
-    n_iter: int = 18,
+    n_grid: int = 33,
 ) -> FloatArray:
     """Speed ratio [-] whose electrical power at ``head_m`` meets ``power_frac`` of rated.
 
     ``power_frac`` has shape ``(..., n_pumps)``, ``head_m`` shape ``(...)`` (the common head
     of the rising main). Below ``power_stop_frac`` the pump stops; a fixed-speed pump runs
-    at rated speed for any set-point ≥ 0.5.
+    at rated speed for any set-point ≥ 0.5. Power rises monotonically with speed at a fixed
+    head, so it is tabulated on ``n_grid`` speeds across each drive's range and inverted by
+    linear interpolation (relative speed error ~1e-4), clipped to the range.
     """
     p = np.clip(np.asarray(power_frac, dtype=float), 0.0, 1.0)
     on = np.asarray(online, dtype=bool)
     target_kw = p * pumps.rated_power_kw
-    h = np.asarray(head_m, dtype=float)[..., None]
-    lo = np.broadcast_to(drives.min_speed_ratio, p.shape).copy()
-    hi = np.broadcast_to(drives.max_speed_ratio, p.shape).copy()
-    for _ in range(n_iter):
-        mid = 0.5 * (lo + hi)
-        q = pump_flow_m3s(h, mid, pumps.shutoff_head_m, pumps.k_s2_m5)
-        too_much = electrical_power_kw(q, h, mid, pumps) > target_kw
-        hi = np.where(too_much, mid, hi)
-        lo = np.where(too_much, lo, mid)
-    s_vfd = 0.5 * (lo + hi)
+    h = np.asarray(head_m, dtype=float)[..., None, None]
+    w = np.linspace(0.0, 1.0, n_grid)[:, None]
+    grid = drives.min_speed_ratio + (drives.max_speed_ratio - drives.min_speed_ratio) * w  # (G, P)
+    q = pump_flow_m3s(h, grid, pumps.shutoff_head_m, pumps.k_s2_m5)
+    power = electrical_power_kw(q, h, grid, pumps)  # (..., G, P) [kW]
+    below = (power < target_kw[..., None, :]).sum(axis=-2)
+    i = np.clip(below, 1, n_grid - 1)[..., None, :]
+    p_lo = np.take_along_axis(power, i - 1, -2)[..., 0, :]
+    p_hi = np.take_along_axis(power, i, -2)[..., 0, :]
+    g_lo = np.take_along_axis(np.broadcast_to(grid, power.shape), i - 1, -2)[..., 0, :]
+    frac = np.clip((target_kw - p_lo) / np.maximum(p_hi - p_lo, 1e-12), 0.0, 1.0)
+    s_vfd = g_lo + frac * (grid[1] - grid[0])
+    s_vfd = np.where(
+        below == 0, drives.min_speed_ratio, np.where(below == n_grid, drives.max_speed_ratio, s_vfd)
+    )
     run_vfd = on & drives.is_vfd & (p >= drives.power_stop_frac)
     run_fixed = on & ~drives.is_vfd & (p >= 0.5)
     return np.where(run_vfd, s_vfd, np.where(run_fixed, 1.0, 0.0))

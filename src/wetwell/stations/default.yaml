@@ -80,8 +80,8 @@ virtual:
     level_noise_m: 0.01
     flow_noise_frac: 0.015
     power_noise_kw: 0.5
-    outages_per_year: 12
-    outage_hours_mean: 6
+    outages_per_year: 80       # ~330 episodes in 3.75 years, like the paper's history (65 test episodes)
+    outage_hours_mean: 3
   maintenance:
     outages_per_pump_per_year: 3
     duration_days_mean: 2

@@ -1,0 +1,198 @@
+"""The evaluation stage end to end on a small real pipeline, and on a different station."""
+
+from __future__ import annotations
+
+import copy
+import json
+
+import numpy as np
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from wetwell.cli import app
+from wetwell.config import default_station_path, load_station
+from wetwell.errors import ModelError
+from wetwell.evaluate.kpis import FIGURES
+from wetwell.evaluate.scenarios import find_policy_runs
+
+SCENARIOS = {"history", "rules", "ppo_none", "ppo_perfect", "optimum"}
+
+
+def _invoke(*args: str) -> None:
+    res = CliRunner().invoke(app, list(args))
+    assert res.exit_code == 0, res.output
+
+
+def _station_file(path, edit=None):
+    raw = yaml.safe_load(default_station_path().read_text())
+    data = copy.deepcopy({k: v for k, v in raw.items() if not k.startswith("_")})
+    if edit is not None:
+        edit(data)
+    path.write_text(yaml.safe_dump(data))
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def pipeline(tmp_path_factory):
+    """36 simulated days → ingest → emulator → two tiny PPO runs → evaluate (all through the CLI).
+
+    The historian drops out often here, so the record splits into many episodes and the test
+    share (20 % of the steps) stays small enough for a quick evaluation.
+    """
+    d = tmp_path_factory.mktemp("eval")
+    st = _station_file(d / "station.yaml", lambda s: s["virtual"]["recorder"].update(outages_per_year=120))
+    _invoke("simulate", "--station", st, "--days", "36", "--seed", "3", "--out", str(d / "history.parquet"))
+    _invoke("ingest", str(d / "history.parquet"), "--station", st, "--out", str(d / "data"))
+    _invoke(
+        "emulator",
+        "fit",
+        "--station",
+        st,
+        "--data",
+        str(d / "data"),
+        "--out",
+        str(d / "emulator"),
+        "--no-drift",
+    )
+    for variant in ("none", "perfect"):
+        _invoke(
+            "train",
+            "--data",
+            str(d / "data"),
+            "--emulator",
+            str(d / "emulator"),
+            "--forecasts",
+            variant,
+            "--out",
+            str(d / "runs" / variant),
+            "--iterations",
+            "4",
+            "--set",
+            "eval_every=2",
+            "--no-progress",
+        )
+    _invoke(
+        "evaluate",
+        "--data",
+        str(d / "data"),
+        "--emulator",
+        str(d / "emulator"),
+        "--runs",
+        str(d / "runs"),
+        "--out",
+        str(d / "report"),
+    )
+    return d, json.loads((d / "report" / "evaluation.json").read_text())
+
+
+def test_report_shape(pipeline):
+    d, doc = pipeline
+    assert set(doc["scenarios"]) == SCENARIOS
+    assert set(doc["scenarios"]["history"]) == {"plant"}
+    for name in SCENARIOS - {"history"}:
+        assert set(doc["scenarios"][name]) == {"emulator", "plant"}
+        for side in ("emulator", "plant"):
+            assert set(doc["scenarios"][name][side]) == set(FIGURES)
+    html = (d / "report" / "index.html").read_text()
+    assert html.count("data:image/png;base64,") >= 3 and "Model versus plant" in html
+    assert doc["training_quartiles"]["ppo_none"]["evaluations"] >= 1
+
+
+def test_optimum_is_the_yardstick(pipeline):
+    _, doc = pipeline
+    sc = doc["scenarios"]
+    for side in ("emulator", "plant"):
+        best = sc["optimum"][side]
+        disc = doc["optimum_discretisation_mwh"][side]
+        assert sc["rules"][side]["saving_captured"] == pytest.approx(0.0)
+        assert best["saving_captured"] == pytest.approx(1.0)
+        for name in SCENARIOS - {"history", "optimum"}:
+            other = sc[name][side]
+            assert best["alarm_records"] - best["unavoidable_alarms"] <= other["alarm_records"], (name, side)
+            if other["alarm_records"] <= best["alarm_records"]:
+                assert other["energy_mwh"] >= best["energy_mwh"] - disc, (name, side)
+
+
+def test_rules_on_the_physics_track_the_record(pipeline):
+    """Same controller, same intake, same plant physics: the closed loop reproduces the history."""
+    _, doc = pipeline
+    hist, rules = doc["scenarios"]["history"]["plant"], doc["scenarios"]["rules"]["plant"]
+    assert rules["energy_mwh"] == pytest.approx(hist["energy_mwh"], rel=0.05)
+    assert rules["level_mean_m"] == pytest.approx(hist["level_mean_m"], abs=0.1)
+
+
+def test_run_folders_are_checked(pipeline, tmp_path):
+    d, _ = pipeline
+    with pytest.raises(ModelError, match="no trained policy"):
+        find_policy_runs([tmp_path])
+    with pytest.raises(ModelError, match="a second 'none' policy"):
+        find_policy_runs([d / "runs" / "none", d / "runs" / "none"])
+
+
+def _small(data):
+    data["name"] = "small"
+    data["pumps"] = [data["pumps"][0], data["pumps"][1], data["pumps"][4]]  # two VFD + the fixed-speed pump
+    data["control"] = {"step_s": 900, "physics_substeps": 3}
+    data["tank"] = {"plan_area_m2": 2500}
+    data["virtual"]["intake"]["dry_weather_mean_m3h"] = 3500
+    data["virtual"]["intake"]["storm_peak_mean_m3h"] = 3000
+    data["scada"]["gap_tolerance_s"] = 3600
+
+
+def test_same_commands_on_a_three_pump_station_with_15_minute_steps(tmp_path):
+    s = _station_file(tmp_path / "small.yaml", _small)
+    st = load_station(s)
+    assert st.n_pumps == 3 and st.step_s == 900
+    _invoke("simulate", "--station", s, "--days", "60", "--seed", "1", "--out", str(tmp_path / "h.parquet"))
+    _invoke(
+        "ingest",
+        str(tmp_path / "h.parquet"),
+        "--station",
+        s,
+        "--out",
+        str(tmp_path / "data"),
+        "--min-steps",
+        "100",
+    )
+    _invoke(
+        "emulator",
+        "fit",
+        "--station",
+        s,
+        "--data",
+        str(tmp_path / "data"),
+        "--out",
+        str(tmp_path / "em"),
+        "--no-drift",
+    )
+    _invoke(
+        "train",
+        "--data",
+        str(tmp_path / "data"),
+        "--emulator",
+        str(tmp_path / "em"),
+        "--forecasts",
+        "perfect",
+        "--out",
+        str(tmp_path / "run"),
+        "--iterations",
+        "3",
+        "--set",
+        "eval_every=3",
+        "--no-progress",
+    )
+    _invoke(
+        "evaluate",
+        "--data",
+        str(tmp_path / "data"),
+        "--emulator",
+        str(tmp_path / "em"),
+        "--runs",
+        str(tmp_path / "run"),
+        "--out",
+        str(tmp_path / "rep"),
+    )
+    doc = json.loads((tmp_path / "rep" / "evaluation.json").read_text())
+    assert doc["station"] == "small"
+    assert np.isfinite(doc["scenarios"]["ppo_perfect"]["plant"]["energy_mwh"])

@@ -14,6 +14,7 @@ from wetwell.evaluate import commands as evaluate_commands
 from wetwell.forecast import commands as forecast_commands
 from wetwell.service import commands as service_commands
 from wetwell.station import commands as station_commands
+from wetwell.sweep import commands as sweep_commands
 
 app = typer.Typer(
     name="wetwell",
@@ -30,6 +31,7 @@ for _module in (
     ppo_commands,
     service_commands,
     evaluate_commands,
+    sweep_commands,
 ):
     _module.register(app)
 

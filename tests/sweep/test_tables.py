@@ -105,3 +105,17 @@ def test_pareto_figure_and_reference(tmp_path: Path) -> None:
     assert set(tables) == {"jobs", "settings", "pareto", "fleet"}
     assert len(tables["jobs"]) == 8 and len(tables["settings"]) == 4 and len(tables["pareto"]) == 4
     assert "Monotone" in (tmp_path / "results.md").read_text()
+
+
+def test_pareto_tail_metric_uses_late_training_medians() -> None:
+    # the final policy of (1, 0.4) diverged (2542 alarms) after a good late-training median (86)
+    a = _result("a", 0, 1.0, 0.4, 2542.0, 114.8e3)
+    a["tail"] = {"alarms_q50": 86.0, "energy_kwh_q50": 127.6e3}
+    b = _result("a", 0, 0.5, 1.0, 657.0, 114.4e3)
+    table = results_table([a, b])
+    tail, tail_issues = pareto_points(table)
+    final, final_issues = pareto_points(table, metric="final")
+    assert list(tail["alarms_q50"]) == [86.0, 657.0] and tail_issues == []
+    assert list(final["alarms_q50"]) == [2542.0, 657.0] and len(final_issues) == 1
+    with pytest.raises(ValueError, match="metric"):
+        pareto_points(table, metric="best")

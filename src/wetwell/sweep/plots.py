@@ -54,10 +54,12 @@ def pareto_figure(
     reference: str | Path | dict[str, Any] | None,
     out_png: str | Path,
     station: str | None = None,
+    metric: str = "tail",
 ) -> tuple[Path, list[str]]:
     """Draw alarm records vs energy [MWh] for ``station`` (the first in the table if None).
 
-    Points: medians across seeds, bars q25–q75 on both axes, labelled (c1, c2); the line joins
+    Points: medians across seeds (of each run's late-training median, ``metric="tail"``, or
+    its final evaluation, ``"final"``; see :func:`~wetwell.sweep.tables.pareto_points`), bars q25–q75 on both axes, labelled (c1, c2); the line joins
     them by increasing weight on energy; the paper's two settings are ringed. Returns the PNG
     path and the monotonicity issues of :func:`~wetwell.sweep.tables.pareto_points` (printed on
     the figure too when there are any).
@@ -69,7 +71,7 @@ def pareto_figure(
 
     table = _as_table(results_table)
     name = station if station is not None else str(table["station"].iloc[0])
-    pts, issues = pareto_points(table, name)
+    pts, issues = pareto_points(table, name, metric)
     if pts.empty:
         raise DataError(f"no finished jobs of station {name!r} in the results table; nothing to plot")
     refs = load_reference(reference)
@@ -128,19 +130,20 @@ def pareto_figure(
     ax.set_yscale("symlog", linthresh=10)
     ax.set_xlabel("energy over the test episodes [MWh]")
     ax.set_ylabel("alarm records (level > alarm) [count]")
-    ax.set_title(f"Reward trade-off, station {name}: median across seeds, bars q25–q75")
+    what = "late-training median" if metric == "tail" else "final policy"
+    ax.set_title(f"Reward trade-off, station {name} ({what}): median across seeds, bars q25–q75", fontsize=10)
     fig.colorbar(sc, ax=ax, label="weight on energy c2/(c1+c2)")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8, loc="best")
     if issues:
         ax.text(
+            0.99,
             0.01,
-            0.01,
-            "not monotone: " + "; ".join(issues)[:300],
+            f"not monotone at {len(issues)} point(s): see the table",
             transform=ax.transAxes,
-            fontsize=6,
+            fontsize=7,
+            ha="right",
             va="bottom",
-            wrap=True,
             color="tab:red",
         )
     fig.tight_layout()

@@ -107,16 +107,28 @@ def seed_quartiles(table: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def pareto_points(table: pd.DataFrame, station: str | None = None) -> tuple[pd.DataFrame, list[str]]:
+def pareto_points(
+    table: pd.DataFrame, station: str | None = None, metric: str = "tail"
+) -> tuple[pd.DataFrame, list[str]]:
     """The reward trade-off of one station: a row per (c1, c2), by the energy weight c2/(c1+c2).
 
-    Returns the points (medians and quartiles across seeds and any other axis) and the
-    places where they break the paper's finding — more weight on energy gives less energy
-    and more alarms — each as a sentence.
+    ``metric``: ``"tail"`` — each run counts with the median of its evaluations over the last
+    third of training (the paper's reporting, DIGEST §6: the last 5,000 of 15,000 iterations),
+    its final evaluation where it has none; ``"final"`` — the final policy's evaluation.
+    Returns the points (medians and quartiles of those across seeds and any other axis) and
+    the places where they break the paper's finding — more weight on energy gives less
+    energy and more alarms — each as a sentence.
     """
+    if metric not in ("tail", "final"):
+        raise ValueError(f"metric must be 'tail' or 'final', got {metric!r}")
     t = table if station is None else table[table["station"] == station]
     if t.empty:
         return pd.DataFrame(), []
+    if metric == "tail":
+        t = t.assign(
+            alarms=t["alarms_tail_q50"].fillna(t["alarms"]),
+            energy_mwh=t["energy_mwh_tail_q50"].fillna(t["energy_mwh"]),
+        )
     rows = []
     for (c1, c2), g in t.groupby(["c1", "c2"]):
         row: dict[str, Any] = {"c1": c1, "c2": c2, "energy_weight": c2 / (c1 + c2) if c1 + c2 else math.nan}
@@ -278,7 +290,12 @@ def write_tables(out_dir: str | Path, results: list[dict[str, Any]]) -> dict[str
         parts.append(_md(settings[settings["station"] == name].drop(columns="station")))
         pts, issues = pareto_points(tables["jobs"], name)
         if len(pts) > 1:
-            parts += [f"### Trade-off, station {name}\n", _md(pts)]
+            parts += [
+                f"### Trade-off, station {name}\n",
+                "Each run counts with the median of its evaluations over the last third of training "
+                "(the paper's reporting); quartiles across seeds.\n",
+                _md(pts),
+            ]
             parts.append(
                 "Monotone: more weight on energy gives less energy and more alarms at every step.\n"
                 if not issues

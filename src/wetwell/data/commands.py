@@ -78,7 +78,9 @@ def register(app: typer.Typer) -> None:
             DEFAULT_SPLIT, "--split", help="chronological (test after train) or random"
         ),
         seed: int = typer.Option(0, "--seed", help="seed of the random split"),
-        test_frac: float = typer.Option(TEST_FRAC, "--test-frac", help="share of the steps (in whole episodes) put in test"),
+        test_frac: float = typer.Option(
+            TEST_FRAC, "--test-frac", help="share of the steps (in whole episodes) put in test"
+        ),
         force: bool = typer.Option(False, "--force", help="replace a non-empty output folder"),
     ) -> None:
         """Read a utility's SCADA history: check it, resample it, cut it into episodes."""

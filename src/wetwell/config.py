@@ -18,7 +18,7 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from wetwell.errors import ConfigError
+from wetwell.errors import ConfigError, validation_message
 
 
 class _Strict(BaseModel):
@@ -365,25 +365,14 @@ class Station(_Strict):
         return cols
 
 
-def _format_validation_error(path: str, err: ValidationError) -> str:
-    lines = [f"{path}: invalid station file ({err.error_count()} problem(s))"]
-    for e in err.errors():
-        loc = ".".join(str(x) for x in e["loc"]) or "(top level)"
-        value = e.get("input")
-        shown = repr(value) if not isinstance(value, dict | list) else type(value).__name__
-        msg = e["msg"].removeprefix("Value error, ")
-        if e["type"] == "extra_forbidden":
-            msg = "unknown key; check its spelling against docs/glossary.md"
-        lines.append(f"  - {loc} = {shown}: {msg}")
-    return "\n".join(lines)
-
-
 def station_from_dict(data: dict[str, Any], source: str = "<dict>") -> Station:
     """Validate a station given as a mapping; ``source`` names it in errors."""
     try:
         return Station.model_validate(data)
     except ValidationError as err:
-        raise ConfigError(_format_validation_error(source, err)) from None
+        raise ConfigError(
+            validation_message(source, "station file", err, "check its spelling against docs/glossary.md")
+        ) from None
 
 
 def load_station(path: str | Path) -> Station:

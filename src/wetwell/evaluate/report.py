@@ -24,7 +24,7 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from wetwell.config import Station  # noqa: E402
-from wetwell.evaluate.kpis import EpisodeResult, figures, quartiles, saving_captured  # noqa: E402
+from wetwell.evaluate.kpis import FIGURES, EpisodeResult, figures, quartiles, saving_captured  # noqa: E402
 from wetwell.evaluate.scenarios import TestEpisode  # noqa: E402
 
 #: DIGEST §7: the paper's test set (90 days), its emulator. Alarms as q25/q50/q75 where given.
@@ -43,6 +43,20 @@ PAPER_TABLE: dict[str, dict[str, Any]] = {
         "level": "6.36 ± 0.21",
     },
     "ppo_perfect": {"alarms": "4 / 4 / 4", "energy_mwh": 342.3, "vs_rules_pct": 9.95, "level": "6.58 ± 0.15"},
+}
+
+FIGURE_LABELS = {
+    "alarm_records": "alarm records",
+    "alarm_events": "alarm events",
+    "unavoidable_alarms": "unavoidable",
+    "overflow_records": "overflow records",
+    "overflow_m3": "spilled m³",
+    "energy_mwh": "energy MWh",
+    "kwh_per_m3": "kWh/m³",
+    "level_mean_m": "level mean",
+    "level_std_m": "level std",
+    "starts_per_day": "starts/day",
+    "saving_captured": "saving captured",
 }
 
 SCENARIO_LABELS = {
@@ -336,39 +350,11 @@ def write_report(
     side_tables = "".join(
         f"<h3>on the {side}</h3>"
         + _table(
-            [
-                "scenario",
-                "alarm records",
-                "alarm events",
-                "unavoidable",
-                "overflow records",
-                "spilled m³",
-                "energy MWh",
-                "kWh/m³",
-                "level mean",
-                "level std",
-                "starts/day",
-                "saving captured",
-            ],
+            ["scenario", *(FIGURE_LABELS[k] for k in FIGURES)],
             [
                 [
                     SCENARIO_LABELS[n],
-                    *(
-                        s[side][k]
-                        for k in (
-                            "alarm_records",
-                            "alarm_events",
-                            "unavoidable_alarms",
-                            "overflow_records",
-                            "overflow_m3",
-                            "energy_mwh",
-                            "kwh_per_m3",
-                            "level_mean_m",
-                            "level_std_m",
-                            "starts_per_day",
-                            "saving_captured",
-                        )
-                    ),
+                    *(s[side][k] for k in FIGURES),
                 ]
                 for n, s in figs.items()
                 if side in s

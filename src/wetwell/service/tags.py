@@ -36,7 +36,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from wetwell.config import Station
 from wetwell.control.base import PumpCommand
 from wetwell.control.safety import SafetyLimits
-from wetwell.errors import ConfigError
+from wetwell.errors import ConfigError, validation_message
 from wetwell.units import unit_factor
 
 CommandKind = Literal["power_frac", "freq_hz"]
@@ -220,22 +220,13 @@ class TagMap(_Strict):
         return frozenset(t.node for t in self.setpoints.values())
 
 
-def _format(path: str, err: ValidationError) -> str:
-    lines = [f"{path}: invalid tag map ({err.error_count()} problem(s))"]
-    for e in err.errors():
-        loc = ".".join(str(x) for x in e["loc"]) or "(top level)"
-        msg = e["msg"].removeprefix("Value error, ")
-        if e["type"] == "extra_forbidden":
-            msg = "unknown key; see docs/service.md for the tag map fields"
-        lines.append(f"  - {loc}: {msg}")
-    return "\n".join(lines)
-
-
 def tagmap_from_dict(data: dict[str, Any], source: str = "<dict>") -> TagMap:
     try:
         return TagMap.model_validate(data)
     except ValidationError as err:
-        raise ConfigError(_format(source, err)) from None
+        raise ConfigError(
+            validation_message(source, "tag map", err, "see docs/service.md for the tag map fields")
+        ) from None
 
 
 def load_tagmap(path: str | Path, station: Station | None = None) -> TagMap:

@@ -77,7 +77,9 @@ def run_demo(
     fit_suite(
         root / "data",
         root / "forecast",
-        trials=forecast_trials if forecast_trials is not None else (8 if full else 2),
+        trials=forecast_trials if forecast_trials is not None else (8 if full else 0),
+        # The default budget caps GBT's training rows per lead (a random subsample); --full uses all.
+        max_rows_gbt=None if full else 40_000,
         seed=seed,
         progress=con.log,
     )

@@ -70,7 +70,7 @@ def run_demo(
 
     t = _stage(con, "2/6 ingest")
     result = ingest(root / "history.parquet", st, root / "data", seed=seed, overwrite=True, progress=con.log)
-    con.log(f"{result.summary['n_episodes'] if hasattr(result, 'summary') else ''} episodes")
+    con.log(f"{result.summary['n_episodes']} episodes ({result.summary['n_test']} test)")
     timings["ingest"] = time.perf_counter() - t
 
     t = _stage(con, "3/6 intake forecasts")

@@ -1,6 +1,6 @@
 """CLI of the operational stage: ``wetwell plant serve`` and ``wetwell control run``.
 
-``wetwell control finetune`` (continuous learning) is not part of this version.
+and ``wetwell control finetune`` (continuous learning, :mod:`wetwell.service.finetune`).
 """
 
 from __future__ import annotations
@@ -183,6 +183,50 @@ def register(app: typer.Typer) -> None:
 
         n = asyncio.run(main())
         console.print(f"[green]done[/]: {n} steps logged to {log}")
+
+    @control_app.command("finetune")
+    def finetune_cmd(
+        log: Path = typer.Option(..., "--log", help="transition log of `control run` [SQLite]"),
+        policy: Path = typer.Option(..., "--policy", help="the running policy (folder or run folder)"),
+        emulator: Path = typer.Option(..., "--emulator", help="the running emulator folder"),
+        out: Path = typer.Option(..., "--out", help="folder: promotion.json always, policy/ if promoted"),
+        station_path: Path = typer.Option(default_station_path(), "--station", help="station file [YAML]"),
+        tags: Path | None = typer.Option(None, "--tags", help="tag map of the logged run [YAML]"),
+        history: Path | None = typer.Option(
+            None, "--history", help="older SCADA record (canonical schema) put before the log"
+        ),
+        iterations: int = typer.Option(50, "--iterations", help="PPO iterations to continue"),
+        seed: int = typer.Option(0, "--seed"),
+        min_days: float = typer.Option(7.0, "--min-days", help="complete logged days required [d]"),
+    ) -> None:
+        """Refit the emulator on the log, continue PPO, promote only if no worse (alarms, then energy)."""
+        import json
+
+        from wetwell.errors import WetwellError
+        from wetwell.service.finetune import finetune
+        from wetwell.service.tags import default_tagmap_path, load_tagmap
+
+        try:
+            station = load_station(station_path)
+            tagmap = load_tagmap(tags or default_tagmap_path(), station)
+            res = finetune(
+                log,
+                policy,
+                emulator,
+                out,
+                station,
+                tagmap,
+                history=history,
+                iterations=iterations,
+                seed=seed,
+                min_days=min_days,
+                progress=lambda msg: console.print(f"[cyan]finetune[/]: {msg}"),
+            )
+        except WetwellError as err:
+            typer.echo(f"error: {err}", err=True)
+            raise typer.Exit(2) from None
+        d = res.decision
+        typer.echo(json.dumps({k: d[k] for k in ("promoted", "reason", "running", "candidate")}))
 
 
 async def _report(service: object) -> None:

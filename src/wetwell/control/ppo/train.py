@@ -41,7 +41,7 @@ from wetwell.control.ppo.distribution import beta_entropy, beta_log_prob, beta_m
 from wetwell.control.ppo.gae import truncated_gae
 from wetwell.control.ppo.loss import Adam, LossStats, Minibatch, ppo_loss_and_grad
 from wetwell.control.ppo.network import NetLayout, forward, normalize_obs, policy_forward
-from wetwell.control.ppo.policy import PolicyMeta, save_policy
+from wetwell.control.ppo.policy import PolicyMeta, load_policy, save_policy
 from wetwell.control.ppo.protocol import BatchedEnv, EvalEnv, EvalStats
 from wetwell.errors import ConfigError
 
@@ -212,12 +212,16 @@ def train(
     progress: bool = True,
     resume: bool | str | Path = False,
     stop_after: int | None = None,
+    init_policy: str | Path | None = None,
 ) -> TrainResult:
     """Train a Beta-policy PPO controller on ``env``; see the module docstring.
 
     ``env.n_envs`` must equal ``config.n_envs``. ``resume=True`` continues from
     ``out_dir/checkpoint.pkl`` (or from the checkpoint file given); ``stop_after`` ends the call
     after that many iterations in total, like an interruption (tests use it).
+    ``init_policy`` (a policy folder, :func:`~wetwell.control.ppo.policy.save_policy`) starts a
+    fresh run from that policy's weights and observation normalisation (continuous learning);
+    the value network starts fresh, as the artifact does not hold it. Ignored when resuming.
     """
     cfg = config
     out = Path(out_dir)
@@ -239,6 +243,8 @@ def train(
     obs_rms = RunningMeanStd(obs_raw)
     history: list[dict[str, float]] = []
     start_iter = 0
+    if init_policy is not None and not resume:
+        _warm_start(Path(init_policy), env, cfg, layout, params, obs_rms)
     if resume:
         ckpt_path = out / "checkpoint.pkl" if resume is True else Path(resume)
         ckpt = _load_checkpoint(ckpt_path, cfg)
@@ -449,6 +455,30 @@ def _check_env(env: BatchedEnv, eval_env: EvalEnv | None, cfg: PPOConfig) -> Non
         raise ConfigError(
             "evaluation and training environments have different observation layouts (obs_names)"
         )
+
+
+def _warm_start(
+    path: Path, env: BatchedEnv, cfg: PPOConfig, layout: NetLayout, params: Array, obs_rms: RunningMeanStd
+) -> None:
+    """Copy a saved policy's weights into ``params`` and its normalisation into ``obs_rms``."""
+    policy = load_policy(path, station=env.station, obs_names=env.obs_names)
+    if tuple(policy.meta.hidden) != tuple(cfg.hidden):
+        raise ConfigError(
+            f"{path}: policy hidden sizes {list(policy.meta.hidden)} differ from the config's "
+            f"{list(cfg.hidden)}; set hidden to the policy's"
+        )
+    if math.isfinite(policy.meta.obs_clip) != cfg.normalize_obs:
+        raise ConfigError(
+            f"{path}: policy obs_clip={policy.meta.obs_clip} but config normalize_obs={cfg.normalize_obs}; "
+            "use the normalisation the policy was trained with"
+        )
+    for name, view in layout.policy_weights(params).items():
+        view[...] = policy.weights[name]
+    # A large pseudo-count: the saved normalisation stays (nearly) fixed, so the policy's
+    # behaviour at iteration 0 is the saved policy's and drifts only with its own updates.
+    obs_rms.mean = policy.obs_mean.astype(np.float64)
+    obs_rms.var = policy.obs_std.astype(np.float64) ** 2
+    obs_rms.count = 1e6
 
 
 def _save_checkpoint(out: Path, ckpt: dict[str, Any], iteration: int, keep: int) -> None:

@@ -45,6 +45,9 @@ def register(app: typer.Typer) -> None:
         station: Path | None = typer.Option(
             None, "--station", help="station file of the plant's physics (default: the emulator's)"
         ),
+        sweep: Path | None = typer.Option(
+            None, "--sweep", help="a `wetwell sweep` folder whose alarms-energy trade-off joins the report"
+        ),
     ) -> None:
         """Score rules, PPO and the optimum on the test episodes, on the emulator and the physics."""
         from rich.progress import Progress
@@ -56,7 +59,13 @@ def register(app: typer.Typer) -> None:
             with Progress(console=console, transient=True) as bar:
                 task = bar.add_task("evaluating", total=None)
                 doc = evaluate(
-                    data, emulator, runs, out, station, progress=lambda m: bar.update(task, description=m)
+                    data,
+                    emulator,
+                    runs,
+                    out,
+                    station,
+                    progress=lambda m: bar.update(task, description=m),
+                    sweep_dir=sweep,
                 )
         except WetwellError as err:
             console.print(f"[red]error:[/red] {err}")

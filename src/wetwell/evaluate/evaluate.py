@@ -19,11 +19,12 @@ def evaluate(
     out_dir: str | Path,
     station: Station | str | Path | None = None,
     progress: Callable[[str], None] | None = None,
+    sweep_dir: str | Path | None = None,
 ) -> dict[str, Any]:
     """Run every scenario on the test episodes of ``data_dir``; write ``out_dir``; return evaluation.json.
 
     ``station``: the plant's physics (a station file or object); by default the station the
-    emulator was fitted for.
+    emulator was fitted for. ``sweep_dir``: a reward sweep whose trade-off joins the report.
     """
     emulator = load_emulator(emulator_dir)
     st = (
@@ -36,4 +37,6 @@ def evaluate(
     runs = find_policy_runs(run_dirs)
     episodes = load_test_episodes(data_dir, st, runs.keys())
     results, disc = run_scenarios(st, emulator, episodes, runs, progress)
-    return write_report(out_dir, st, episodes, results, {v: r.run_dir for v, r in runs.items()}, disc)
+    return write_report(
+        out_dir, st, episodes, results, {v: r.run_dir for v, r in runs.items()}, disc, sweep_dir
+    )

@@ -263,6 +263,27 @@ def _table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
     return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
 
 
+def _sweep_section(sweep_dir: Path, doc: dict[str, Any], out: Path) -> str:
+    """The trade-off of a reward sweep: Pareto figure (rules and optimum from ``doc``) and table."""
+    from wetwell.sweep.plots import pareto_figure
+    from wetwell.sweep.tables import sweep_tables
+
+    png, issues = pareto_figure(sweep_dir, doc, out / "pareto.png", station=doc["station"])
+    table = sweep_tables(sweep_dir)["pareto"]
+    note = (
+        "<p>The points are monotone in the sense the paper found: more weight on energy, less energy and more alarms.</p>"
+        if not issues
+        else "<p>Where the points are <b>not</b> monotone (more weight on energy should mean less energy and more alarms):</p><ul>"
+        + "".join(f"<li>{html.escape(i)}</li>" for i in issues)
+        + "</ul>"
+    )
+    img = base64.b64encode(png.read_bytes()).decode()
+    return (
+        f"<h2>The alarms–energy trade-off (sweep {html.escape(str(sweep_dir))})</h2>"
+        f'<img src="data:image/png;base64,{img}">{note}{table.to_html(index=False, float_format=lambda v: f"{v:,.2f}")}'
+    )
+
+
 def write_report(
     out_dir: str | Path,
     station: Station,
@@ -270,9 +291,14 @@ def write_report(
     results: dict[str, dict[str, list[EpisodeResult]]],
     run_dirs: dict[str, Path],
     discretisation_kwh: dict[str, float],
-    extra_sections: Sequence[tuple[str, str]] = (),
+    sweep_dir: str | Path | None = None,
 ) -> dict[str, Any]:
-    """Write ``evaluation.json``, ``index.html`` and the figures (PNG) into ``out_dir``."""
+    """Write ``evaluation.json``, ``index.html`` and the figures (PNG) into ``out_dir``.
+
+    With ``sweep_dir`` (a folder written by ``wetwell sweep``), the alarms–energy trade-off of
+    that sweep is added: its Pareto figure with this report's rules and optimum marked, and
+    its table.
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     figs = scenario_figures(station, results)
@@ -372,7 +398,7 @@ def write_report(
         ]
         for k, v in tq.items()
     ]
-    extra = "".join(f"<h2>{html.escape(title)}</h2>{body}" for title, body in extra_sections)
+    extra = "" if sweep_dir is None else _sweep_section(Path(sweep_dir), doc, out)
     page = f"""<!doctype html><html><head><meta charset="utf-8"><title>wetwell evaluation — {html.escape(station.name)}</title>
 <style>body{{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;color:#222}}table{{border-collapse:collapse;margin:0.5em 0 1.5em}}
 td,th{{border:1px solid #ccc;padding:3px 8px;text-align:right}}th{{background:#f2f2f2}}td:first-child{{text-align:left}}img{{max-width:100%}}</style></head><body>

@@ -138,7 +138,9 @@ class PerfectInformationOptimum:
         n = int(round((lv.overflow_m - lv.bottom_m) / level_step_m)) + 1
         self.levels_m = np.linspace(lv.bottom_m, lv.overflow_m, n)
         self.spec, _ = action_set(st, power_levels)
-        self.alarm_cost_kwh = alarm_cost_kwh if alarm_cost_kwh is not None else 1e3 * st.installed_power_kw
+        # An alarm record costs more than a year of running every pump flat out, so alarms come
+        # first and a cost-to-go splits exactly into (alarm records, energy).
+        self.alarm_cost_kwh = alarm_cost_kwh if alarm_cost_kwh is not None else 8760.0 * st.installed_power_kw
         self._tables: dict[bytes, tuple[FloatArray, FloatArray, FloatArray, BoolArray]] = {}
 
     def _table(self, online: BoolArray) -> tuple[FloatArray, FloatArray, FloatArray, BoolArray]:
@@ -185,14 +187,20 @@ class PerfectInformationOptimum:
         )
         v_coarse = coarse._backward(q_in, avail)
         l0 = self.station.levels.setpoint_m if initial_level_m is None else initial_level_m
-        err = abs(float(np.interp(l0, coarse.levels_m, v_coarse[0]) - np.interp(l0, self.levels_m, value[0])))
+        _, e_fine = self.split_cost(float(np.interp(l0, self.levels_m, value[0])))
+        _, e_coarse = self.split_cost(float(np.interp(l0, coarse.levels_m, v_coarse[0])))
         return OptimumPlan(
             levels_m=self.levels_m,
             value_kwh=value,
             step_s=self.station.step_s,
             alarm_cost_kwh=self.alarm_cost_kwh,
-            discretisation_kwh=err % self.alarm_cost_kwh,
+            discretisation_kwh=abs(e_coarse - e_fine),
         )
+
+    def split_cost(self, value_kwh: float) -> tuple[int, float]:
+        """A cost-to-go as (alarm records, energy [kWh]); the alarm cost exceeds any episode's energy."""
+        n = int(np.floor(value_kwh / self.alarm_cost_kwh))
+        return n, value_kwh - n * self.alarm_cost_kwh
 
     def best_action(
         self, plan: OptimumPlan, t: int, level_m: float, inflow_m3h: float, online: BoolArray

@@ -25,6 +25,7 @@ import gymnasium
 import lightgbm
 import numpy as np
 import yaml
+from common import cpu_model
 
 from wetwell.config import default_station_path, station_from_dict
 from wetwell.data.ingest import ingest
@@ -32,16 +33,6 @@ from wetwell.emulator.env import BatchedWetWellEnv, EnvConfig
 from wetwell.emulator.episodes import load_bank
 from wetwell.emulator.fit import fit_emulator
 from wetwell.station.simulate import simulate_history, write_history
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def bench(env: BatchedWetWellEnv, steps: int, seed: int = 0) -> float:

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from common import cpu_model  # noqa: E402
 
 from wetwell.config import load_station
 from wetwell.forecast import features as ft
@@ -41,14 +42,7 @@ RESULTS = ROOT / "benchmarks" / "results" / "forecast.md"
 
 
 def machine() -> dict[str, str]:
-    cpu = platform.processor() or "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_model()
     import lightgbm
     import optuna
     import statsmodels

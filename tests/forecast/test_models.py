@@ -110,3 +110,36 @@ def test_save_load_round_trip(kind: str, series_40d: pd.Series, tmp_path: Path) 
     if kind == "persistence":
         row = a.dropna().iloc[0]
         assert row.nunique() == 1
+
+
+def test_parallel_lead_fits_equal_serial_fits(series_40d: pd.Series) -> None:
+    # Leads fitted side by side (threads, one LightGBM thread each) must give the same
+    # boosters as one after the other, in lead order.
+    s = series_40d.iloc[: 8 * 720]
+    kw = {"horizon": 4, "quantiles": TAUS, "n_lags": 3, "params": {"n_estimators": 15}, "max_rows": 3000}
+    serial = Forecaster("gbt", n_jobs=1, **kw).fit(s)  # type: ignore[arg-type]
+    parallel = Forecaster("gbt", n_jobs=3, **kw).fit(s)  # type: ignore[arg-type]
+    for a, b in zip(serial.regressors, parallel.regressors, strict=True):
+        assert isinstance(a, GradientBoosted) and isinstance(b, GradientBoosted)
+        assert [x.model_to_string() for x in a.boosters] == [x.model_to_string() for x in b.boosters]
+    pd.testing.assert_frame_equal(serial.predict_quantiles(s), parallel.predict_quantiles(s))
+    assert serial.fit_report == parallel.fit_report
+
+
+def test_one_binned_dataset_serves_every_quantile() -> None:
+    # The training parameters must not ask for another binning than the shared Dataset's:
+    # with the raw data freed, LightGBM raises instead of silently re-binning per quantile.
+    import lightgbm as lgb
+
+    from wetwell.forecast.models import DATASET_PARAMS
+
+    rng = np.random.default_rng(5)
+    x = rng.normal(size=(3000, 4))
+    y = x @ [1.0, -2.0, 0.5, 0.0] + rng.normal(size=3000)
+    g = GradientBoosted(TAUS, {"n_estimators": 5}, seed=3)
+    data = lgb.Dataset(x, y, free_raw_data=True, params=dict(DATASET_PARAMS)).construct()
+    for tau in TAUS:
+        lgb.train(g._lgb_params(tau), data, num_boost_round=5)
+    changed = {**g._lgb_params(0.5), "max_bin": 63}
+    with pytest.raises(lgb.basic.LightGBMError):
+        lgb.train(changed, data, num_boost_round=5)

@@ -38,7 +38,9 @@ def register(app: typer.Typer) -> None:
         trials: int = typer.Option(8, help="Optuna trials for GBT (0 = defaults)"),
         folds: int = typer.Option(3, help="time-ordered CV folds for tuning"),
         episode_folds: int = typer.Option(3, help="time blocks for out-of-fold training-episode forecasts"),
-        jobs: int = typer.Option(1, help="LightGBM threads per fit"),
+        jobs: int = typer.Option(
+            0, help="GBT leads fitted side by side, one LightGBM thread each (0 = all cores)"
+        ),
         max_rows_gbt: int = typer.Option(0, help="cap on GBT training rows per lead (0 = all)"),
         seed: int = typer.Option(0),
         episodes: bool = typer.Option(True, help="write DIR/forecasts.parquet for the episodes"),
@@ -57,7 +59,7 @@ def register(app: typer.Typer) -> None:
                     trials=trials,
                     folds=folds,
                     episode_folds=episode_folds,
-                    n_jobs=jobs,
+                    n_jobs=jobs or None,
                     max_rows_gbt=max_rows_gbt or None,
                     seed=seed,
                     episodes=episodes,

@@ -18,7 +18,10 @@ reads it back.
 from __future__ import annotations
 
 import json
+import os
+from collections import deque
 from collections.abc import Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -46,6 +49,19 @@ MANIFEST = "forecaster.json"
 FORMAT_VERSION = 1
 
 
+def default_jobs() -> int:
+    """Cores this process may run on (the default for parallel lead fits)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _fitted(reg: QuantileRegressor, x: FloatArray, y: FloatArray) -> QuantileRegressor:
+    reg.fit(x, y)
+    return reg
+
+
 def default_features(kind: str, n_lags: int) -> tuple[str, ...]:
     """What each model reads: benchmarks read one column, the learners the full set."""
     if kind == "persistence":
@@ -66,6 +82,8 @@ class Forecaster:
     n_lags : recent values used as lags ``L``.
     features : feature names (see :mod:`wetwell.forecast.features`); default per kind.
     params : model hyper-parameters (GBT only).
+    n_jobs : GBT leads fitted side by side, one LightGBM thread each (threads: LightGBM
+        releases the GIL); default :func:`default_jobs`. Results do not depend on it.
     max_rows : cap on training rows per lead (a seeded random subsample), or None.
     only_leads : fit just these leads (tuning uses it to save fits); default ``1 … horizon``.
     """
@@ -78,7 +96,7 @@ class Forecaster:
         n_lags: int = 8,
         features: Sequence[str] | None = None,
         params: dict[str, Any] | None = None,
-        n_jobs: int = 1,
+        n_jobs: int | None = None,
         seed: int = 0,
         max_rows: int | None = None,
         only_leads: Sequence[int] | None = None,
@@ -101,7 +119,7 @@ class Forecaster:
         self.n_lags = int(n_lags)
         self.features = tuple(features) if features is not None else default_features(kind, n_lags)
         self.params = dict(params or {})
-        self.n_jobs = n_jobs
+        self.n_jobs = default_jobs() if n_jobs is None else max(1, int(n_jobs))
         self.seed = seed
         self.max_rows = max_rows
         self.step_s: float | None = None
@@ -162,25 +180,32 @@ class Forecaster:
         mask = np.ones(w.size, dtype=bool) if rows is None else self._align_rows(rows, series, inflow_m3h)
         idx = np.flatnonzero(mask)
         rng = rng or np.random.default_rng(self.seed)
-        self.regressors, used, excluded = [], [], []
+        used, excluded = [], []
+        jobs = self.n_jobs if self.kind == "gbt" else 1
         self._fast = None
-        for k in self.leads:
-            x = self.design(w, t0, idx, k)
-            y = ft.targets(w, idx, k)
-            ok = np.isfinite(x).all(axis=1) & np.isfinite(y)
-            if ok.sum() < 10 * (len(self.features) + 1):
-                raise DataError(
-                    f"{self.kind}: only {int(ok.sum())} complete rows for lead {k} (of {idx.size} selected); "
-                    "need more valid intake history"
-                )
-            sel = np.flatnonzero(ok)
-            if self.max_rows is not None and sel.size > self.max_rows:
-                sel = np.sort(rng.choice(sel, size=self.max_rows, replace=False))
-            reg = make_regressor(self.kind, self.quantiles, self.params, self.n_jobs, self.seed + k)
-            reg.fit(x[sel], y[sel])
-            self.regressors.append(reg)
-            used.append(int(sel.size))
-            excluded.append(int((~ok).sum()))
+        with ThreadPoolExecutor(max_workers=jobs) as pool:
+            pending: deque[Future[QuantileRegressor]] = deque()
+            done: list[QuantileRegressor] = []
+            for k in self.leads:
+                x = self.design(w, t0, idx, k)
+                y = ft.targets(w, idx, k)
+                ok = np.isfinite(x).all(axis=1) & np.isfinite(y)
+                if ok.sum() < 10 * (len(self.features) + 1):
+                    raise DataError(
+                        f"{self.kind}: only {int(ok.sum())} complete rows for lead {k} (of {idx.size} selected); "
+                        "need more valid intake history"
+                    )
+                sel = np.flatnonzero(ok)
+                if self.max_rows is not None and sel.size > self.max_rows:
+                    sel = np.sort(rng.choice(sel, size=self.max_rows, replace=False))
+                reg = make_regressor(self.kind, self.quantiles, self.params, self.n_jobs, self.seed + k)
+                pending.append(pool.submit(_fitted, reg, x[sel], y[sel]))
+                used.append(int(sel.size))
+                excluded.append(int((~ok).sum()))
+                while len(pending) > jobs:  # bound the design matrices held at once
+                    done.append(pending.popleft().result())
+            done.extend(f.result() for f in pending)
+        self.regressors = done
         self.fit_report = {
             "rows_selected": int(idx.size),
             "rows_used_per_lead": used,

@@ -46,6 +46,10 @@ GBT_DEFAULTS: dict[str, Any] = {
     "n_estimators": 120,
 }
 
+# Binning of a lead's training Dataset, shared by its quantiles' boosters (changing any of
+# these between two training calls would make LightGBM re-bin the data).
+DATASET_PARAMS: dict[str, Any] = {"max_bin": 127, "feature_pre_filter": False, "verbose": -1}
+
 
 def qlabel(tau: float) -> str:
     """Column name of a quantile: ``0.25 -> "q0.25"``."""
@@ -185,6 +189,10 @@ class GradientBoosted:
     so nothing is lost; piecewise-constant trees then need not rebuild the level from
     bins of the lags (without it they trail LQR at short leads). ``base`` holds the
     intercept and slopes ``(1 + n_features,)``.
+
+    Training uses one LightGBM thread per booster (``n_jobs`` is the thread count of
+    ``predict`` only); :class:`~wetwell.forecast.forecaster.Forecaster` fits leads in
+    parallel instead.
     """
 
     def __init__(
@@ -213,22 +221,25 @@ class GradientBoosted:
         p = {k: v for k, v in self.params.items() if k != "n_estimators"}
         return {
             **p,
+            **DATASET_PARAMS,
             "objective": "quantile",
             "alpha": tau,
-            "num_threads": self.n_jobs,
-            "verbose": -1,
+            # One thread per booster: parallelism comes from fitting leads side by side
+            # (Forecaster.fit), which has no OpenMP barriers to stall on a shared machine.
+            "num_threads": 1,
+            # Fixed layout (no per-fit timing test): row-wise measured 12 % less CPU than
+            # col-wise on a year of 2-min rows, 9 features, one thread.
+            "force_row_wise": True,
             "seed": self.seed,
-            "max_bin": 127,
-            "feature_pre_filter": False,
         }
 
     def fit(self, x: FloatArray, y: FloatArray) -> None:
         design = np.column_stack([np.ones(len(x)), x])
         self.base = np.asarray(np.linalg.lstsq(design, y, rcond=None)[0], dtype=np.float64)
-        # One binned Dataset serves every quantile of this lead.
-        data = lgb.Dataset(
-            x, y - self._offset(x), free_raw_data=False, params={"max_bin": 127, "verbose": -1}
-        )
+        # One binned Dataset serves every quantile of this lead: its parameters equal the
+        # dataset keys of every training call, so LightGBM never re-bins it.
+        data = lgb.Dataset(x, y - self._offset(x), free_raw_data=False, params=dict(DATASET_PARAMS))
+        data.construct()
         rounds = int(self.params["n_estimators"])
         self.boosters = [
             lgb.train(self._lgb_params(tau), data, num_boost_round=rounds) for tau in self.quantiles

@@ -76,7 +76,7 @@ def fit_suite(
     max_rows_gbt: int | None = None,
     max_rows_lqr: int | None = 20_000,
     max_rows_tune: int | None = 40_000,
-    n_jobs: int = 1,
+    n_jobs: int | None = None,
     seed: int = 0,
     episodes: bool = True,
     test_frac: float = 0.25,

@@ -99,7 +99,7 @@ def tune_gbt(
     leads: Sequence[int] | None = None,
     quantiles: Sequence[float] = (0.1, 0.5, 0.9),
     max_rows: int | None = 40_000,
-    n_jobs: int = 1,
+    n_jobs: int | None = None,
     seed: int = 0,
     progress: Callable[[int, float], None] | None = None,
 ) -> dict[str, Any]:

@@ -56,13 +56,72 @@ def _clip_action(action: Array) -> Array:
     return np.clip(action, ACTION_EPS, 1.0 - ACTION_EPS)
 
 
+# ½·ln(2π) and the Stirling-series coefficients B_2k / (2k(2k−1)) of lnΓ and B_2k / (2k) of ψ,
+# k = 1…4 (Abramowitz & Stegun 6.1.40 and 6.3.18).
+_HALF_LOG_2PI = 0.5 * float(np.log(2.0 * np.pi))
+_LGAMMA_SERIES = (1.0 / 12.0, -1.0 / 360.0, 1.0 / 1260.0, -1.0 / 1680.0)
+_DIGAMMA_SERIES = (1.0 / 12.0, -1.0 / 120.0, 1.0 / 252.0, -1.0 / 240.0)
+
+
+def lgamma_digamma(x: Array) -> tuple[Array, Array]:
+    """(lnΓ(x), ψ(x)) for x > 0, elementwise, in the dtype of ``x``.
+
+    float64 goes to scipy (the reference). float32 — the training loop — uses the recurrence
+    Γ(x) = Γ(x+3) / (x(x+1)(x+2)), ψ(x) = ψ(x+3) − 1/x − 1/(x+1) − 1/(x+2) and four terms of
+    the Stirling series at y = x + 3 ≥ 3, whose truncation error (< 1/(1188·y⁹) ≈ 5e-8) is below
+    float32 rounding: ~35 in-place array operations instead of scipy's scalar loops, half the
+    time on the update's (250, 15) arrays. Absolute error against float64 scipy ≲ 1e-6 for
+    x ≤ 10 (tests/control/ppo/test_ppo_distribution.py).
+    """
+    if x.dtype != np.float32:
+        return special.gammaln(x), special.digamma(x)
+    t = x + np.float32(1.0)  # x + 1
+    lg = x * t  # will hold ln(x(x+1)(x+2))
+    psi = np.reciprocal(x)  # will hold 1/x + 1/(x+1) + 1/(x+2)
+    r = np.reciprocal(t)
+    psi += r
+    t += 1.0  # x + 2
+    lg *= t
+    np.reciprocal(t, out=r)
+    psi += r
+    np.log(lg, out=lg)
+    t += 1.0  # y = x + 3
+    np.reciprocal(t, out=r)  # 1/y
+    r2 = r * r
+    log_y = np.log(t)
+    # ψ(y) = ln y − 1/(2y) − Σ c_k y^(−2k)
+    c = _DIGAMMA_SERIES
+    acc = r2 * np.float32(c[3])
+    for ck in c[2::-1]:
+        acc += ck
+        acc *= r2
+    acc += 0.5 * r
+    acc += psi
+    np.subtract(log_y, acc, out=psi)
+    # lnΓ(y) = (y − ½)(ln y − 1) − ½ + ½ln(2π) + Σ c_k y^(1−2k): the first term written this way
+    # cancels less than (y − ½) ln y − y in float32.
+    c = _LGAMMA_SERIES
+    acc = r2 * np.float32(c[3])
+    for ck in c[2::-1]:
+        acc += ck
+        acc *= r2 if ck != c[0] else r
+    acc -= lg
+    acc += _HALF_LOG_2PI - 0.5
+    t -= 0.5
+    log_y -= 1.0
+    t *= log_y
+    np.add(t, acc, out=lg)
+    return lg, psi
+
+
 def beta_log_prob(action: Array, alpha: Array, beta: Array) -> Array:
     """log density of each action component [-], same shape as the inputs.
 
     log p = (α-1)·ln x + (β-1)·ln(1-x) − ln B(α, β), with ln B = lnΓ(α) + lnΓ(β) − lnΓ(α+β).
     """
     x = _clip_action(action)
-    log_b = special.gammaln(alpha) + special.gammaln(beta) - special.gammaln(alpha + beta)
+    lg_a, lg_b, lg_ab = (lgamma_digamma(a)[0] for a in (alpha, beta, alpha + beta))
+    log_b = lg_a + lg_b - lg_ab
     return ((alpha - 1.0) * np.log(x) + (beta - 1.0) * np.log1p(-x) - log_b).astype(alpha.dtype, copy=False)
 
 
@@ -79,8 +138,7 @@ def beta_log_prob_with_grad(action: Array, alpha: Array, beta: Array) -> tuple[A
     """
     x = _clip_action(action)
     log_x, log_1mx = np.log(x), np.log1p(-x)
-    args = np.stack([alpha, beta, alpha + beta])
-    lg, psi = special.gammaln(args), special.digamma(args)
+    lg, psi = lgamma_digamma(np.stack([alpha, beta, alpha + beta]))
     log_b = lg[0] + lg[1] - lg[2]
     logp = (alpha - 1.0) * log_x + (beta - 1.0) * log_1mx - log_b
     dt = alpha.dtype
@@ -91,18 +149,55 @@ def beta_log_prob_with_grad(action: Array, alpha: Array, beta: Array) -> tuple[A
     )
 
 
+def head_log_prob(z: Array, action: Array) -> tuple[Array, Array, Array]:
+    """Joint log-density of the actions under the Beta head ``z``, and its gradient wrt ``z``.
+
+    ``z`` (n, 2·A) is the network head (:func:`beta_params`), ``action`` (n, A) in [0, 1].
+    Returns ``logp`` (n,) = Σ_pumps log p [nats], ``dlogp_dz`` (n, 2·A) and ``ab`` (n, 2·A) =
+    [α | β]. The same maths as :func:`beta_params` + :func:`beta_log_prob_with_grad` with the
+    chain rule dα/dz = sigmoid(z), fused so the training step makes one pass: one call of the
+    special functions on [α | β | α+β], the sum over pumps as a product with a sign vector,
+    sigmoid(z) = 1 − exp(−softplus(z)) from the softplus already computed.
+    """
+    n, two_a = z.shape
+    a = two_a // 2
+    dt = z.dtype
+    e = np.abs(z)
+    np.negative(e, out=e)
+    np.exp(e, out=e)
+    np.log1p(e, out=e)
+    sp = np.maximum(z, 0.0)
+    sp += e  # softplus(z) = [α − 1 | β − 1]
+    args = np.empty((n, 3 * a), dtype=dt)
+    ab = args[:, :two_a]
+    np.add(sp, 1.0, out=ab)
+    np.add(args[:, :a], args[:, a:two_a], out=args[:, two_a:])
+    lg, psi = lgamma_digamma(args)
+    x = _clip_action(action)
+    log_x = np.empty((n, two_a), dtype=dt)  # [ln x | ln(1 − x)]
+    np.log(x, out=log_x[:, :a])
+    np.negative(x, out=x)
+    np.log1p(x, out=log_x[:, a:])
+    # logp = Σ (α−1) ln x + (β−1) ln(1−x) − lnΓ(α) − lnΓ(β) + lnΓ(α+β)
+    logp = np.multiply(sp, log_x, out=e) @ np.ones(two_a, dtype=dt)
+    logp -= lg @ np.concatenate([np.ones(two_a, dtype=dt), -np.ones(a, dtype=dt)])
+    # ∂logp/∂α = ln x − ψ(α) + ψ(α+β), ∂logp/∂β = ln(1−x) − ψ(β) + ψ(α+β)
+    grad = np.subtract(log_x, psi[:, :two_a], out=log_x).reshape(n, 2, a)
+    grad += psi[:, None, two_a:]
+    sig = np.negative(sp, out=sp)
+    np.expm1(sig, out=sig)
+    np.negative(sig, out=sig)  # sigmoid(z)
+    dlogp_dz = np.multiply(grad.reshape(n, two_a), sig, out=sig)
+    return logp, dlogp_dz, ab
+
+
 def beta_entropy(alpha: Array, beta: Array) -> Array:
     """Differential entropy of each component [nats].
 
     H = ln B(α,β) − (α−1)ψ(α) − (β−1)ψ(β) + (α+β−2)ψ(α+β).
     """
-    log_b = special.gammaln(alpha) + special.gammaln(beta) - special.gammaln(alpha + beta)
-    h = (
-        log_b
-        - (alpha - 1.0) * special.digamma(alpha)
-        - (beta - 1.0) * special.digamma(beta)
-        + (alpha + beta - 2.0) * special.digamma(alpha + beta)
-    )
+    (lg_a, psi_a), (lg_b, psi_b), (lg_ab, psi_ab) = (lgamma_digamma(a) for a in (alpha, beta, alpha + beta))
+    h = lg_a + lg_b - lg_ab - (alpha - 1.0) * psi_a - (beta - 1.0) * psi_b + (alpha + beta - 2.0) * psi_ab
     return h.astype(alpha.dtype, copy=False)
 
 

@@ -15,14 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from wetwell.control.ppo.distribution import (
-    beta_entropy,
-    beta_entropy_grad,
-    beta_log_prob_with_grad,
-    beta_params,
-    sigmoid,
-)
-from wetwell.control.ppo.network import NetLayout, backward, forward
+from wetwell.control.ppo.distribution import beta_entropy, beta_entropy_grad, head_log_prob, sigmoid
+from wetwell.control.ppo.network import ForwardCache, NetLayout, backward, forward
 
 Array = npt.NDArray[np.floating]
 
@@ -68,51 +62,59 @@ def ppo_loss_and_grad(
     vf_coef: float,
     ent_coef: float,
     grad: Mapping[str, Array],
+    cache: ForwardCache | None = None,
 ) -> LossStats:
     """The PPO loss of ``batch``; writes ∂L/∂params into ``grad``.
 
-    ``params`` and ``grad`` are :meth:`NetLayout.views` of the flat parameter and gradient vectors.
+    ``params`` and ``grad`` are :meth:`NetLayout.views` of the flat parameter and gradient
+    vectors; ``cache`` (optional) is a :class:`ForwardCache` of the batch's size, reused across
+    calls so the network's buffers are allocated once.
     """
     n = batch.obs.shape[0]
     dtype = params["w0"].dtype
-    z, v, cache = forward(layout, params, batch.obs)
-    alpha, beta = beta_params(z)
-    logp_each, dl_alpha, dl_beta = beta_log_prob_with_grad(batch.actions, alpha, beta)
-    logp = logp_each.sum(axis=1)
-    log_ratio = logp - batch.logp_old
+    z, v, cache = forward(layout, params, batch.obs, cache)
+    logp, dlogp_dz, ab = head_log_prob(z, batch.actions)
+    log_ratio = np.subtract(logp, batch.logp_old, out=logp)
     ratio = np.exp(log_ratio)
     adv = batch.advantages
     unclipped = ratio * adv
-    clipped = np.clip(ratio, 1.0 - clip, 1.0 + clip) * adv
+    clipped = np.clip(ratio, 1.0 - clip, 1.0 + clip)
+    clipped *= adv
     v_err = v - batch.returns
 
-    # ∂(−mean min(ρÂ, clip(ρ)Â))/∂logp: ρÂ/n where the unclipped term is the minimum (inside the
-    # clip range both terms coincide), 0 where the clipped constant wins.
-    d_logp = ((-1.0 / n) * unclipped * (unclipped <= clipped)).astype(dtype, copy=False)
-    d_alpha = d_logp[:, None] * dl_alpha
-    d_beta = d_logp[:, None] * dl_beta
+    # ∂(−mean min(ρÂ, clip(ρ)Â))/∂logp: −ρÂ/n where the unclipped term is the minimum (inside
+    # the clip range both terms coincide), 0 where the clipped constant wins.
+    d_logp = np.multiply(unclipped, unclipped <= clipped)
+    d_logp *= -1.0 / n
+    dz = np.multiply(dlogp_dz, d_logp[:, None], out=dlogp_dz)
     if ent_coef != 0.0:
+        a = layout.act_dim
+        alpha, beta = ab[:, :a], ab[:, a:]
         entropy_each = beta_entropy(alpha, beta)
         de_alpha, de_beta = beta_entropy_grad(alpha, beta)
-        d_alpha -= (ent_coef / n) * de_alpha
-        d_beta -= (ent_coef / n) * de_beta
+        sig = sigmoid(z)  # dα/dz
+        dz[:, :a] -= (ent_coef / n) * de_alpha * sig[:, :a]
+        dz[:, a:] -= (ent_coef / n) * de_beta * sig[:, a:]
         entropy = float(entropy_each.sum(axis=1).mean())
     else:
         entropy = float("nan")  # not needed for the gradient; computed on demand by the trainer
-    dz = np.concatenate([d_alpha, d_beta], axis=1) * sigmoid(z)  # dα/dz = sigmoid(z)
-    dv = ((2.0 * vf_coef / n) * v_err).astype(dtype, copy=False)
+    dv = np.multiply(v_err, np.asarray(2.0 * vf_coef / n, dtype=dtype))
     backward(layout, params, cache, dz, dv, grad)
 
-    policy_loss = -float(np.minimum(unclipped, clipped).mean())
-    value_loss = float(np.mean(v_err**2))
+    # Diagnostics: sums rather than np.mean (whose Python wrapper costs more than the sum here).
+    policy_loss = -float(np.minimum(unclipped, clipped, out=clipped).sum()) / n
+    value_loss = float(np.dot(v_err, v_err)) / n
+    ratio -= 1.0
+    clip_frac = float(np.count_nonzero(np.abs(ratio) > clip)) / n
+    ratio -= log_ratio  # ρ − 1 − log ρ ≥ 0, the usual estimator of KL(old ‖ new)
     ent_term = 0.0 if ent_coef == 0.0 else ent_coef * entropy
     return LossStats(
         loss=policy_loss + vf_coef * value_loss - ent_term,
         policy_loss=policy_loss,
         value_loss=value_loss,
         entropy=entropy,
-        approx_kl=float(np.mean(ratio - 1.0 - log_ratio)),
-        clip_frac=float(np.mean(np.abs(ratio - 1.0) > clip)),
+        approx_kl=float(ratio.sum()) / n,
+        clip_frac=clip_frac,
     )
 
 

@@ -64,13 +64,28 @@ class NetLayout:
         return int(sum(np.prod(shape) for shape in self.shapes.values()))
 
     def views(self, flat: Array) -> dict[str, Array]:
-        """Named, reshaped views into ``flat`` (writes go through to the vector)."""
+        """Named, reshaped views into ``flat`` (writes go through to the vector).
+
+        Besides the names of :attr:`shapes`, each layer after the first has a bias-augmented
+        view: ``pi_l{k}`` / ``vf_l{k}`` is ``[w; b]`` of shape (h_{K-1} + 1, h_K) and
+        ``pi_out`` / ``vf_out`` the same for the heads. They exist because every weight is
+        stored directly before its bias, so the pair is one contiguous block.
+        """
         out: dict[str, Array] = {}
+        offset: dict[str, int] = {}
         i = 0
         for name, shape in self.shapes.items():
             n = int(np.prod(shape))
             out[name] = flat[i : i + n].reshape(shape)
+            offset[name] = i
             i += n
+        aug = {"l0": "w0"} | {
+            f"{net}_l{k}": f"{net}_w{k}" for k in range(1, len(self.hidden)) for net in ("pi", "vf")
+        }
+        aug |= {"pi_out": "pi_out_w", "vf_out": "vf_out_w"}
+        for name, w in aug.items():
+            rows, cols = self.shapes[w]
+            out[name] = flat[offset[w] : offset[w] + (rows + 1) * cols].reshape(rows + 1, cols)
         return out
 
     def init(self, rng: np.random.Generator, dtype: Any = np.float32) -> Array:
@@ -120,22 +135,6 @@ def _colsum(d: Array, out: Array) -> None:
     np.matmul(ones, d, out=out)
 
 
-def _relu_inplace(a: Array, bias: Array) -> Array:
-    """max(a + bias, 0), overwriting ``a`` (fewer temporaries: allocation dominates at this size)."""
-    a += bias
-    np.maximum(a, 0.0, out=a)
-    return a
-
-
-def _relu_grad_inplace(d: Array, activation: Array) -> None:
-    """d ← d · 1[activation > 0], where activation = relu(pre-activation).
-
-    A multiply by the boolean mask: ~15× faster than ``np.copyto(where=)`` / ``np.where`` here,
-    whose branchy loops stall on the random sign pattern.
-    """
-    np.multiply(d, activation > 0.0, out=d)
-
-
 def policy_forward(weights: Mapping[str, Array], x: Array) -> Array:
     """Beta-head output z (n, 2·act_dim) of the policy network for inputs x (n, obs_dim).
 
@@ -150,32 +149,69 @@ def policy_forward(weights: Mapping[str, Array], x: Array) -> Array:
     return h @ weights["pi_out_w"] + weights["pi_out_b"]
 
 
-@dataclass
 class ForwardCache:
-    """Activations kept from :func:`forward` for :func:`backward`."""
+    """Activations of :func:`forward` kept for :func:`backward`, and the backward pass's buffers.
 
-    x: Array
-    h0: Array
-    pi_h: list[Array]
-    vf_h: list[Array]
+    Preallocated for ``n`` rows and reused call after call (at [64, 64] allocating and adding
+    biases cost as much as the arithmetic), so a cache passed back to :func:`forward` is
+    overwritten. Every layer's input carries a ones column, so one product applies a layer's
+    weights *and* bias (the ``l0``, ``*_l{k}``, ``*_out`` views of :meth:`NetLayout.views`):
+    ``x1`` is [x | 1] (n, obs_dim + 1) and hidden layer k is stored as
+    [policy | 1 | value | 1] (n, 2·h_k + 2); ReLU leaves the ones at 1.
+    """
+
+    def __init__(self, layout: NetLayout, n: int, dtype: Any):
+        self.n, self.dtype = n, np.dtype(dtype)
+        self.x1: Array = np.ones((n, layout.obs_dim + 1), dtype=dtype)
+        self.h: list[Array] = []
+        self.d: list[Array] = []  # ∂L/∂(pre-activation) per layer, in h's columns (ones columns 0)
+        for width in layout.hidden:
+            h = np.empty((n, 2 * width + 2), dtype=dtype)
+            h[:, width] = h[:, -1] = 1.0
+            self.h.append(h)
+            self.d.append(np.zeros((n, 2 * width + 2), dtype=dtype))
+        self.z: Array = np.empty((n, 2 * layout.act_dim), dtype=dtype)
+        self.v: Array = np.empty((n, 1), dtype=dtype)
 
 
-def forward(layout: NetLayout, p: Mapping[str, Array], x: Array) -> tuple[Array, Array, ForwardCache]:
+def _blocks(a: Array, width: int) -> tuple[Array, Array]:
+    """[policy | 1 | value | 1] → the policy and value blocks, each with its ones column."""
+    return a[:, : width + 1], a[:, width + 1 :]
+
+
+def _units(a: Array, width: int) -> tuple[Array, Array]:
+    """[policy | 1 | value | 1] → the policy and value units alone (no ones column)."""
+    return a[:, :width], a[:, width + 1 : -1]
+
+
+def forward(
+    layout: NetLayout, p: Mapping[str, Array], x: Array, cache: ForwardCache | None = None
+) -> tuple[Array, Array, ForwardCache]:
     """Both networks on x (n, obs_dim): Beta head z (n, 2·A), value (n,), and the cache.
 
     ``p`` is :meth:`NetLayout.views` of the flat parameters, built once by the caller (building
-    it costs as much as a layer).
+    it costs as much as a layer). ``cache`` (a :class:`ForwardCache` of n rows) is reused when
+    given; z and v are views into it.
     """
-    h = layout.hidden[0]
-    h0 = _relu_inplace(x @ p["w0"], p["b0"])
-    pi_h, vf_h = [h0[:, :h]], [h0[:, h:]]
-    for k in range(1, len(layout.hidden)):
-        pi_h.append(_relu_inplace(pi_h[-1] @ p[f"pi_w{k}"], p[f"pi_b{k}"]))
-        vf_h.append(_relu_inplace(vf_h[-1] @ p[f"vf_w{k}"], p[f"vf_b{k}"]))
-    z = pi_h[-1] @ p["pi_out_w"]
-    z += p["pi_out_b"]
-    v = (vf_h[-1] @ p["vf_out_w"])[:, 0] + p["vf_out_b"][0]
-    return z, v, ForwardCache(x, h0, pi_h, vf_h)
+    n = x.shape[0]
+    if cache is None or cache.n != n or cache.dtype != x.dtype:
+        cache = ForwardCache(layout, n, x.dtype)
+    hid = layout.hidden
+    np.copyto(cache.x1[:, :-1], x)
+    h0_pi, h0_vf = _units(cache.h[0], hid[0])
+    np.matmul(cache.x1, p["l0"][:, : hid[0]], out=h0_pi)
+    np.matmul(cache.x1, p["l0"][:, hid[0] :], out=h0_vf)
+    np.maximum(cache.h[0], 0.0, out=cache.h[0])  # the ones columns stay 1
+    for k in range(1, len(hid)):
+        prev_pi, prev_vf = _blocks(cache.h[k - 1], hid[k - 1])
+        h_pi, h_vf = _units(cache.h[k], hid[k])
+        np.matmul(prev_pi, p[f"pi_l{k}"], out=h_pi)
+        np.matmul(prev_vf, p[f"vf_l{k}"], out=h_vf)
+        np.maximum(cache.h[k], 0.0, out=cache.h[k])
+    last_pi, last_vf = _blocks(cache.h[-1], hid[-1])
+    np.matmul(last_pi, p["pi_out"], out=cache.z)
+    np.matmul(last_vf, p["vf_out"], out=cache.v)
+    return cache.z, cache.v[:, 0], cache
 
 
 def backward(
@@ -186,37 +222,32 @@ def backward(
     dv: Array,
     g: Mapping[str, Array],
 ) -> None:
-    """Write ∂L/∂params into the views ``g`` of the flat gradient from ∂L/∂z (n, 2·A), ∂L/∂v (n,)."""
-    n_hidden = len(layout.hidden)
-    np.matmul(cache.pi_h[-1].T, dz, out=g["pi_out_w"])
-    _colsum(dz, g["pi_out_b"])
+    """Write ∂L/∂params into the views ``g`` of the flat gradient from ∂L/∂z (n, 2·A), ∂L/∂v (n,).
+
+    Every product below yields a weight's and its bias's gradient together (ones columns).
+    """
+    hid = layout.hidden
+    last_pi, last_vf = _blocks(cache.h[-1], hid[-1])
     dv_col = dv[:, None]
-    np.matmul(cache.vf_h[-1].T, dv_col, out=g["vf_out_w"])
-    g["vf_out_b"][0] = dv.sum()
-    h = layout.hidden[0]
-    # The first layer's upstream gradient is assembled in place, [policy | value] halves.
-    d_h0 = np.empty_like(cache.h0)
-    d_pi: Array = d_h0[:, :h] if n_hidden == 1 else dz @ p["pi_out_w"].T
-    d_vf: Array = d_h0[:, h:] if n_hidden == 1 else dv_col * p["vf_out_w"][:, 0]
-    if n_hidden == 1:
-        np.matmul(dz, p["pi_out_w"].T, out=d_pi)
-        np.multiply(dv_col, p["vf_out_w"][:, 0], out=d_vf)  # an outer product: cheaper than a k=1 GEMM
-    for k in range(n_hidden - 1, 0, -1):
-        _relu_grad_inplace(d_pi, cache.pi_h[k])
-        _relu_grad_inplace(d_vf, cache.vf_h[k])
-        np.matmul(cache.pi_h[k - 1].T, d_pi, out=g[f"pi_w{k}"])
-        _colsum(d_pi, g[f"pi_b{k}"])
-        np.matmul(cache.vf_h[k - 1].T, d_vf, out=g[f"vf_w{k}"])
-        _colsum(d_vf, g[f"vf_b{k}"])
-        if k == 1:
-            np.matmul(d_pi, p["pi_w1"].T, out=d_h0[:, :h])
-            np.matmul(d_vf, p["vf_w1"].T, out=d_h0[:, h:])
-        else:
-            d_pi = d_pi @ p[f"pi_w{k}"].T
-            d_vf = d_vf @ p[f"vf_w{k}"].T
-    _relu_grad_inplace(d_h0, cache.h0)
-    np.matmul(cache.x.T, d_h0, out=g["w0"])
-    _colsum(d_h0, g["b0"])
+    np.matmul(last_pi.T, dz, out=g["pi_out"])
+    np.matmul(last_vf.T, dv_col, out=g["vf_out"])
+    d_pi, d_vf = _units(cache.d[-1], hid[-1])
+    np.matmul(dz, p["pi_out_w"].T, out=d_pi)
+    np.multiply(dv_col, p["vf_out_w"][:, 0], out=d_vf)  # an outer product: cheaper than a k=1 GEMM
+    for k in range(len(hid) - 1, 0, -1):
+        d = cache.d[k]
+        np.multiply(d, cache.h[k] > 0.0, out=d)  # ReLU: a multiply by the mask beats np.where
+        prev_pi, prev_vf = _blocks(cache.h[k - 1], hid[k - 1])
+        np.matmul(prev_pi.T, d_pi, out=g[f"pi_l{k}"])
+        np.matmul(prev_vf.T, d_vf, out=g[f"vf_l{k}"])
+        up_pi, up_vf = _units(cache.d[k - 1], hid[k - 1])
+        np.matmul(d_pi, p[f"pi_w{k}"].T, out=up_pi)
+        np.matmul(d_vf, p[f"vf_w{k}"].T, out=up_vf)
+        d_pi, d_vf = up_pi, up_vf
+    d0 = cache.d[0]
+    np.multiply(d0, cache.h[0] > 0.0, out=d0)
+    np.matmul(cache.x1.T, d_pi, out=g["l0"][:, : hid[0]])
+    np.matmul(cache.x1.T, d_vf, out=g["l0"][:, hid[0] :])
 
 
 def normalize_obs(x: Array, mean: Array, std: Array, clip: float) -> Array:

@@ -37,10 +37,10 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 from threadpoolctl import threadpool_limits
 
-from wetwell.control.ppo.distribution import beta_entropy, beta_log_prob, beta_mean, beta_params, beta_sample
+from wetwell.control.ppo.distribution import beta_entropy, beta_mean, beta_params, beta_sample, head_log_prob
 from wetwell.control.ppo.gae import truncated_gae
 from wetwell.control.ppo.loss import Adam, LossStats, Minibatch, ppo_loss_and_grad
-from wetwell.control.ppo.network import NetLayout, forward, normalize_obs, policy_forward
+from wetwell.control.ppo.network import ForwardCache, NetLayout, forward, normalize_obs, policy_forward
 from wetwell.control.ppo.policy import PolicyMeta, load_policy, save_policy
 from wetwell.control.ppo.protocol import BatchedEnv, EvalEnv, EvalStats
 from wetwell.errors import ConfigError
@@ -268,16 +268,23 @@ def train(
     buf_obs = np.zeros((horizon, n_envs, env.obs_dim), dtype=dtype)
     buf_raw = np.zeros((horizon, n_envs, env.obs_dim), dtype=np.float64)
     buf_act = np.zeros((horizon, n_envs, env.act_dim), dtype=dtype)
-    buf_logp, buf_val, buf_next_val, buf_rew = (np.zeros((horizon, n_envs), dtype=dtype) for _ in range(4))
+    buf_z = np.zeros((horizon, n_envs, 2 * env.act_dim), dtype=dtype)  # the Beta head of each action
+    buf_val, buf_next_val, buf_rew = (np.zeros((horizon, n_envs), dtype=dtype) for _ in range(3))
     buf_term, buf_end = np.zeros((horizon, n_envs), dtype=bool), np.zeros((horizon, n_envs), dtype=bool)
-    buf_ab = np.zeros((2, horizon, n_envs, env.act_dim), dtype=dtype)  # α, β: entropy for the curve
+    # Network buffers reused step after step: one for the rollout's n_envs rows, one per minibatch size.
+    roll_cache = ForwardCache(layout, n_envs, dtype)
+    mb_caches: dict[int, ForwardCache] = {}
+    obs_scale = {"mean": np.zeros(env.obs_dim, dtype), "std": np.ones(env.obs_dim, dtype)}
+
+    def refresh_obs_scale() -> None:
+        # The statistics change only after an update: computed once per iteration, not per step.
+        obs_scale["mean"] = obs_rms.mean.astype(dtype)
+        obs_scale["std"] = np.sqrt(obs_rms.var + 1e-8).astype(dtype)
 
     def norm(x: Array) -> Array:
         if not cfg.normalize_obs:
             return x.astype(dtype)
-        return normalize_obs(
-            x, obs_rms.mean.astype(dtype), np.sqrt(obs_rms.var + 1e-8).astype(dtype), cfg.obs_clip
-        )
+        return normalize_obs(x, obs_scale["mean"], obs_scale["std"], cfg.obs_clip)
 
     def deterministic_policy(x: Array) -> Array:
         return beta_mean(*beta_params(policy_forward(layout.policy_weights(params), norm(x))))
@@ -293,18 +300,16 @@ def train(
 
             # ---- 1. rollout: T steps of n_envs slots, stochastic Beta actions
             t0, c0 = time.perf_counter(), time.process_time()
+            refresh_obs_scale()
             ended = alarms = 0
             for t in range(horizon):
                 x = norm(obs_raw)
-                z, v, _ = forward(layout, p_views, x)
-                alpha, beta = beta_params(z)
-                action = beta_sample(rng, alpha, beta)
+                z, v, _ = forward(layout, p_views, x, roll_cache)
+                action = beta_sample(rng, *beta_params(z))
                 obs_next, reward, term, trunc, info = env.step(action)
-                buf_raw[t], buf_obs[t], buf_act[t], buf_val[t] = obs_raw, x, action, v
-                buf_logp[t] = beta_log_prob(action, alpha, beta).sum(axis=1)
+                buf_raw[t], buf_obs[t], buf_act[t], buf_val[t], buf_z[t] = obs_raw, x, action, v, z
                 buf_rew[t] = reward / cfg.reward_scale
                 buf_term[t], buf_end[t] = term, term | trunc
-                buf_ab[0, t], buf_ab[1, t] = alpha, beta
                 if trunc.any():  # bootstrap a time-limit end from the obs before the auto-reset
                     _, v_final, _ = forward(layout, p_views, norm(info["final_obs"][trunc]))
                     buf_next_val[t, trunc] = v_final
@@ -321,10 +326,13 @@ def train(
             adv, ret = truncated_gae(
                 buf_rew, buf_val, buf_next_val, buf_term, buf_end | window_end, cfg.gamma, cfg.lam
             )
+            # log π_old of every collected action in one call, by the same function as the update's
+            all_logp, _, all_ab = head_log_prob(
+                buf_z.reshape(-1, 2 * env.act_dim), buf_act.reshape(-1, env.act_dim)
+            )
             b_obs = buf_obs.reshape(-1, env.obs_dim)[keep_idx]
             b_act = buf_act.reshape(-1, env.act_dim)[keep_idx]
-            b_logp, b_ret = buf_logp.ravel()[keep_idx], ret.ravel()[keep_idx]
-            b_adv = adv.ravel()[keep_idx]
+            b_logp, b_ret, b_adv = all_logp[keep_idx], ret.ravel()[keep_idx], adv.ravel()[keep_idx]
             if cfg.normalize_advantage:
                 b_adv = ((b_adv - b_adv.mean()) / (b_adv.std() + 1e-8)).astype(dtype)
             t1 = time.perf_counter()
@@ -334,11 +342,18 @@ def train(
             stats: list[LossStats] = []
             for _ in range(cfg.epochs):
                 perm = rng.permutation(n)
+                # one gather per epoch; the minibatches are then contiguous slices of it
+                e_obs, e_act, e_logp, e_adv, e_ret = (a[perm] for a in (b_obs, b_act, b_logp, b_adv, b_ret))
                 for s in range(0, n, cfg.minibatch_size):
-                    i = perm[s : s + cfg.minibatch_size]
-                    mb = Minibatch(b_obs[i], b_act[i], b_logp[i], b_adv[i], b_ret[i])
+                    i = slice(s, s + cfg.minibatch_size)
+                    mb = Minibatch(e_obs[i], e_act[i], e_logp[i], e_adv[i], e_ret[i])
+                    rows = mb.obs.shape[0]
+                    if rows not in mb_caches:
+                        mb_caches[rows] = ForwardCache(layout, rows, dtype)
                     stats.append(
-                        ppo_loss_and_grad(layout, p_views, mb, cfg.clip, cfg.vf_coef, cfg.ent_coef, g_views)
+                        ppo_loss_and_grad(
+                            layout, p_views, mb, cfg.clip, cfg.vf_coef, cfg.ent_coef, g_views, mb_caches[rows]
+                        )
                     )
                     if cfg.max_grad_norm is not None:
                         gn = float(np.sqrt(np.dot(grad, grad)))
@@ -364,7 +379,9 @@ def train(
                 "value_loss": float(np.mean([s.value_loss for s in stats])),
                 "approx_kl": stats[-1].approx_kl,
                 "clip_frac": float(np.mean([s.clip_frac for s in stats])),
-                "entropy": float(beta_entropy(buf_ab[0], buf_ab[1]).sum(axis=-1).mean()),
+                "entropy": float(
+                    beta_entropy(all_ab[:, : env.act_dim], all_ab[:, env.act_dim :]).sum(axis=-1).mean()
+                ),
                 "eval_reward": math.nan,
                 "eval_alarms": math.nan,
                 "eval_energy_kwh": math.nan,
@@ -528,6 +545,8 @@ def plot_curves(path: Path, history: list[dict[str, float]]) -> Path:
 
     it = np.array([r["iteration"] for r in history])
     fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
+    # Fixed margins: tight_layout would draw the figure once more (a third of the plot's time).
+    fig.subplots_adjust(left=0.085, right=0.985, bottom=0.09, top=0.97, wspace=0.25, hspace=0.08)
     panels = (
         ("train_reward", "train reward / step"),
         ("eval_reward", "eval reward / step"),
@@ -542,7 +561,6 @@ def plot_curves(path: Path, history: list[dict[str, float]]) -> Path:
         ax.grid(alpha=0.3)
     for ax in axes[-1]:
         ax.set_xlabel("iteration")
-    fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

@@ -13,6 +13,8 @@ an autograd library; ``tests/control/ppo`` checks them against torch and finite 
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import numpy.typing as npt
 from scipy import special
@@ -149,15 +151,43 @@ def beta_log_prob_with_grad(action: Array, alpha: Array, beta: Array) -> tuple[A
     )
 
 
-def head_log_prob(z: Array, action: Array) -> tuple[Array, Array, Array]:
+def log_actions(action: Array) -> Array:
+    """[ln x | ln(1 − x)] (n, 2·A) of the actions x (n, A), kept inside (0, 1) by ``ACTION_EPS``.
+
+    The action-only part of the Beta log-density: the trainer computes it once per batch for
+    :func:`head_log_prob` instead of once per gradient step.
+    """
+    n, a = action.shape
+    x = _clip_action(action)
+    out = np.empty((n, 2 * a), dtype=action.dtype)
+    np.log(x, out=out[:, :a])
+    np.negative(x, out=x)
+    np.log1p(x, out=out[:, a:])
+    return out
+
+
+_SUM_WEIGHTS: dict[tuple[int, Any], tuple[Array, Array]] = {}
+
+
+def _sum_weights(a: int, dtype: Any) -> tuple[Array, Array]:
+    """(ones(2A), [+1]·2A ++ [−1]·A): the sums over pumps of :func:`head_log_prob` as products."""
+    key = (a, np.dtype(dtype))
+    if key not in _SUM_WEIGHTS:
+        ones = np.ones(2 * a, dtype=dtype)
+        _SUM_WEIGHTS[key] = (ones, np.concatenate([ones, -ones[:a]]))
+    return _SUM_WEIGHTS[key]
+
+
+def head_log_prob(z: Array, action: Array, log_x: Array | None = None) -> tuple[Array, Array, Array]:
     """Joint log-density of the actions under the Beta head ``z``, and its gradient wrt ``z``.
 
-    ``z`` (n, 2·A) is the network head (:func:`beta_params`), ``action`` (n, A) in [0, 1].
+    ``z`` (n, 2·A) is the network head (:func:`beta_params`), ``action`` (n, A) in [0, 1];
+    ``log_x`` is :func:`log_actions` of ``action`` when the caller has it (read only).
     Returns ``logp`` (n,) = Σ_pumps log p [nats], ``dlogp_dz`` (n, 2·A) and ``ab`` (n, 2·A) =
     [α | β]. The same maths as :func:`beta_params` + :func:`beta_log_prob_with_grad` with the
     chain rule dα/dz = sigmoid(z), fused so the training step makes one pass: one call of the
-    special functions on [α | β | α+β], the sum over pumps as a product with a sign vector,
-    sigmoid(z) = 1 − exp(−softplus(z)) from the softplus already computed.
+    special functions on [α | β | α+β], the sums over pumps as products with weight vectors,
+    sigmoid(z) = exp(z − softplus(z)) from the softplus already computed.
     """
     n, two_a = z.shape
     a = two_a // 2
@@ -173,20 +203,17 @@ def head_log_prob(z: Array, action: Array) -> tuple[Array, Array, Array]:
     np.add(sp, 1.0, out=ab)
     np.add(args[:, :a], args[:, a:two_a], out=args[:, two_a:])
     lg, psi = lgamma_digamma(args)
-    x = _clip_action(action)
-    log_x = np.empty((n, two_a), dtype=dt)  # [ln x | ln(1 − x)]
-    np.log(x, out=log_x[:, :a])
-    np.negative(x, out=x)
-    np.log1p(x, out=log_x[:, a:])
+    if log_x is None:
+        log_x = log_actions(action)
+    ones, signs = _sum_weights(a, dt)
     # logp = Σ (α−1) ln x + (β−1) ln(1−x) − lnΓ(α) − lnΓ(β) + lnΓ(α+β)
-    logp = np.multiply(sp, log_x, out=e) @ np.ones(two_a, dtype=dt)
-    logp -= lg @ np.concatenate([np.ones(two_a, dtype=dt), -np.ones(a, dtype=dt)])
+    logp = np.multiply(sp, log_x, out=e) @ ones
+    logp -= lg @ signs
     # ∂logp/∂α = ln x − ψ(α) + ψ(α+β), ∂logp/∂β = ln(1−x) − ψ(β) + ψ(α+β)
-    grad = np.subtract(log_x, psi[:, :two_a], out=log_x).reshape(n, 2, a)
+    grad = np.subtract(log_x, psi[:, :two_a]).reshape(n, 2, a)
     grad += psi[:, None, two_a:]
-    sig = np.negative(sp, out=sp)
-    np.expm1(sig, out=sig)
-    np.negative(sig, out=sig)  # sigmoid(z)
+    sig = np.subtract(z, sp, out=sp)
+    np.exp(sig, out=sig)  # sigmoid(z)
     dlogp_dz = np.multiply(grad.reshape(n, two_a), sig, out=sig)
     return logp, dlogp_dz, ab
 

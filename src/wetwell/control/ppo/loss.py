@@ -27,7 +27,9 @@ class Minibatch:
 
     obs (n, obs_dim) normalised observations as the network saw them; actions (n, act_dim)
     in [0, 1]; logp_old (n,) log-density of the action under the rollout policy [nats];
-    advantages (n,); returns (n,) value targets [scaled reward units].
+    advantages (n,); returns (n,) value targets [scaled reward units]; log_actions (n, 2·act_dim)
+    optionally :func:`~wetwell.control.ppo.distribution.log_actions` of ``actions``, computed
+    once per batch by the trainer (derived from ``actions`` when None).
     """
 
     obs: Array
@@ -35,6 +37,7 @@ class Minibatch:
     logp_old: Array
     advantages: Array
     returns: Array
+    log_actions: Array | None = None
 
 
 @dataclass(frozen=True)
@@ -73,7 +76,7 @@ def ppo_loss_and_grad(
     n = batch.obs.shape[0]
     dtype = params["w0"].dtype
     z, v, cache = forward(layout, params, batch.obs, cache)
-    logp, dlogp_dz, ab = head_log_prob(z, batch.actions)
+    logp, dlogp_dz, ab = head_log_prob(z, batch.actions, batch.log_actions)
     log_ratio = np.subtract(logp, batch.logp_old, out=logp)
     ratio = np.exp(log_ratio)
     adv = batch.advantages
@@ -135,17 +138,19 @@ class Adam:
 
     def step(self, params: Array, grad: Array, lr: float) -> None:
         self.t += 1
-        b1, b2 = self.beta1, self.beta2
+        b1, b2, tmp = self.beta1, self.beta2, self._tmp
+        np.multiply(grad, 1.0 - b1, out=tmp)
         self.m *= b1
-        self.m += (1.0 - b1) * grad
+        self.m += tmp
+        np.multiply(grad, grad, out=tmp)
+        tmp *= 1.0 - b2
         self.v *= b2
-        np.multiply(grad, grad, out=self._tmp)
-        self._tmp *= 1.0 - b2
-        self.v += self._tmp
-        # p −= lr · m̂ / (√v̂ + ε) with m̂ = m/(1−β₁ᵗ), v̂ = v/(1−β₂ᵗ) (Algorithm 1 of the paper)
-        np.sqrt(self.v, out=self._tmp)
-        self._tmp *= 1.0 / np.sqrt(1.0 - b2**self.t)
-        self._tmp += self.eps
-        np.divide(self.m, self._tmp, out=self._tmp)
-        self._tmp *= lr / (1.0 - b1**self.t)
-        params -= self._tmp
+        self.v += tmp
+        # p −= lr · m̂ / (√v̂ + ε) with m̂ = m/(1−β₁ᵗ), v̂ = v/(1−β₂ᵗ) (Algorithm 1 of the paper),
+        # written as p −= (lr·√(1−β₂ᵗ)/(1−β₁ᵗ)) · m / (√v + ε·√(1−β₂ᵗ)): one pass fewer.
+        c2 = float(np.sqrt(1.0 - b2**self.t))
+        np.sqrt(self.v, out=tmp)
+        tmp += self.eps * c2
+        np.divide(self.m, tmp, out=tmp)
+        tmp *= lr * c2 / (1.0 - b1**self.t)
+        params -= tmp

@@ -37,7 +37,14 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 from threadpoolctl import threadpool_limits
 
-from wetwell.control.ppo.distribution import beta_entropy, beta_mean, beta_params, beta_sample, head_log_prob
+from wetwell.control.ppo.distribution import (
+    beta_entropy,
+    beta_mean,
+    beta_params,
+    beta_sample,
+    head_log_prob,
+    log_actions,
+)
 from wetwell.control.ppo.gae import truncated_gae
 from wetwell.control.ppo.loss import Adam, LossStats, Minibatch, ppo_loss_and_grad
 from wetwell.control.ppo.network import ForwardCache, NetLayout, forward, normalize_obs, policy_forward
@@ -327,11 +334,11 @@ def train(
                 buf_rew, buf_val, buf_next_val, buf_term, buf_end | window_end, cfg.gamma, cfg.lam
             )
             # log π_old of every collected action in one call, by the same function as the update's
-            all_logp, _, all_ab = head_log_prob(
-                buf_z.reshape(-1, 2 * env.act_dim), buf_act.reshape(-1, env.act_dim)
-            )
+            all_act = buf_act.reshape(-1, env.act_dim)
+            all_logx = log_actions(all_act)
+            all_logp, _, all_ab = head_log_prob(buf_z.reshape(-1, 2 * env.act_dim), all_act, all_logx)
             b_obs = buf_obs.reshape(-1, env.obs_dim)[keep_idx]
-            b_act = buf_act.reshape(-1, env.act_dim)[keep_idx]
+            b_act, b_logx = all_act[keep_idx], all_logx[keep_idx]
             b_logp, b_ret, b_adv = all_logp[keep_idx], ret.ravel()[keep_idx], adv.ravel()[keep_idx]
             if cfg.normalize_advantage:
                 b_adv = ((b_adv - b_adv.mean()) / (b_adv.std() + 1e-8)).astype(dtype)
@@ -343,10 +350,9 @@ def train(
             for _ in range(cfg.epochs):
                 perm = rng.permutation(n)
                 # one gather per epoch; the minibatches are then contiguous slices of it
-                e_obs, e_act, e_logp, e_adv, e_ret = (a[perm] for a in (b_obs, b_act, b_logp, b_adv, b_ret))
+                epoch = [a[perm] for a in (b_obs, b_act, b_logp, b_adv, b_ret, b_logx)]
                 for s in range(0, n, cfg.minibatch_size):
-                    i = slice(s, s + cfg.minibatch_size)
-                    mb = Minibatch(e_obs[i], e_act[i], e_logp[i], e_adv[i], e_ret[i])
+                    mb = Minibatch(*(a[s : s + cfg.minibatch_size] for a in epoch))
                     rows = mb.obs.shape[0]
                     if rows not in mb_caches:
                         mb_caches[rows] = ForwardCache(layout, rows, dtype)

@@ -43,9 +43,9 @@ from common import build_emulator_workspace, load_average, machine_header, write
 from threadpoolctl import threadpool_info, threadpool_limits
 
 from wetwell.config import default_station_path, load_station
-from wetwell.control.ppo.distribution import beta_log_prob, beta_params, beta_sample
+from wetwell.control.ppo.distribution import beta_log_prob, beta_params, beta_sample, log_actions
 from wetwell.control.ppo.loss import Adam, Minibatch, ppo_loss_and_grad
-from wetwell.control.ppo.network import NetLayout, forward
+from wetwell.control.ppo.network import ForwardCache, NetLayout, forward
 from wetwell.control.ppo.policy import load_policy
 from wetwell.control.ppo.protocol import EvalStats
 from wetwell.control.ppo.train import PPOConfig, train
@@ -248,7 +248,7 @@ def _minibatch(layout: NetLayout, rng: np.random.Generator, dtype: Any) -> tuple
     act = beta_sample(rng, a, b)
     logp = beta_log_prob(act, a, b).sum(axis=1)
     adv, ret = rng.normal(size=250).astype(dtype), rng.normal(size=250).astype(dtype)
-    return flat, Minibatch(obs, act, logp, adv, ret)
+    return flat, Minibatch(obs, act, logp, adv, ret, log_actions(act))  # as the trainer builds it
 
 
 def measure_update_step(obs_dim: int, act_dim: int, budget_s: float = 1.5) -> dict[str, tuple[float, float]]:
@@ -273,11 +273,18 @@ def measure_update_step(obs_dim: int, act_dim: int, budget_s: float = 1.5) -> di
         grad = np.zeros_like(flat)
         pv, gv = layout.views(flat), layout.views(grad)
         adam = Adam(layout.size, dtype)
+        cache = ForwardCache(layout, 250, dtype)  # the trainer reuses one per minibatch size
 
         def np_step(
-            flat: Any = flat, grad: Any = grad, pv: Any = pv, gv: Any = gv, mb: Any = mb, adam: Any = adam
+            flat: Any = flat,
+            grad: Any = grad,
+            pv: Any = pv,
+            gv: Any = gv,
+            mb: Any = mb,
+            adam: Any = adam,
+            cache: Any = cache,
         ) -> None:
-            ppo_loss_and_grad(layout, pv, mb, 0.2, 1.0, 0.0, gv)
+            ppo_loss_and_grad(layout, pv, mb, 0.2, 1.0, 0.0, gv, cache)
             adam.step(flat, grad, 1e-6)
 
         for threads in (1, 2):

@@ -7,9 +7,9 @@ import pytest
 import torch
 from scipy import stats
 
-from wetwell.control.ppo.distribution import beta_log_prob, beta_params, beta_sample
+from wetwell.control.ppo.distribution import beta_log_prob, beta_params, beta_sample, log_actions
 from wetwell.control.ppo.loss import Adam, Minibatch, clipped_surrogate, ppo_loss_and_grad
-from wetwell.control.ppo.network import NetLayout, forward
+from wetwell.control.ppo.network import ForwardCache, NetLayout, forward
 from wetwell.control.ppo.torch_ref import torch_loss
 
 RATIOS = np.array([0.5, 1.0, 1.5, 0.7, 1.3])
@@ -73,3 +73,33 @@ def test_adam_matches_torch():
         pt.grad = torch.tensor(g)
         opt.step()
     np.testing.assert_allclose(p, pt.detach().numpy(), rtol=1e-6, atol=1e-9)
+
+
+def test_float32_training_step_matches_float64_autograd():
+    # The trainer's arithmetic (float32, series lnΓ/ψ, reused buffers, precomputed action logs)
+    # against torch autograd in float64 on the same numbers: equal up to float32 rounding.
+    rng = np.random.default_rng(2)
+    lay = NetLayout(obs_dim=20, act_dim=4, hidden=(32, 32))
+    flat = lay.init(rng, np.float64) + rng.normal(0, 0.1, lay.size)
+    obs = rng.normal(size=(128, 20))
+    z, _, _ = forward(lay, lay.views(flat), obs)
+    a, b = beta_params(z)
+    act = beta_sample(rng, a, b)
+    logp_old = beta_log_prob(act, a, b).sum(axis=1) + rng.normal(0, 0.3, 128)
+    mb64 = Minibatch(obs, act, logp_old, rng.normal(size=128), rng.normal(size=128))
+    f32 = [x.astype(np.float32) for x in (obs, act, logp_old, mb64.advantages, mb64.returns)]
+    mb32 = Minibatch(*f32, log_actions(f32[1]))
+    flat32 = flat.astype(np.float32)
+    grad32 = np.zeros_like(flat32)
+    cache = ForwardCache(lay, 128, np.float32)
+    for _ in range(2):  # the second call reuses (and overwrites) the cache: same result
+        grad32[:] = 0.0
+        s = ppo_loss_and_grad(lay, lay.views(flat32), mb32, 0.2, 1.0, 0.0, lay.views(grad32), cache)
+    pt = torch.tensor(flat32.astype(np.float64), requires_grad=True)
+    mb_ref = Minibatch(*(x.astype(np.float64) for x in f32))
+    loss = torch_loss(lay, pt, mb_ref, 0.2, 1.0, 0.0)
+    loss.backward()
+    ref = pt.grad.numpy()
+    assert grad32.dtype == np.float32
+    assert s.loss == pytest.approx(loss.item(), rel=1e-4, abs=1e-5)
+    assert np.max(np.abs(grad32 - ref)) < 1e-4 * np.max(np.abs(ref))

@@ -72,8 +72,9 @@ def lgamma_digamma(x: Array) -> tuple[Array, Array]:
     Γ(x) = Γ(x+3) / (x(x+1)(x+2)), ψ(x) = ψ(x+3) − 1/x − 1/(x+1) − 1/(x+2) and four terms of
     the Stirling series at y = x + 3 ≥ 3, whose truncation error (< 1/(1188·y⁹) ≈ 5e-8) is below
     float32 rounding: ~35 in-place array operations instead of scipy's scalar loops, half the
-    time on the update's (250, 15) arrays. Absolute error against float64 scipy ≲ 1e-6 for
-    x ≤ 10 (tests/control/ppo/test_ppo_distribution.py).
+    time on the update's (250, 15) arrays. Against float64 scipy: absolute error < 5e-6 for
+    x ≤ 10 (a few float32 ulps of lnΓ(10)), relative < 2e-6 beyond
+    (tests/control/ppo/test_ppo_distribution.py).
     """
     if x.dtype != np.float32:
         return special.gammaln(x), special.digamma(x)

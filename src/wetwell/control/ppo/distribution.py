@@ -156,15 +156,16 @@ def log_actions(action: Array) -> Array:
     """[ln x | ln(1 − x)] (n, 2·A) of the actions x (n, A), kept inside (0, 1) by ``ACTION_EPS``.
 
     The action-only part of the Beta log-density: the trainer computes it once per batch for
-    :func:`head_log_prob` instead of once per gradient step.
+    :func:`head_log_prob` instead of once per gradient step. The result is the transpose of a
+    C-ordered (2·A, n) array, the layout :func:`head_log_prob` works in.
     """
     n, a = action.shape
-    x = _clip_action(action)
-    out = np.empty((n, 2 * a), dtype=action.dtype)
-    np.log(x, out=out[:, :a])
+    x = _clip_action(action).T
+    out = np.empty((2 * a, n), dtype=action.dtype)
+    np.log(x, out=out[:a])
     np.negative(x, out=x)
-    np.log1p(x, out=out[:, a:])
-    return out
+    np.log1p(x, out=out[a:])
+    return out.T
 
 
 _SUM_WEIGHTS: dict[tuple[int, Any], tuple[Array, Array]] = {}
@@ -189,34 +190,40 @@ def head_log_prob(z: Array, action: Array, log_x: Array | None = None) -> tuple[
     chain rule dα/dz = sigmoid(z), fused so the training step makes one pass: one call of the
     special functions on [α | β | α+β], the sums over pumps as products with weight vectors,
     sigmoid(z) = exp(z − softplus(z)) from the softplus already computed.
+
+    Internally every array is (components, n) — pumps down, rows across — so that each
+    operation, slices included, runs along contiguous rows of n numbers (numpy's slow path is
+    a short inner axis). Inputs that are transposes of C-ordered arrays (as
+    :func:`~wetwell.control.ppo.network.forward` and :func:`log_actions` return them) are read
+    without a copy; the returned (n, ·) arrays are such transposes.
     """
     n, two_a = z.shape
     a = two_a // 2
     dt = z.dtype
-    e = np.abs(z)
+    zt = z.T
+    e = np.abs(zt)
     np.negative(e, out=e)
     np.exp(e, out=e)
     np.log1p(e, out=e)
-    sp = np.maximum(z, 0.0)
+    sp = np.maximum(zt, 0.0)
     sp += e  # softplus(z) = [α − 1 | β − 1]
-    args = np.empty((n, 3 * a), dtype=dt)
-    ab = args[:, :two_a]
-    np.add(sp, 1.0, out=ab)
-    np.add(args[:, :a], args[:, a:two_a], out=args[:, two_a:])
+    args = np.empty((3 * a, n), dtype=dt)
+    np.add(sp, 1.0, out=args[:two_a])
+    np.add(args[:a], args[a:two_a], out=args[two_a:])
     lg, psi = lgamma_digamma(args)
-    if log_x is None:
-        log_x = log_actions(action)
+    lxt = (log_actions(action) if log_x is None else log_x).T
     ones, signs = _sum_weights(a, dt)
     # logp = Σ (α−1) ln x + (β−1) ln(1−x) − lnΓ(α) − lnΓ(β) + lnΓ(α+β)
-    logp = np.multiply(sp, log_x, out=e) @ ones
-    logp -= lg @ signs
+    logp = ones @ np.multiply(sp, lxt, out=e)
+    logp -= signs @ lg
     # ∂logp/∂α = ln x − ψ(α) + ψ(α+β), ∂logp/∂β = ln(1−x) − ψ(β) + ψ(α+β)
-    grad = np.subtract(log_x, psi[:, :two_a]).reshape(n, 2, a)
-    grad += psi[:, None, two_a:]
-    sig = np.subtract(z, sp, out=sp)
+    grad = np.subtract(lxt, psi[:two_a])
+    grad[:a] += psi[two_a:]
+    grad[a:] += psi[two_a:]
+    sig = np.subtract(zt, sp, out=sp)
     np.exp(sig, out=sig)  # sigmoid(z)
-    dlogp_dz = np.multiply(grad.reshape(n, two_a), sig, out=sig)
-    return logp, dlogp_dz, ab
+    grad *= sig
+    return logp, grad.T, args[:two_a].T
 
 
 def beta_entropy(alpha: Array, beta: Array) -> Array:

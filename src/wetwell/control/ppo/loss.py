@@ -89,7 +89,8 @@ def ppo_loss_and_grad(
     # the clip range both terms coincide), 0 where the clipped constant wins.
     d_logp = np.multiply(unclipped, unclipped <= clipped)
     d_logp *= -1.0 / n
-    dz = np.multiply(dlogp_dz, d_logp[:, None], out=dlogp_dz)
+    dz = dlogp_dz
+    np.multiply(dz.T, d_logp, out=dz.T)  # along rows of n: head_log_prob's layout
     if ent_coef != 0.0:
         a = layout.act_dim
         alpha, beta = ab[:, :a], ab[:, a:]

@@ -170,8 +170,10 @@ class ForwardCache:
             h[:, width] = h[:, -1] = 1.0
             self.h.append(h)
             self.d.append(np.zeros((n, 2 * width + 2), dtype=dtype))
-        self.z: Array = np.empty((n, 2 * layout.act_dim), dtype=dtype)
-        self.v: Array = np.empty((n, 1), dtype=dtype)
+        # The heads are stored transposed, (2·A, n) and (1, n): the Beta head's consumers
+        # (distribution.head_log_prob) work along rows of n; forward returns z as zt.T.
+        self.zt: Array = np.empty((2 * layout.act_dim, n), dtype=dtype)
+        self.vt: Array = np.empty((1, n), dtype=dtype)
 
 
 def _blocks(a: Array, width: int) -> tuple[Array, Array]:
@@ -191,7 +193,7 @@ def forward(
 
     ``p`` is :meth:`NetLayout.views` of the flat parameters, built once by the caller (building
     it costs as much as a layer). ``cache`` (a :class:`ForwardCache` of n rows) is reused when
-    given; z and v are views into it.
+    given; z (the transpose of a C-ordered (2·A, n) array) and v are views into it.
     """
     n = x.shape[0]
     if cache is None or cache.n != n or cache.dtype != x.dtype:
@@ -209,9 +211,9 @@ def forward(
         np.matmul(prev_vf, p[f"vf_l{k}"], out=h_vf)
         np.maximum(cache.h[k], 0.0, out=cache.h[k])
     last_pi, last_vf = _blocks(cache.h[-1], hid[-1])
-    np.matmul(last_pi, p["pi_out"], out=cache.z)
-    np.matmul(last_vf, p["vf_out"], out=cache.v)
-    return cache.z, cache.v[:, 0], cache
+    np.matmul(p["pi_out"].T, last_pi.T, out=cache.zt)
+    np.matmul(p["vf_out"].T, last_vf.T, out=cache.vt)
+    return cache.zt.T, cache.vt[0], cache
 
 
 def backward(

@@ -338,7 +338,8 @@ def train(
             all_logx = log_actions(all_act)
             all_logp, _, all_ab = head_log_prob(buf_z.reshape(-1, 2 * env.act_dim), all_act, all_logx)
             b_obs = buf_obs.reshape(-1, env.obs_dim)[keep_idx]
-            b_act, b_logx = all_act[keep_idx], all_logx[keep_idx]
+            # the action logs are kept (2·A, n), the layout head_log_prob reads without a copy
+            b_act, b_logx_t = all_act[keep_idx], all_logx.T[:, keep_idx]
             b_logp, b_ret, b_adv = all_logp[keep_idx], ret.ravel()[keep_idx], adv.ravel()[keep_idx]
             if cfg.normalize_advantage:
                 b_adv = ((b_adv - b_adv.mean()) / (b_adv.std() + 1e-8)).astype(dtype)
@@ -350,15 +351,17 @@ def train(
             for _ in range(cfg.epochs):
                 perm = rng.permutation(n)
                 # one gather per epoch; the minibatches are then contiguous slices of it
-                epoch = [a[perm] for a in (b_obs, b_act, b_logp, b_adv, b_ret, b_logx)]
+                epoch = [a[perm] for a in (b_obs, b_act, b_logp, b_adv, b_ret)]
+                e_logx_t = b_logx_t[:, perm]
                 for s in range(0, n, cfg.minibatch_size):
-                    mb = Minibatch(*(a[s : s + cfg.minibatch_size] for a in epoch))
-                    rows = mb.obs.shape[0]
-                    if rows not in mb_caches:
-                        mb_caches[rows] = ForwardCache(layout, rows, dtype)
+                    rows = slice(s, s + cfg.minibatch_size)
+                    mb = Minibatch(*(a[rows] for a in epoch), e_logx_t[:, rows].T)
+                    size = mb.obs.shape[0]
+                    if size not in mb_caches:
+                        mb_caches[size] = ForwardCache(layout, size, dtype)
                     stats.append(
                         ppo_loss_and_grad(
-                            layout, p_views, mb, cfg.clip, cfg.vf_coef, cfg.ent_coef, g_views, mb_caches[rows]
+                            layout, p_views, mb, cfg.clip, cfg.vf_coef, cfg.ent_coef, g_views, mb_caches[size]
                         )
                     )
                     if cfg.max_grad_norm is not None:

@@ -351,11 +351,11 @@ def train(
             for _ in range(cfg.epochs):
                 perm = rng.permutation(n)
                 # one gather per epoch; the minibatches are then contiguous slices of it
-                epoch = [a[perm] for a in (b_obs, b_act, b_logp, b_adv, b_ret)]
+                e_obs, e_act, e_logp, e_adv, e_ret = (a[perm] for a in (b_obs, b_act, b_logp, b_adv, b_ret))
                 e_logx_t = b_logx_t[:, perm]
                 for s in range(0, n, cfg.minibatch_size):
-                    rows = slice(s, s + cfg.minibatch_size)
-                    mb = Minibatch(*(a[rows] for a in epoch), e_logx_t[:, rows].T)
+                    r = slice(s, s + cfg.minibatch_size)
+                    mb = Minibatch(e_obs[r], e_act[r], e_logp[r], e_adv[r], e_ret[r], e_logx_t[:, r].T)
                     size = mb.obs.shape[0]
                     if size not in mb_caches:
                         mb_caches[size] = ForwardCache(layout, size, dtype)

@@ -43,14 +43,10 @@ def truncated_gae(
     The last row always closes the window. Returns ``(advantages, returns)`` with
     returns = advantages + values, the value-function target.
     """
-    n_steps = rewards.shape[0]
     not_term = 1.0 - terminated.astype(rewards.dtype)
-    carry = 1.0 - episode_end.astype(rewards.dtype)
-    deltas = rewards + gamma * not_term * next_values - values
-    adv = np.empty_like(rewards)
-    last = np.zeros_like(rewards[0])
-    for t in range(n_steps - 1, -1, -1):
-        cont = carry[t] if t < n_steps - 1 else 0.0
-        last = deltas[t] + (gamma * lam) * cont * last
-        adv[t] = last
+    # Â_t = δ_t + γλ·carry_t·Â_{t+1}; the window's last row carries nothing.
+    coef = (gamma * lam) * (1.0 - episode_end.astype(rewards.dtype))
+    adv = rewards + gamma * not_term * next_values - values  # δ_t, overwritten by Â_t upward
+    for t in range(rewards.shape[0] - 2, -1, -1):  # vectorised over the slots, a loop over time
+        adv[t] += coef[t] * adv[t + 1]
     return adv, adv + values

@@ -81,7 +81,8 @@ def ppo_loss_and_grad(
     ratio = np.exp(log_ratio)
     adv = batch.advantages
     unclipped = ratio * adv
-    clipped = np.clip(ratio, 1.0 - clip, 1.0 + clip)
+    clipped = np.minimum(ratio, 1.0 + clip)  # clip(ρ, 1−ε, 1+ε), without np.clip's wrapper cost
+    np.maximum(clipped, 1.0 - clip, out=clipped)
     clipped *= adv
     v_err = v - batch.returns
 

@@ -170,20 +170,16 @@ class ForwardCache:
             h[:, width] = h[:, -1] = 1.0
             self.h.append(h)
             self.d.append(np.zeros((n, 2 * width + 2), dtype=dtype))
+        # Views made once (slicing costs as much as a small op): per layer, the policy and value
+        # blocks with their ones column (inputs of the next layer) and the units alone.
+        w = layout.hidden
+        self.blocks = [(h[:, : w[k] + 1], h[:, w[k] + 1 :]) for k, h in enumerate(self.h)]
+        self.units = [(h[:, : w[k]], h[:, w[k] + 1 : -1]) for k, h in enumerate(self.h)]
+        self.d_units = [(d[:, : w[k]], d[:, w[k] + 1 : -1]) for k, d in enumerate(self.d)]
         # The heads are stored transposed, (2·A, n) and (1, n): the Beta head's consumers
         # (distribution.head_log_prob) work along rows of n; forward returns z as zt.T.
         self.zt: Array = np.empty((2 * layout.act_dim, n), dtype=dtype)
         self.vt: Array = np.empty((1, n), dtype=dtype)
-
-
-def _blocks(a: Array, width: int) -> tuple[Array, Array]:
-    """[policy | 1 | value | 1] → the policy and value blocks, each with its ones column."""
-    return a[:, : width + 1], a[:, width + 1 :]
-
-
-def _units(a: Array, width: int) -> tuple[Array, Array]:
-    """[policy | 1 | value | 1] → the policy and value units alone (no ones column)."""
-    return a[:, :width], a[:, width + 1 : -1]
 
 
 def forward(
@@ -198,19 +194,19 @@ def forward(
     n = x.shape[0]
     if cache is None or cache.n != n or cache.dtype != x.dtype:
         cache = ForwardCache(layout, n, x.dtype)
-    hid = layout.hidden
+    h0 = layout.hidden[0]
     np.copyto(cache.x1[:, :-1], x)
-    h0_pi, h0_vf = _units(cache.h[0], hid[0])
-    np.matmul(cache.x1, p["l0"][:, : hid[0]], out=h0_pi)
-    np.matmul(cache.x1, p["l0"][:, hid[0] :], out=h0_vf)
+    h0_pi, h0_vf = cache.units[0]
+    np.matmul(cache.x1, p["l0"][:, :h0], out=h0_pi)
+    np.matmul(cache.x1, p["l0"][:, h0:], out=h0_vf)
     np.maximum(cache.h[0], 0.0, out=cache.h[0])  # the ones columns stay 1
-    for k in range(1, len(hid)):
-        prev_pi, prev_vf = _blocks(cache.h[k - 1], hid[k - 1])
-        h_pi, h_vf = _units(cache.h[k], hid[k])
+    for k in range(1, len(layout.hidden)):
+        prev_pi, prev_vf = cache.blocks[k - 1]
+        h_pi, h_vf = cache.units[k]
         np.matmul(prev_pi, p[f"pi_l{k}"], out=h_pi)
         np.matmul(prev_vf, p[f"vf_l{k}"], out=h_vf)
         np.maximum(cache.h[k], 0.0, out=cache.h[k])
-    last_pi, last_vf = _blocks(cache.h[-1], hid[-1])
+    last_pi, last_vf = cache.blocks[-1]
     np.matmul(p["pi_out"].T, last_pi.T, out=cache.zt)
     np.matmul(p["vf_out"].T, last_vf.T, out=cache.vt)
     return cache.zt.T, cache.vt[0], cache
@@ -228,30 +224,33 @@ def backward(
 
     Every product below yields a weight's and its bias's gradient together (ones columns).
     """
-    hid = layout.hidden
-    last_pi, last_vf = _blocks(cache.h[-1], hid[-1])
+    last_pi, last_vf = cache.blocks[-1]
     dv_col = dv[:, None]
     np.matmul(last_pi.T, dz, out=g["pi_out"])
     np.matmul(last_vf.T, dv_col, out=g["vf_out"])
-    d_pi, d_vf = _units(cache.d[-1], hid[-1])
+    d_pi, d_vf = cache.d_units[-1]
     np.matmul(dz, p["pi_out_w"].T, out=d_pi)
     np.multiply(dv_col, p["vf_out_w"][:, 0], out=d_vf)  # an outer product: cheaper than a k=1 GEMM
-    for k in range(len(hid) - 1, 0, -1):
+    for k in range(len(layout.hidden) - 1, 0, -1):
         d = cache.d[k]
         np.multiply(d, cache.h[k] > 0.0, out=d)  # ReLU: a multiply by the mask beats np.where
-        prev_pi, prev_vf = _blocks(cache.h[k - 1], hid[k - 1])
+        prev_pi, prev_vf = cache.blocks[k - 1]
         np.matmul(prev_pi.T, d_pi, out=g[f"pi_l{k}"])
         np.matmul(prev_vf.T, d_vf, out=g[f"vf_l{k}"])
-        up_pi, up_vf = _units(cache.d[k - 1], hid[k - 1])
+        up_pi, up_vf = cache.d_units[k - 1]
         np.matmul(d_pi, p[f"pi_w{k}"].T, out=up_pi)
         np.matmul(d_vf, p[f"vf_w{k}"].T, out=up_vf)
         d_pi, d_vf = up_pi, up_vf
-    d0 = cache.d[0]
+    d0, h0 = cache.d[0], layout.hidden[0]
     np.multiply(d0, cache.h[0] > 0.0, out=d0)
-    np.matmul(cache.x1.T, d_pi, out=g["l0"][:, : hid[0]])
-    np.matmul(cache.x1.T, d_vf, out=g["l0"][:, hid[0] :])
+    np.matmul(cache.x1.T, d_pi, out=g["l0"][:, :h0])
+    np.matmul(cache.x1.T, d_vf, out=g["l0"][:, h0:])
 
 
 def normalize_obs(x: Array, mean: Array, std: Array, clip: float) -> Array:
     """(x − mean) / std, clipped to ±clip: the network's input scale (same dtype as ``mean``)."""
-    return np.clip((x - mean) / std, -clip, clip).astype(mean.dtype, copy=False)
+    y = (x - mean) / std
+    # minimum/maximum in place: np.clip's Python wrapper costs more than the arithmetic here
+    np.minimum(y, clip, out=y)
+    np.maximum(y, -clip, out=y)
+    return y.astype(mean.dtype, copy=False)

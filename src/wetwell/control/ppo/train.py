@@ -308,7 +308,6 @@ def train(
             # ---- 1. rollout: T steps of n_envs slots, stochastic Beta actions
             t0, c0 = time.perf_counter(), time.process_time()
             refresh_obs_scale()
-            ended = alarms = 0
             for t in range(horizon):
                 x = norm(obs_raw)
                 z, v, _ = forward(layout, p_views, x, roll_cache)
@@ -320,8 +319,6 @@ def train(
                 if trunc.any():  # bootstrap a time-limit end from the obs before the auto-reset
                     _, v_final, _ = forward(layout, p_views, norm(info["final_obs"][trunc]))
                     buf_next_val[t, trunc] = v_final
-                ended += int(buf_end[t].sum())
-                alarms += int(term.sum())
                 obs_raw = obs_next
             _, v_boot, _ = forward(layout, p_views, norm(obs_raw))
             # next value of row t is V of row t+1 (same episode), the bootstrap at the window end
@@ -382,8 +379,8 @@ def train(
                 "env_steps": (it + 1) * n,
                 "lr": lr,
                 "train_reward": float(buf_rew.ravel()[keep_idx].mean() * cfg.reward_scale),
-                "episodes_ended": ended,
-                "alarms_train": alarms,
+                "episodes_ended": int(buf_end.sum()),
+                "alarms_train": int(buf_term.sum()),
                 "policy_loss": float(np.mean([s.policy_loss for s in stats])),
                 "value_loss": float(np.mean([s.value_loss for s in stats])),
                 "approx_kl": stats[-1].approx_kl,

@@ -231,8 +231,9 @@ def beta_entropy(alpha: Array, beta: Array) -> Array:
 
     H = ln B(α,β) − (α−1)ψ(α) − (β−1)ψ(β) + (α+β−2)ψ(α+β).
     """
-    (lg_a, psi_a), (lg_b, psi_b), (lg_ab, psi_ab) = (lgamma_digamma(a) for a in (alpha, beta, alpha + beta))
-    h = lg_a + lg_b - lg_ab - (alpha - 1.0) * psi_a - (beta - 1.0) * psi_b + (alpha + beta - 2.0) * psi_ab
+    ab = alpha + beta
+    lg, psi = lgamma_digamma(np.stack([alpha, beta, ab]))  # one call of the special functions
+    h = lg[0] + lg[1] - lg[2] - (alpha - 1.0) * psi[0] - (beta - 1.0) * psi[1] + (ab - 2.0) * psi[2]
     return h.astype(alpha.dtype, copy=False)
 
 

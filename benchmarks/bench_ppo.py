@@ -442,8 +442,8 @@ def main() -> None:
         s_rate, s_cpu = _med([r.rate for r in sb3]), _med([r.cpu_rate for r in sb3])
         ratio, ratio_cpu = o_rate / s_rate, o_cpu / s_cpu
         lines += [
-            f"## Speed: ours / SB3 = **{ratio:.1f}×** wall ({_verdict(ratio >= TARGET_RATIO)}), "
-            f"**{ratio_cpu:.1f}×** per CPU-second ({_verdict(ratio_cpu >= TARGET_RATIO)}); "
+            f"## Speed: ours / SB3 = **{ratio:.2f}×** wall ({_verdict(ratio >= TARGET_RATIO)}), "
+            f"**{ratio_cpu:.2f}×** per CPU-second ({_verdict(ratio_cpu >= TARGET_RATIO)}); "
             f"target ≥ {TARGET_RATIO:g}×",
             "",
         ]
@@ -520,9 +520,11 @@ def main() -> None:
         "|---|---|---|",
         *(f"| {k} | {w:,.0f} | {c:,.0f} |" for k, (w, c) in grad_steps.items()),
         "",
-        "The trainer uses the numpy update (hand-written backward pass, one flat parameter vector): at",
-        "[64, 64] the cost is per-operation overhead, which numpy keeps below torch's autograd and",
-        "optimizer machinery, and it needs no torch at run time. One BLAS thread beats two here.",
+        "The trainer uses the numpy update (hand-written backward pass, one flat parameter vector,",
+        "network buffers reused step after step — timed here as the trainer runs it): at [64, 64] the",
+        "cost is per-operation overhead, which numpy keeps below torch's autograd and optimizer",
+        "machinery, and it needs no torch at run time. One BLAS thread beats two here; on a loaded",
+        "machine the 2-thread rows measure contention (the threads wait for each other), not arithmetic.",
         "",
     ]
     write_result("ppo", "\n".join(lines), args.out)

@@ -209,6 +209,11 @@ class RuleTuning(_Strict):
     ki_hz_per_m_s: float = Field(0.02, ge=0)
     start_delay_s: float = Field(120.0, ge=0, description="time at max frequency before the next pump starts")
     stop_delay_s: float = Field(240.0, ge=0, description="time at min frequency before a pump stops")
+    high_level_all_on_m: float | None = Field(
+        None,
+        description="high-level interlock [m]: at or above it every online pump runs at maximum "
+        "(a float switch); None = no interlock",
+    )
 
 
 # ---------------------------------------------------------------- SCADA column map

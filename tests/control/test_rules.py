@@ -34,14 +34,33 @@ def test_exercises_staging(log):
     assert n_running.max() >= 4 and n_running.min() == 0
 
 
+def _interlocked(station, traj):
+    """Steps whose observed level (the level at the step's start) is at the high-level interlock."""
+    seen = np.r_[6.0, traj["level_m"].to_numpy()[:-1]]
+    on_m = station.rules.high_level_all_on_m
+    return seen >= on_m if on_m is not None else np.zeros(len(seen), dtype=bool)
+
+
+def test_high_level_interlock_runs_every_online_pump_at_max(station, log):
+    traj, freq, online = log
+    inter = _interlocked(station, traj)
+    assert inter.sum() > 0, "the storm surges should reach the interlock level"
+    f_full = np.array([p.drive.max_freq_hz if p.drive.kind == "vfd" else p.drive.rated_freq_hz for p in station.pumps])
+    expected = np.where(online[inter], f_full, 0.0)
+    np.testing.assert_allclose(freq[inter], expected)
+
+
 def test_next_pump_starts_only_when_modulating_pumps_at_max(station, log):
-    _, freq, online = log
+    traj, freq, online = log
     f_max = 50.0
     vfd = station.is_vfd
     delay_steps = int(station.rules.start_delay_s // station.step_s)
+    inter = _interlocked(station, traj)
     for k in range(1 + delay_steps, len(freq)):
         prev, cur = freq[k - 1] > 0, freq[k] > 0
         new = cur & ~prev
+        if inter[k]:
+            continue  # the interlock starts every pump at once (tested above)
         if new.any() and prev.any() and not (prev & ~online[k]).any():
             # the start_delay window ends with the step that starts the pump
             for j in range(delay_steps):
@@ -51,7 +70,8 @@ def test_next_pump_starts_only_when_modulating_pumps_at_max(station, log):
 
 
 def test_start_order_longest_stopped_and_stop_order_longest_running(station, log):
-    _, freq, online = log
+    traj, freq, online = log
+    inter = _interlocked(station, traj)
     n_p = station.n_pumps
     vfd = station.is_vfd
     stopped_at = np.zeros(n_p)
@@ -63,7 +83,7 @@ def test_start_order_longest_stopped_and_stop_order_longest_running(station, log
             n_needed = int(cur.sum())
             eligible = [j for j in range(n_p) if online[k, j] and not prev[j] and (vfd[j] or n_needed >= 3)]
             best = min(eligible, key=lambda j: (stopped_at[j], j))
-            assert i == best, f"step {k}: started pump {i}, the longest stopped eligible was {best}"
+            assert inter[k] or i == best, f"step {k}: started pump {i}, the longest stopped eligible was {best}"
             checked_starts += 1
             started_at[i] = k
         for i in np.flatnonzero(prev & ~cur):

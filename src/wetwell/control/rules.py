@@ -10,7 +10,10 @@ staged in and out around it:
 * the fixed-speed pump is a candidate only when three or more pumps are needed, and it is
   the first to stop when fewer are;
 * level below set-point and the modulating pumps at minimum frequency for
-  ``rules.stop_delay_s`` → stop the pump that has been running longest.
+  ``rules.stop_delay_s`` → stop the pump that has been running longest;
+* high-level interlock (``rules.high_level_all_on_m``, optional): at or above it every
+  online pump starts and runs at maximum, as a high-level float switch does; below it the
+  PI law takes over from maximum frequency and stages pumps out as usual.
 
 Every number comes from the station file (levels, drive limits, tuning, control step).
 """
@@ -91,6 +94,13 @@ class RuleController:
             self._stop(i)
         error_m = obs.level_m - st.levels.setpoint_m
         r = st.rules
+        if r.high_level_all_on_m is not None and obs.level_m >= r.high_level_all_on_m:
+            while (nxt := self._start_candidate(online)) is not None:  # longest stopped first
+                self._start(nxt)
+            self._integral_hz = self._f_hi
+            self._at_max_s = self._at_min_s = 0.0
+            if self.running:
+                return PumpCommand(freq_hz=self._frequencies(self._f_hi, st.n_pumps))
 
         if not self.running:
             if error_m > 0:

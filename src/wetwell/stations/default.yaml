@@ -7,7 +7,7 @@ name: default
 _vfd_pump: &vfd_pump
   rated_power_kw: 110
   drive: {kind: vfd, rated_freq_hz: 50, min_freq_hz: 35, max_freq_hz: 50}
-  curve: {shutoff_head_m: 11.0, k_s2_m5: 5.0}
+  curve: {shutoff_head_m: 12.0, k_s2_m5: 5.0}
   efficiency: {bep_flow_m3s: 0.85, bep_efficiency: 0.72}
   motor_drive_efficiency: 0.93
 
@@ -25,7 +25,7 @@ tank:
 
 rising_main:
   discharge_elevation_m: 10.0
-  friction_s2_m5: 0.25
+  friction_s2_m5: 0.15
 
 levels:
   bottom_m: 2.5
@@ -44,10 +44,11 @@ control:
   physics_substeps: 1          # 1, 2 and 4 agree to 0.1 pt of alarms and 3 digits of kWh/m3 (docs/station.md)
 
 rules:
-  kp_hz_per_m: 4.0
-  ki_hz_per_m_s: 0.003
+  kp_hz_per_m: 1.5
+  ki_hz_per_m_s: 0.0015
   start_delay_s: 360
   stop_delay_s: 600
+  high_level_all_on_m: 7.5     # float switch: every pump at full speed (keeps the rules off 8.0 m)
 
 scada:
   timestamp: {column: timestamp, timezone: UTC}
@@ -72,7 +73,7 @@ virtual:
     wet_spell_days_mean: 10
     wet_spells_per_year: 5
     noise_frac: 0.03
-    max_m3h: 20000
+    max_m3h: 14400             # the inlet works pass at most 4,000 l/s (DIGEST §1)
   recorder:                    # the paper's historian: 68.9 % at 2 min, 16.1 % at 3 min, 8.5 % > 5 min
     interval_min: [2, 3, 4, 5]
     interval_share: [0.689, 0.161, 0.040, 0.025]

@@ -185,7 +185,12 @@ class RunningMeanStd:
     def update(self, obs: npt.NDArray[np.floating]) -> None:
         x = obs.astype(np.float64)
         n = float(len(x))
-        mean_b, var_b = x.mean(axis=0), x.var(axis=0)
+        # x.mean(axis=0) and x.var(axis=0), the same operations in the same order (bit-identical)
+        # without var's second pass for the mean
+        mean_b = x.sum(axis=0) / len(x)
+        x -= mean_b
+        np.multiply(x, x, out=x)
+        var_b = x.sum(axis=0) / len(x)
         total = self.count + n
         delta = mean_b - self.mean
         self.mean = self.mean + delta * n / total
@@ -548,11 +553,12 @@ def plot_curves(path: Path, history: list[dict[str, float]]) -> Path:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     it = np.array([r["iteration"] for r in history])
     fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
     # Fixed margins: tight_layout would draw the figure once more (a third of the plot's time).
-    fig.subplots_adjust(left=0.085, right=0.985, bottom=0.09, top=0.97, wspace=0.25, hspace=0.08)
+    fig.subplots_adjust(left=0.095, right=0.985, bottom=0.09, top=0.97, wspace=0.28, hspace=0.08)
     panels = (
         ("train_reward", "train reward / step"),
         ("eval_reward", "eval reward / step"),
@@ -565,6 +571,9 @@ def plot_curves(path: Path, history: list[dict[str, float]]) -> Path:
         ax.plot(it[ok], y[ok], lw=0.8)
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
+        # at most 5 ticks per axis: tick layout is most of the plot's time (~45 ms saved)
+        ax.xaxis.set_major_locator(MaxNLocator(4))
+        ax.yaxis.set_major_locator(MaxNLocator(4))
     for ax in axes[-1]:
         ax.set_xlabel("iteration")
     fig.savefig(path, dpi=110)

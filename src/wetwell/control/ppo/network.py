@@ -3,9 +3,11 @@
 The paper uses separate policy and value networks, [64, 64] with ReLU (Appendix B). At this
 size and a minibatch of 250 the cost of a training step is per-operation overhead, not
 arithmetic, so the two networks live in ONE flat parameter vector (one Adam update of ~18k
-numbers instead of a dozen tensors) and share one fused first-layer matrix product
-(``x @ [W_pi | W_vf]``); deeper layers are separate. ``benchmarks/results/ppo.md`` gives the
-numbers behind this choice. Gradients are checked against torch autograd in the tests.
+numbers instead of a dozen tensors), with the first layers side by side in one matrix
+``[W_pi | W_vf]``, and every weight stored directly before its bias so that ``[w; b]`` is one
+view: with a ones column on each layer's input (:class:`ForwardCache`), one product applies
+weights and bias and yields both gradients. ``benchmarks/results/ppo.md`` gives the numbers
+behind these choices. Gradients are checked against torch autograd in the tests.
 
 Parameter names (shapes; ``h`` = hidden sizes, ``A`` = act_dim):
 
@@ -15,6 +17,8 @@ Parameter names (shapes; ``h`` = hidden sizes, ``A`` = act_dim):
 ``vf_wK``       (h_{K-1}, h_K)            value hidden layer K ≥ 1, bias ``vf_bK``
 ``pi_out_w``    (h_last, 2·A)             Beta head: [z_alpha | z_beta], bias ``pi_out_b``
 ``vf_out_w``    (h_last, 1)               value head, bias ``vf_out_b``
+``l0``, ``pi_lK``, ``vf_lK``, ``pi_out``, ``vf_out``   the same weights with their bias as
+                a last row, (rows + 1, cols): views, not extra parameters
 ============== ========================= ==========================================
 """
 

@@ -214,6 +214,23 @@ class RuleTuning(_Strict):
         description="high-level interlock [m]: at or above it every online pump runs at maximum "
         "(a float switch); None = no interlock",
     )
+    high_level_off_m: float | None = Field(
+        None, description="the interlock releases below this level [m]; None = high_level_all_on_m"
+    )
+
+    @model_validator(mode="after")
+    def _interlock_levels(self) -> RuleTuning:
+        if self.high_level_off_m is not None:
+            if self.high_level_all_on_m is None:
+                raise ValueError(
+                    "high_level_off_m is set but high_level_all_on_m is not; set both or neither"
+                )
+            if self.high_level_off_m > self.high_level_all_on_m:
+                raise ValueError(
+                    f"high_level_off_m = {self.high_level_off_m} m lies above high_level_all_on_m = "
+                    f"{self.high_level_all_on_m} m; the release level must be at or below the switch-on level"
+                )
+        return self
 
 
 # ---------------------------------------------------------------- SCADA column map

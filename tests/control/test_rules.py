@@ -12,8 +12,7 @@ from wetwell.station.plant import VirtualStation
 from wetwell.station.simulate import run_closed_loop
 
 
-@pytest.fixture(scope="module")
-def log(station):
+def _storm_log(station):
     """Four stormy winter days with one pump in maintenance for a day."""
     rng = np.random.default_rng(7)
     n = int(4 * 86400 / station.step_s)
@@ -28,6 +27,19 @@ def log(station):
     return traj, freq, online
 
 
+@pytest.fixture(scope="module")
+def log(station):
+    """The staging rules of DIGEST §2 on their own: the station without its high-level interlock."""
+    rules = station.rules.model_copy(update={"high_level_all_on_m": None, "high_level_off_m": None})
+    return _storm_log(station.model_copy(update={"rules": rules}))
+
+
+@pytest.fixture(scope="module")
+def interlock_log(station):
+    assert station.rules.high_level_all_on_m is not None, "the default station carries an interlock"
+    return _storm_log(station)
+
+
 def test_exercises_staging(log):
     _, freq, _ = log
     n_running = (freq > 0).sum(axis=1)
@@ -35,32 +47,60 @@ def test_exercises_staging(log):
 
 
 def _interlocked(station, traj):
-    """Steps whose observed level (the level at the step's start) is at the high-level interlock."""
+    """Steps the interlock holds: on at ``high_level_all_on_m``, off below ``high_level_off_m`` (levels seen at step start)."""
     seen = np.r_[6.0, traj["level_m"].to_numpy()[:-1]]
     on_m = station.rules.high_level_all_on_m
-    return seen >= on_m if on_m is not None else np.zeros(len(seen), dtype=bool)
+    off_m = station.rules.high_level_off_m if station.rules.high_level_off_m is not None else on_m
+    held, state = np.zeros(len(seen), dtype=bool), False
+    for k, h in enumerate(seen):
+        state = True if h >= on_m else (False if h < off_m else state)
+        held[k] = state
+    return held
 
 
-def test_high_level_interlock_runs_every_online_pump_at_max(station, log):
-    traj, freq, online = log
-    inter = _interlocked(station, traj)
-    assert inter.sum() > 0, "the storm surges should reach the interlock level"
-    f_full = np.array([p.drive.max_freq_hz if p.drive.kind == "vfd" else p.drive.rated_freq_hz for p in station.pumps])
-    expected = np.where(online[inter], f_full, 0.0)
-    np.testing.assert_allclose(freq[inter], expected)
+def test_high_level_interlock_runs_every_online_pump_at_max_until_release(station, interlock_log):
+    traj, freq, online = interlock_log
+    held = _interlocked(station, traj)
+    seen = np.r_[6.0, traj["level_m"].to_numpy()[:-1]]
+    assert held.sum() > 0, "the storm surges should reach the interlock level"
+    full = np.array(
+        [p.drive.max_freq_hz if p.drive.kind == "vfd" else p.drive.rated_freq_hz for p in station.pumps]
+    )
+    np.testing.assert_allclose(freq[held], np.where(online[held], full, 0.0))
+    # released: back under the PI law, which never runs every VFD at max below the set-point
+    assert not np.all(freq[~held & (seen < station.levels.setpoint_m)] > 0)
+    # the interlock keeps the station out of overflow on these surges
+    assert traj["level_m"].max() < station.levels.overflow_m
+
+
+def test_interlock_hysteresis_from_a_level_sequence(station):
+    """On at ``high_level_all_on_m``, held until the level is below ``high_level_off_m``."""
+    on_m, off_m = station.rules.high_level_all_on_m, station.rules.high_level_off_m
+    assert on_m is not None and off_m is not None and off_m < on_m
+    ctl = RuleController()
+    ctl.reset(station)
+    online = np.ones(station.n_pumps, dtype=bool)
+    online[1] = False
+    mid = 0.5 * (on_m + off_m)
+    levels = [station.levels.setpoint_m + 0.3, on_m, mid, off_m, off_m - 0.01, mid]
+    held = []
+    for k, h in enumerate(levels):
+        zeros = np.zeros(station.n_pumps)
+        obs = Observation(step=k, level_m=h, inflow_m3h=8000.0, online=online, power_kw=zeros, freq_hz=zeros)
+        cmd = ctl.act(obs)
+        held.append(bool(np.all(cmd.freq_hz[online] == 50.0)) and cmd.freq_hz[1] == 0.0)
+    # below on_m at first; on at on_m; held at mid and at off_m; released just below off_m; stays off at mid
+    assert held == [False, True, True, True, False, False]
 
 
 def test_next_pump_starts_only_when_modulating_pumps_at_max(station, log):
-    traj, freq, online = log
+    _, freq, online = log
     f_max = 50.0
     vfd = station.is_vfd
     delay_steps = int(station.rules.start_delay_s // station.step_s)
-    inter = _interlocked(station, traj)
     for k in range(1 + delay_steps, len(freq)):
         prev, cur = freq[k - 1] > 0, freq[k] > 0
         new = cur & ~prev
-        if inter[k]:
-            continue  # the interlock starts every pump at once (tested above)
         if new.any() and prev.any() and not (prev & ~online[k]).any():
             # the start_delay window ends with the step that starts the pump
             for j in range(delay_steps):
@@ -70,8 +110,7 @@ def test_next_pump_starts_only_when_modulating_pumps_at_max(station, log):
 
 
 def test_start_order_longest_stopped_and_stop_order_longest_running(station, log):
-    traj, freq, online = log
-    inter = _interlocked(station, traj)
+    _, freq, online = log
     n_p = station.n_pumps
     vfd = station.is_vfd
     stopped_at = np.zeros(n_p)
@@ -83,7 +122,7 @@ def test_start_order_longest_stopped_and_stop_order_longest_running(station, log
             n_needed = int(cur.sum())
             eligible = [j for j in range(n_p) if online[k, j] and not prev[j] and (vfd[j] or n_needed >= 3)]
             best = min(eligible, key=lambda j: (stopped_at[j], j))
-            assert inter[k] or i == best, f"step {k}: started pump {i}, the longest stopped eligible was {best}"
+            assert i == best, f"step {k}: started pump {i}, the longest stopped eligible was {best}"
             checked_starts += 1
             started_at[i] = k
         for i in np.flatnonzero(prev & ~cur):

@@ -12,8 +12,9 @@ staged in and out around it:
 * level below set-point and the modulating pumps at minimum frequency for
   ``rules.stop_delay_s`` → stop the pump that has been running longest;
 * high-level interlock (``rules.high_level_all_on_m``, optional): at or above it every
-  online pump starts and runs at maximum, as a high-level float switch does; below it the
-  PI law takes over from maximum frequency and stages pumps out as usual.
+  online pump runs at maximum, as a high-level float switch does, until the level falls
+  below ``rules.high_level_off_m``; it overrides the output only — the PI law and the
+  staging run on underneath and take over where they stand when it releases.
 
 Every number comes from the station file (levels, drive limits, tuning, control step).
 """
@@ -34,6 +35,7 @@ class RuleController:
     def __init__(self) -> None:
         self._station: Station | None = None
         self.running: list[int] = []  # pump indices, in the order they started
+        self.interlock = False  # the high-level interlock is holding every pump at maximum
         self.starts = 0
 
     def reset(self, station: Station) -> None:
@@ -54,6 +56,7 @@ class RuleController:
         self._integral_hz = self._f_lo
         self._at_max_s = 0.0
         self._at_min_s = 0.0
+        self.interlock = False
 
     # ------------------------------------------------------------------ staging
     def _start_candidate(self, online: np.ndarray) -> int | None:
@@ -94,13 +97,6 @@ class RuleController:
             self._stop(i)
         error_m = obs.level_m - st.levels.setpoint_m
         r = st.rules
-        if r.high_level_all_on_m is not None and obs.level_m >= r.high_level_all_on_m:
-            while (nxt := self._start_candidate(online)) is not None:  # longest stopped first
-                self._start(nxt)
-            self._integral_hz = self._f_hi
-            self._at_max_s = self._at_min_s = 0.0
-            if self.running:
-                return PumpCommand(freq_hz=self._frequencies(self._f_hi, st.n_pumps))
 
         if not self.running:
             if error_m > 0:
@@ -130,7 +126,16 @@ class RuleController:
             self._stop(self._stop_candidate())
             self._at_min_s = 0.0
 
-        return PumpCommand(freq_hz=self._frequencies(f_mod, st.n_pumps))
+        freq = self._frequencies(f_mod, st.n_pumps)
+        if r.high_level_all_on_m is not None:
+            off_m = r.high_level_off_m if r.high_level_off_m is not None else r.high_level_all_on_m
+            if obs.level_m >= r.high_level_all_on_m:
+                self.interlock = True
+            elif obs.level_m < off_m:
+                self.interlock = False
+            if self.interlock:  # an override of the output only: the PI and the staging run on
+                freq = np.where(online, np.where(self._is_vfd, self._max_hz, self._rated_hz), 0.0)
+        return PumpCommand(freq_hz=freq)
 
     def _frequencies(self, f_mod: float, n_pumps: int) -> np.ndarray:
         freq = np.zeros(n_pumps)

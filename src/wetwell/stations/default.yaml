@@ -48,7 +48,8 @@ rules:
   ki_hz_per_m_s: 0.0015
   start_delay_s: 360
   stop_delay_s: 600
-  high_level_all_on_m: 7.5     # float switch: every pump at full speed (keeps the rules off 8.0 m)
+  high_level_all_on_m: 7.5     # float switch: every pump at full speed (keeps the rules off 8.0 m) ...
+  high_level_off_m: 7.2        # ... until the level is back below the alarm level
 
 scada:
   timestamp: {column: timestamp, timezone: UTC}

@@ -228,6 +228,7 @@ def peer(
         "days": days,
         "features": " ".join(feats),
         "n_quantiles": len(quantiles),
+        "params": params,
     }
 
     # Ours: the same in-sample issue rows (the peer's first usable row is lags - 1).
@@ -306,16 +307,18 @@ def peer(
     return out
 
 
-def peer_markdown(p: dict) -> str:
+def peer_markdown(cmp: dict) -> str:
     """The comparison table, ratios ours/peer from the same run."""
-    info, o = p["info"], p["ours"]
+    info, o, p = cmp["info"], cmp["ours"], cmp["info"]["params"]
     lines = [
         f"Reduced size: the first {info['days']:g} days of the 2-min series ({info['rows']} rows after the "
         f"first day); {info['fit_rows']} in-sample rows (first 70 %) to fit, {info['n_issues']} issue times "
         f"every H steps in the last 30 % scored, all {len(o['crps_per_lead_m3h'])} leads. Features on both "
         f"sides: `{info['features']}` (skforecast: lags + exog; `cot`, `god` left out of both). Same "
-        "LightGBM hyper-parameters. Scores by our metric functions on the same rows; ratios ours/peer "
-        "from this run.",
+        "LightGBM hyper-parameters (ours, chosen on the full year: a short in-sample period with "
+        f"min_data_in_leaf {p.get('min_data_in_leaf', '?')} penalises trees without our linear base more, so "
+        "the quality gap shrinks with size — see docs/forecast.md). Scores by our metric functions on the "
+        "same rows; ratios ours/peer from this run; fit times are single runs, latencies medians.",
         "",
         "| | fit wall (s) | fit CPU (s) | one issue time, all quantiles x leads (ms, median) | MAE (m³/h) | "
         "CRPS (m³/h) | worst calibration (points) |",
@@ -324,11 +327,11 @@ def peer_markdown(p: dict) -> str:
         f"{o['fit_s']:.1f} | {o['fit_cpu_s']:.1f} | {o['predict_one_median_ms']:.2f} | {o['mae_m3h']:.1f} | "
         f"{o['crps_m3h']:.1f} | {o['worst_calibration_points']:.2f} |",
     ]
-    if not p["peer"]:
+    if not cmp["peer"]:
         lines.append("| skforecast | – | – | – | – | – | – |")
-        return "\n".join([*lines, "", p["peer_note"]])
-    v = p["peer_versions"]
-    for r in p["peer"]:
+        return "\n".join([*lines, "", cmp["peer_note"]])
+    v = cmp["peer_versions"]
+    for r in cmp["peer"]:
         lines += [
             f"| skforecast {v['skforecast']} ForecasterDirect x {info['n_quantiles']}, {r['label']}, "
             f"n_jobs {r['n_jobs_skforecast']} | {r['fit_s']:.1f} | {r['fit_cpu_s']:.1f} | "
@@ -338,7 +341,7 @@ def peer_markdown(p: dict) -> str:
             f"{o['fit_cpu_s'] / r['fit_cpu_s']:.2f} | {o['predict_one_median_ms'] / r['predict_one_median_ms']:.3f} | "
             f"{o['mae_m3h'] / r['mae_m3h']:.3f} | {o['crps_m3h'] / r['crps_m3h']:.3f} | – |",
         ]
-    r = p["peer"][0]
+    r = cmp["peer"][0]
     lines += [
         "",
         "CRPS per lead (m³/h), ours / skforecast defaults: "

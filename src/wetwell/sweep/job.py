@@ -175,7 +175,8 @@ def prepare_station(prepare: dict[str, Any], folder: str | Path, need_forecasts:
                 "use forecasts: none or perfect for pipeline jobs until it is"
             ) from None
         t0 = time.perf_counter()
-        suite = fit_suite(data, forecast, **pl["forecast"])
+        # Sweep jobs run side by side on Ray: one core each unless the spec says otherwise.
+        suite = fit_suite(data, forecast, **{"n_jobs": 1, **pl["forecast"]})
         mark("forecast", {"seconds": time.perf_counter() - t0, "n_lags": suite.get("n_lags")})
     if not done("emulator"):
         t0 = time.perf_counter()

@@ -26,12 +26,12 @@ DEMO_ITERATIONS = 2000
 FULL_DAYS = 365.0
 FULL_ITERATIONS = 15_000
 #: The demo's training overrides of the paper's Appendix B (``--full`` uses Appendix B as it
-#: is). A larger step size (5e-4 → 5e-5 instead of 1.5e-4 → 1.5e-5) because the demo runs
-#: 2,000 iterations rather than 15,000, and a heavier energy weight c2 = 4 (the paper: 0.4,
+#: is). A larger step size, annealed further (5e-4 → 1e-5 instead of 1.5e-4 → 1.5e-5), because
+#: the demo runs 2,000 iterations rather than 15,000, and a heavier energy weight c2 = 4 (the paper: 0.4,
 #: its "energy" trade-off 1 against c1 = 0.5): with the paper's weight the energy term is
 #: ~1 % of the reward, and at this budget the agents learned to stay in the band but not to
 #: save (docs/ppo.md, "Reward weight and step size at the demo's budget", has the runs).
-DEMO_TRAINING: dict[str, Any] = {"learning_rate": 5e-4, "lr_final_frac": 0.1, "reward.c2": 4.0}
+DEMO_TRAINING: dict[str, Any] = {"learning_rate": 5e-4, "lr_final_frac": 0.02, "reward.c2": 4.0}
 
 
 def _stage(console: Console, title: str) -> float:

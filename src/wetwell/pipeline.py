@@ -30,8 +30,15 @@ FULL_ITERATIONS = 15_000
 #: the demo runs 2,000 iterations rather than 15,000, and a heavier energy weight c2 = 4 (the paper: 0.4,
 #: its "energy" trade-off 1 against c1 = 0.5): with the paper's weight the energy term is
 #: ~1 % of the reward, and at this budget the agents learned to stay in the band but not to
-#: save (docs/ppo.md, "Reward weight and step size at the demo's budget", has the runs).
-DEMO_TRAINING: dict[str, Any] = {"learning_rate": 5e-4, "lr_final_frac": 0.02, "reward.c2": 4.0}
+#: save; and a price of 0.5 per pump start (ours; the paper's reward has none), without which
+#: the agents started pumps 70–200 times a day against the rules' 3 (docs/ppo.md, "Reward
+#: weight and step size at the demo's budget", has the runs).
+DEMO_TRAINING: dict[str, Any] = {
+    "learning_rate": 5e-4,
+    "lr_final_frac": 0.02,
+    "reward.c2": 4.0,
+    "reward.start_cost": 0.5,
+}
 
 
 def _stage(console: Console, title: str) -> float:

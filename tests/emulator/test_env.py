@@ -53,6 +53,28 @@ def test_batched_env_contract_and_layout(fitted):
     assert np.allclose(obs2[:, 7:12].sum(axis=1) * 110.0 * 120 / 3600, info["energy_kwh"], rtol=1e-5)
 
 
+def test_start_cost_is_charged_once_per_pump_start(fitted):
+    """``start_cost`` is subtracted for each pump that draws power after a step without, and only then."""
+    free, priced = _batched(fitted, start_cost=0.0), _batched(fitted, start_cost=0.7)
+    for env in (free, priced):
+        env.reset(np.random.default_rng(3))
+    a = np.zeros((8, 5), dtype=np.float32)
+    a[:, :2] = 0.6  # two pumps start from rest (a fresh slot starts with every pump stopped)
+    a[:4, 2] = 0.6  # and a third in half of the slots
+    online = free.core.bank.online[free.core.pos].astype(bool)
+    _, r0, d0, e0, _ = free.step(a)
+    _, r1, *_ = priced.step(a)
+    started = ((a > 0.15) & online).sum(axis=1)  # above power_stop_frac the pump runs
+    assert started.max() >= 2
+    np.testing.assert_allclose(r0 - r1, 0.7 * started, atol=1e-9)
+    # The same pumps kept running: no new start, no charge (slots that auto-reset excepted).
+    _, r0, t0, u0, _ = free.step(a)
+    _, r1, t1, u1, _ = priced.step(a)
+    kept = ~(t0 | u0 | d0 | e0)
+    assert kept.any()
+    np.testing.assert_allclose((r0 - r1)[kept], 0.0, atol=1e-9)
+
+
 def test_alarm_terminates_and_auto_resets(fitted):
     env = _batched(fitted, forecasts="none", n_envs=4, initial_level_range_m=(7.1, 7.15))
     env.reset(np.random.default_rng(1))

@@ -46,7 +46,9 @@ _FLOW_BOUND_M3H = 1.0e6
 class EnvConfig:
     """What the environment does beyond the data and the emulator.
 
-    ``r_plus``, ``r_minus``, ``c1``, ``c2``: the reward (DIGEST §6). ``terminate_on_alarm``:
+    ``r_plus``, ``r_minus``, ``c1``, ``c2``: the reward (DIGEST §6); ``start_cost`` (ours, 0 in
+    the paper) is subtracted for every pump that starts, i.e. draws power after a step without.
+    ``terminate_on_alarm``:
     end a training episode when the level leaves the band. ``initial_level``: ``"random"``
     (uniform in ``initial_level_range_m``, default band_low_m + 1 m … alarm_m − 0.5 m) or
     ``"recorded"`` (the record's level at the episode's first step). ``max_episode_steps``:
@@ -58,6 +60,7 @@ class EnvConfig:
     r_minus: float = -600.0
     c1: float = 1.0
     c2: float = 0.4
+    start_cost: float = 0.0
     terminate_on_alarm: bool = True
     initial_level: Literal["random", "recorded"] = "random"
     initial_level_range_m: tuple[float, float] | None = None
@@ -157,6 +160,8 @@ class EmulatorCore:
         q_out, h_next = self.emulator.advance(power_kw, self.level_m, b.inflow_m3h[self.pos])
         total_kw = power_kw.sum(axis=1)
         r = reward(h_next, total_kw, st, cfg.r_plus, cfg.r_minus, cfg.c1, cfg.c2)
+        if cfg.start_cost:
+            r = r - cfg.start_cost * ((power_kw > 0) & (self.setpoint <= 0)).sum(axis=1)
         left_band = ~in_band(h_next, st)
         self.level_m = h_next
         self.setpoint = power_kw / self._rated_kw

@@ -47,7 +47,8 @@ def toy_obs_names(station: Station, horizon: int) -> tuple[str, ...]:
 class ToyTankEnv:
     """``n_envs`` toy wet wells with auto-reset; see the module docstring.
 
-    Reward (DIGEST §6): c1·(R+ if band_low ≤ h ≤ band_high else R−) − c2·ΣP/P_installed [paper
+    Reward (DIGEST §6): c1·(R+ if band_low ≤ h ≤ band_high else R−) − c2·ΣP/P_installed, minus
+    ``start_cost`` per pump whose set-point leaves 0 (ours; 0 by default) [paper
     units]. An episode terminates when the level leaves the band and is truncated after its
     length (drawn in [min_len, max_len] steps).
     """
@@ -61,6 +62,7 @@ class ToyTankEnv:
         c2: float = 0.4,
         r_plus: float = 3.0,
         r_minus: float = -600.0,
+        start_cost: float = 0.0,
         min_len: int = 200,
         max_len: int = 1000,
         mean_inflow_m3h: float = 7000.0,
@@ -73,6 +75,7 @@ class ToyTankEnv:
         self.obs_names = toy_obs_names(station, horizon)
         self.obs_dim = len(self.obs_names)
         self.c1, self.c2, self.r_plus, self.r_minus = c1, c2, r_plus, r_minus
+        self.start_cost = start_cost
         self.min_len, self.max_len = min_len, max_len
         self.mean_inflow_m3h = mean_inflow_m3h
         self._rated_kw = np.array([p.rated_power_kw for p in station.pumps])
@@ -102,12 +105,14 @@ class ToyTankEnv:
         assert self._rng is not None
         self._inflow = self._intake(self._t) * (1.0 + 0.05 * self._rng.standard_normal(self.n_envs))
         self._level = self._level + (self._inflow - outflow) * st.step_s / 3600.0 / st.tank.plan_area_m2
+        starts = ((a > 0) & (self._setpoint <= 0)).sum(axis=1)
         self._setpoint = a
         power_kw = (a * self._rated_kw).sum(axis=1)
         in_band = (self._level >= st.levels.band_low_m) & (self._level <= st.levels.band_high_m)
         reward = (
             self.c1 * np.where(in_band, self.r_plus, self.r_minus)
             - self.c2 * power_kw / st.installed_power_kw
+            - self.start_cost * starts
         )
         terminated = ~in_band
         truncated = (self._t >= self._len) & ~terminated

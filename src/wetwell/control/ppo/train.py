@@ -64,6 +64,9 @@ class RewardConfig(BaseModel):
     r_minus: float = Field(-600.0, description="R−: level reward outside the band [-]")
     c1: float = Field(1.0, ge=0, description="weight of the level term")
     c2: float = Field(0.4, ge=0, description="weight of the power term")
+    start_cost: float = Field(
+        0.0, ge=0, description="*ours*: subtracted per pump start (a pump drawing power that drew none) [-]"
+    )
 
 
 class PPOConfig(BaseModel):

@@ -67,8 +67,11 @@ def test_high_level_interlock_runs_every_online_pump_at_max_until_release(statio
         [p.drive.max_freq_hz if p.drive.kind == "vfd" else p.drive.rated_freq_hz for p in station.pumps]
     )
     np.testing.assert_allclose(freq[held], np.where(online[held], full, 0.0))
-    # released: back under the PI law, which never runs every VFD at max below the set-point
-    assert not np.all(freq[~held & (seen < station.levels.setpoint_m)] > 0)
+    # released: back under the PI law, which has every online pump at full speed on no step
+    # below the set-point
+    at_full = np.all(freq == np.where(online, full, 0.0), axis=1)
+    below = ~held & (seen < station.levels.setpoint_m)
+    assert below.any() and not at_full[below].any()
     # the interlock keeps the station out of overflow on these surges
     assert traj["level_m"].max() < station.levels.overflow_m
 

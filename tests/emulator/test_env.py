@@ -64,7 +64,7 @@ def test_start_cost_is_charged_once_per_pump_start(fitted):
     online = free.core.bank.online[free.core.pos].astype(bool)
     _, r0, d0, e0, _ = free.step(a)
     _, r1, *_ = priced.step(a)
-    started = ((a > 0.15) & online).sum(axis=1)  # above power_stop_frac the pump runs
+    started = ((a >= fitted.station.control.power_stop_frac) & online).sum(axis=1)  # the pump runs
     assert started.max() >= 2
     np.testing.assert_allclose(r0 - r1, 0.7 * started, atol=1e-9)
     # The same pumps kept running: no new start, no charge (slots that auto-reset excepted).

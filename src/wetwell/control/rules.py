@@ -45,6 +45,7 @@ class RuleController:
         self._min_hz = np.array([p.drive.min_freq_hz for p in station.pumps])
         self._max_hz = np.array([p.drive.max_freq_hz for p in station.pumps])
         self._rated_hz = np.array([p.drive.rated_freq_hz for p in station.pumps])
+        self._full_hz = np.where(self._is_vfd, self._max_hz, self._rated_hz)  # full speed per pump
         vfd = self._is_vfd
         # The modulating frequency range: one that every VFD can follow.
         self._f_lo = float(self._min_hz[vfd].max()) if vfd.any() else 0.0
@@ -134,7 +135,7 @@ class RuleController:
             elif obs.level_m < off_m:
                 self.interlock = False
             if self.interlock:  # an override of the output only: the PI and the staging run on
-                freq = np.where(online, np.where(self._is_vfd, self._max_hz, self._rated_hz), 0.0)
+                freq = np.where(online, self._full_hz, 0.0)
         return PumpCommand(freq_hz=freq)
 
     def _frequencies(self, f_mod: float, n_pumps: int) -> np.ndarray:

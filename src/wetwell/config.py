@@ -10,6 +10,7 @@ the rule that was broken.
 
 from __future__ import annotations
 
+import math
 from functools import cached_property
 from pathlib import Path
 from typing import Any, Literal
@@ -22,7 +23,8 @@ from wetwell.errors import ConfigError, validation_message
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # allow_inf_nan=False: ``.inf`` or ``.nan`` anywhere in a station file is refused, naming the field.
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 # ---------------------------------------------------------------- pumps
@@ -118,6 +120,11 @@ class Pump(_Strict):
     curve: PumpCurve
     efficiency: EfficiencyCurve
     motor_drive_efficiency: float = Field(gt=0, le=1)
+    available: bool = Field(
+        True,
+        description="False: out of service for the whole history (ingest records it offline, "
+        "the virtual station never runs it, later stages skip it)",
+    )
 
 
 # ---------------------------------------------------------------- tank, main, levels
@@ -140,12 +147,34 @@ class Tank(_Strict):
                 raise ValueError("level_m and volume_m3 must both be given with the same length")
             if len(self.level_m) < 2:
                 raise ValueError("the level→volume table needs at least 2 rows")
-            for name, seq in (("level_m", self.level_m), ("volume_m3", self.volume_m3)):
-                if any(b <= a for a, b in zip(seq, seq[1:], strict=False)):
-                    raise ValueError(f"{name} must be strictly increasing, got {seq}")
+            if any(b <= a for a, b in zip(self.level_m, self.level_m[1:], strict=False)):
+                raise ValueError(f"level_m must be strictly increasing, got {self.level_m}")
+            # A flat start (equal volumes in the first rows) is the sump below the usable
+            # volume; above it the volume must rise strictly.
+            vol = self.volume_m3
+            flat = 0
+            while flat + 1 < len(vol) and vol[flat + 1] == vol[0]:
+                flat += 1
+            if flat == len(vol) - 1:
+                raise ValueError(f"volume_m3 never rises ({vol}); the table holds no volume")
+            if any(b <= a for a, b in zip(vol[flat:], vol[flat + 1 :], strict=False)):
+                raise ValueError(
+                    f"volume_m3 must rise strictly above the flat sump (equal volumes are accepted "
+                    f"only in the first rows), got {vol}"
+                )
             if self.volume_m3[0] < 0:
                 raise ValueError(f"volume_m3 must not be negative, got {self.volume_m3[0]}")
         return self
+
+    @property
+    def sump_top_m(self) -> float | None:
+        """Top of the flat sump of a level→volume table [m] (None: no flat part)."""
+        if self.level_m is None or self.volume_m3 is None:
+            return None
+        flat = 0
+        while flat + 1 < len(self.volume_m3) and self.volume_m3[flat + 1] == self.volume_m3[0]:
+            flat += 1
+        return float(self.level_m[flat]) if flat else None
 
 
 class RisingMain(_Strict):
@@ -194,12 +223,30 @@ class Bypass(_Strict):
     share: float = Field(0.5, ge=0, le=1)
 
 
+#: Longest physics integration step the derived default gives [s]; 120-s control: 2 substeps.
+PHYSICS_DT_MAX_S = 60.0
+
+
 class Control(_Strict):
     step_s: float = Field(120.0, gt=0, description="control step [s]")
-    physics_substeps: int = Field(2, ge=1, description="physics integration steps per control step")
+    physics_substeps: int = Field(
+        2,
+        ge=1,
+        description="physics integration steps per control step; if not given, "
+        "ceil(step_s / 60 s), at least 2 (so a 15-min step integrates in 1-min steps)",
+    )
     power_stop_frac: float = Field(
         0.15, ge=0, lt=1, description="a power set-point below this fraction of rated stops the pump"
     )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _derived_substeps(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "physics_substeps" not in data:
+            step = data.get("step_s", 120.0)
+            if isinstance(step, int | float) and math.isfinite(step) and step > 0:
+                data = {**data, "physics_substeps": max(2, math.ceil(step / PHYSICS_DT_MAX_S))}
+        return data
 
 
 class RuleTuning(_Strict):
@@ -257,7 +304,32 @@ class ScadaMap(_Strict):
 
     timestamp: TimestampColumn = TimestampColumn()
     columns: dict[str, Column] = Field(default_factory=dict)
-    gap_tolerance_s: float = Field(600.0, gt=0, description="longest gap bridged by resampling")
+    gap_tolerance_s: float = Field(
+        600.0,
+        gt=0,
+        description="longest gap bridged by resampling [s]; if not given, max(600 s, 2 control steps)",
+    )
+    sheet: str | int | None = Field(
+        None, description="Excel sheet (name or 0-based index); None = the first sheet"
+    )
+    header_rows: int | None = Field(
+        None,
+        ge=0,
+        le=10,
+        description="rows under the header that are not records (units, tag names); None = detect",
+    )
+    unit_factor_confirmed: dict[str, float] = Field(
+        default_factory=dict,
+        description="signal -> factor the mass-balance check measured and you confirm is a "
+        "unit error (e.g. inflow_m3h: 3.6 for l/s read as m3/h); the signal is divided by it",
+    )
+    zero_offset_frac: float = Field(
+        0.01,
+        ge=0,
+        le=0.2,
+        description="negative readings within this share of the signal's range are zero "
+        "offsets: clipped to 0 and counted (beyond it they are out of range)",
+    )
 
 
 # ---------------------------------------------------------------- virtual station only
@@ -338,6 +410,21 @@ class Station(_Strict):
     scada: ScadaMap = ScadaMap()
     virtual: Virtual = Virtual()
 
+    @model_validator(mode="before")
+    @classmethod
+    def _derived_gap_tolerance(cls, data: Any) -> Any:
+        # The gap bridged by resampling follows the control step: one missing record of a
+        # 15-min export (a 30-min interval) is bridged, a longer hole is a gap.
+        if not isinstance(data, dict):
+            return data
+        scada = data.get("scada") or {}
+        control = data.get("control") or {}
+        if isinstance(scada, dict) and isinstance(control, dict) and "gap_tolerance_s" not in scada:
+            step = control.get("step_s", 120.0)
+            if isinstance(step, int | float) and math.isfinite(step) and step > 0:
+                data = {**data, "scada": {**scada, "gap_tolerance_s": max(600.0, 2.0 * float(step))}}
+        return data
+
     @model_validator(mode="after")
     def _check(self) -> Station:
         names = [p.name for p in self.pumps]
@@ -350,6 +437,28 @@ class Station(_Strict):
             )
         if self.control.step_s / self.control.physics_substeps > 600:
             raise ValueError("physics step (control.step_s / physics_substeps) above 600 s is too coarse")
+        if not any(p.available for p in self.pumps):
+            raise ValueError("every pump is marked available: false; at least one must be in service")
+        r = self.rules
+        for field, value in (("high_level_all_on_m", r.high_level_all_on_m), ("high_level_off_m", r.high_level_off_m)):
+            if value is not None and value >= self.levels.overflow_m:
+                raise ValueError(
+                    f"rules.{field} = {value} m is at or above levels.overflow_m = "
+                    f"{self.levels.overflow_m} m: the interlock would act only after the tank overflows"
+                )
+        # Every pump must lift at the alarm level at its top speed: at shut-off head above the
+        # static head there (hydraulics.py: H(q, s) = H0 s^2 - k q^2).
+        static_m = self.rising_main.discharge_elevation_m - self.levels.alarm_m
+        for i, p in enumerate(self.pumps):
+            h0, _ = p.curve.coefficients
+            s_max = p.drive.max_freq_hz / p.drive.rated_freq_hz
+            if h0 * s_max**2 <= static_m:
+                raise ValueError(
+                    f"pumps[{i}] ({p.name}): shut-off head {h0 * s_max**2:.1f} m at "
+                    f"{p.drive.max_freq_hz:g} Hz does not exceed the static head at the alarm level "
+                    f"({static_m:.1f} m = rising_main.discharge_elevation_m - levels.alarm_m): the pump "
+                    f"cannot lift; check curve.shutoff_head_m or discharge_elevation_m"
+                )
         return self
 
     # Derived values: properties, never stored state.
@@ -368,6 +477,11 @@ class Station(_Strict):
     @property
     def physics_dt_s(self) -> float:
         return self.control.step_s / self.control.physics_substeps
+
+    @property
+    def available(self) -> np.ndarray:
+        """(n_pumps,) bool: False for a pump the station file marks out of service."""
+        return np.array([p.available for p in self.pumps])
 
     @property
     def is_vfd(self) -> np.ndarray:
@@ -397,13 +511,39 @@ def station_from_dict(data: dict[str, Any], source: str = "<dict>") -> Station:
         ) from None
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """``yaml.safe_load`` that refuses a key given twice in one mapping (YAML keeps the last)."""
+
+
+def _unique_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode, deep: bool = False) -> Any:
+    seen: dict[Any, Any] = {}
+    # Only the keys written in this mapping count: overriding a key merged in with "<<" is fine.
+    for key_node, _ in node.value:
+        if key_node.tag == "tag:yaml.org,2002:merge":
+            continue
+        key = loader.construct_object(key_node, deep=deep)
+        if key in seen:
+            raise yaml.constructor.ConstructorError(
+                None,
+                None,
+                f"key {key!r} is given twice in one mapping (line {seen[key] + 1} and line "
+                f"{key_node.start_mark.line + 1}); YAML would silently keep the last, remove one",
+                key_node.start_mark,
+            )
+        seen[key] = key_node.start_mark.line
+    return loader.construct_mapping(node, deep=deep)
+
+
+_UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _unique_mapping)
+
+
 def load_station(path: str | Path) -> Station:
     """Read and validate a station file [YAML]."""
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"{p}: station file not found; the built-in one is stations/default.yaml")
     try:
-        data = yaml.safe_load(p.read_text())
+        data = yaml.load(p.read_text(), Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as err:
         raise ConfigError(f"{p}: not valid YAML: {err}") from None
     if not isinstance(data, dict):

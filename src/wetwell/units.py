@@ -6,6 +6,7 @@ Inside the package every quantity is in the unit its name carries:
 
 from __future__ import annotations
 
+import re
 from typing import Final
 
 import numpy as np
@@ -49,3 +50,28 @@ def unit_factor(kind: str, unit: str) -> float:
     if key not in table:
         raise KeyError(f"unknown {kind} unit {unit!r}; accepted: {', '.join(sorted(table))}")
     return table[key]
+
+
+#: Volumes [to m³] that an export may give per interval instead of a flow.
+VOLUME_TO_M3: Final[dict[str, float]] = {"m3": 1.0, "l": 0.001, "ml": 1000.0}
+_PER_INTERVAL = re.compile(
+    r"^(?P<vol>m3|l|ml)/(?:(?P<n>\d+(?:\.\d+)?)\s*(?P<u>s|sec|min|h)|record|interval|sample)$"
+)
+_INTERVAL_UNIT_S: Final[dict[str, float]] = {"s": 1.0, "sec": 1.0, "min": 60.0, "h": 3600.0}
+
+
+def volume_per_interval(unit: str) -> tuple[float, float | None] | None:
+    """``(factor to m³, interval [s] or None)`` for a volume-per-interval unit, else None.
+
+    ``"m3/15 min"`` → ``(1.0, 900.0)``: each value is the volume of a fixed 15 min;
+    ``"l per interval"``, ``"m3/record"`` → ``(0.001 or 1.0, None)``: the volume of the record's
+    own interval. (``ml`` is the megalitre, 1000 m³, as water utilities write it.)
+    """
+    key = unit.strip().lower().replace("³", "3").replace(" ", "")
+    m = _PER_INTERVAL.match(key.replace("per", "/", 1))
+    if m is None:
+        return None
+    factor = VOLUME_TO_M3[m.group("vol")]
+    if m.group("n") is None:
+        return factor, None
+    return factor, float(m.group("n")) * _INTERVAL_UNIT_S[m.group("u")]

@@ -20,9 +20,10 @@ import numpy.typing as npt
 import pandas as pd
 
 from wetwell.config import Station, TimestampColumn
-from wetwell.data.source import Source
+from wetwell.data.source import Source, escape
+from wetwell.data.tables import NumberFormat, file_decimal_mark, number_format
 from wetwell.errors import ConfigError, DataError
-from wetwell.units import unit_factor
+from wetwell.units import unit_factor, volume_per_interval
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -71,6 +72,11 @@ class MappedSignals:
     present: list[str]
     sources: dict[str, tuple[str | None, str]]
     notes: dict[str, str] = field(default_factory=dict)
+    #: Flows given as a volume of each record's own interval: signal → factor to m³; converted
+    #: to m³/h by :func:`per_record_volumes_to_m3h` once the records are in time order.
+    per_record_m3: dict[str, float] = field(default_factory=dict)
+    #: Number format read from each text column (decimal mark, thousands separator).
+    formats: dict[str, dict[str, str | None]] = field(default_factory=dict)
 
 
 def _canonical_unit(kind: str) -> str:
@@ -85,11 +91,48 @@ def find_column(frame: pd.DataFrame, wanted: str) -> str | None:
     return str(folded[0]) if len(folded) == 1 else None
 
 
-def map_columns(frame: pd.DataFrame, station: Station, source: Source) -> MappedSignals:
+def mapped_export_columns(frame: pd.DataFrame, station: Station) -> list[str]:
+    """The export's columns that the map (or a canonical name) points at."""
+    out = []
+    for name in station.canonical_columns:
+        spec = station.scada.columns.get(name)
+        column = find_column(frame, spec.column if spec is not None else name)
+        if column is not None:
+            out.append(column)
+    return out
+
+
+def _unit_key(unit: str) -> str:
+    return unit.strip().lower().replace("³", "3").replace(" ", "").replace("per", "/")
+
+
+def _flow_factor(name: str, unit: str) -> tuple[float, float | None]:
+    """``(factor to m³/h, factor to m³ of a per-record volume or None)`` of a flow unit."""
+    per = volume_per_interval(unit)
+    if per is None:
+        try:
+            return unit_factor("flow", unit), None
+        except KeyError as err:
+            raise ConfigError(
+                f"scada.columns.{name}.unit = {escape(repr(unit))}: {err.args[0]}, or a volume per "
+                f"interval: m3/15 min, l/5 min, m3 per record"
+            ) from None
+    to_m3, interval_s = per
+    if interval_s is None:
+        return 1.0, to_m3
+    return to_m3 * 3600.0 / interval_s, None
+
+
+def map_columns(
+    frame: pd.DataFrame, station: Station, source: Source, units_row: list[str] | None = None
+) -> MappedSignals:
     """Map an export's columns to the canonical signals of ``station`` (file order kept).
 
-    Raises ConfigError for a column map that names unknown signals or units, DataError for a
-    required signal that is absent or a column that is mostly text.
+    ``units_row``: the first row under the header (as text, one cell per column) when it is
+    not a record; a unit written there is used where the map gives none, and must agree with
+    the map where it gives one. Raises ConfigError for a column map that names unknown
+    signals or units or disagrees with the units row, DataError for a required signal that is
+    absent or a column that is mostly text.
     """
     canonical = station.canonical_columns
     unknown = sorted(set(station.scada.columns) - set(canonical))
@@ -101,18 +144,44 @@ def map_columns(frame: pd.DataFrame, station: Station, source: Source) -> Mapped
     required = set(required_signals(station))
     n = len(frame)
     mapped = MappedSignals(values={}, unparsable={}, present=[], sources={})
+    position = {str(c): i for i, c in enumerate(frame.columns)}
+    decimal = file_decimal_mark(frame, mapped_export_columns(frame, station), source.delimiter)
     for name in canonical:
         kind = signal_kind(name)
         spec = station.scada.columns.get(name)
         wanted = spec.column if spec is not None else name
-        unit = (spec.unit if spec is not None and spec.unit else None) or _canonical_unit(kind)
+        declared = spec.unit if spec is not None and spec.unit else None
+        column = find_column(frame, wanted)
+        written = None
+        if column is not None and units_row is not None:
+            cell = units_row[position[column]].strip()
+            written = cell if cell and cell.lower() not in ("nan", "none") else None
+        if written is not None and kind != "state":
+            known = volume_per_interval(written) is not None if kind == "flow" else False
+            try:
+                unit_factor(kind, written)
+                known = True
+            except KeyError:
+                pass
+            if known and declared is not None and _unit_key(written) != _unit_key(declared):
+                raise ConfigError(
+                    f"scada.columns.{name}.unit = {escape(repr(declared))}, but the units row of "
+                    f"{source.name} says {escape(repr(written))} for column {escape(column or '')!r}; "
+                    f"correct the station file (or the export) so they agree"
+                )
+            if known and declared is None:
+                declared = written
+                mapped.notes[f"{name}_unit"] = f"unit {escape(written)!r} read from the units row"
+        unit = declared or _canonical_unit(kind)
         factor = 1.0
-        if kind != "state":
+        per_record = None
+        if kind == "flow":
+            factor, per_record = _flow_factor(name, unit)
+        elif kind != "state":
             try:
                 factor = unit_factor(kind, unit)
             except KeyError as err:
-                raise ConfigError(f"scada.columns.{name}.unit = {unit!r}: {err.args[0]}") from None
-        column = find_column(frame, wanted)
+                raise ConfigError(f"scada.columns.{name}.unit = {escape(repr(unit))}: {err.args[0]}") from None
         if column is None:
             if name in required:
                 raise DataError(
@@ -133,8 +202,15 @@ def map_columns(frame: pd.DataFrame, station: Station, source: Source) -> Mapped
         if kind == "state":
             values, bad = parse_on_off(frame[column])
         else:
-            values, bad = parse_numeric(frame[column])
+            fmt = None
+            if frame[column].dtype == object or isinstance(frame[column].dtype, pd.StringDtype):
+                text = frame[column].astype("string").str.strip().str.replace(" ", "", regex=False)
+                fmt = number_format(text, column, decimal, source)
+                mapped.formats[name] = {"decimal": fmt.decimal, "thousands": fmt.thousands}
+            values, bad = parse_numeric(frame[column], fmt)
             values = values * factor
+            if per_record is not None:
+                mapped.per_record_m3[name] = per_record
         _check_text_share(name, column, frame[column], bad, source)
         mapped.values[name] = values
         mapped.unparsable[name] = bad
@@ -166,17 +242,26 @@ def _empty_cells(raw: pd.Series) -> BoolArray:
     return np.asarray((text.isna() | text.isin(_EMPTY_WORDS)).to_numpy(), dtype=bool)
 
 
-def parse_numeric(raw: pd.Series) -> tuple[FloatArray, BoolArray]:
+def parse_numeric(raw: pd.Series, fmt: NumberFormat | None = None) -> tuple[FloatArray, BoolArray]:
     """Numbers from a column that may hold text: ``(values, unparsable)``.
 
     Empty cells become NaN (missing); cells with text that is not a number become NaN and are
-    flagged ``unparsable``. A decimal comma (``6,02``) is accepted.
+    flagged ``unparsable``. ``fmt``: the column's decimal mark and thousands separator
+    (:func:`wetwell.data.tables.number_format`); without it a decimal comma (``6,02``) is
+    accepted. ``inf`` and values beyond float range (``1e309``) stay ±inf (the quality check
+    counts them out of range).
     """
     if raw.dtype == bool:
         return raw.to_numpy(dtype=float), np.zeros(len(raw), dtype=bool)
     if raw.dtype.kind in "iuf":
         return raw.to_numpy(dtype=float, na_value=np.nan), np.zeros(len(raw), dtype=bool)
     text = raw.astype("string").str.strip()
+    if fmt is not None:
+        text = text.str.replace(" ", "", regex=False)
+        if fmt.thousands is not None:
+            text = text.str.replace(fmt.thousands, "", regex=False)
+        if fmt.decimal != ".":
+            text = text.str.replace(fmt.decimal, ".", regex=False)
     values = pd.to_numeric(text, errors="coerce")
     retry = values.isna() & text.str.contains(",", regex=False).fillna(False)
     if bool(retry.any()):
@@ -186,6 +271,22 @@ def parse_numeric(raw: pd.Series) -> tuple[FloatArray, BoolArray]:
     out = values.to_numpy(dtype=float, na_value=np.nan)
     bad = np.isnan(out) & ~_empty_cells(raw)
     return out, bad
+
+
+def per_record_volumes_to_m3h(
+    times_ns: npt.NDArray[np.int64], volume_m3: FloatArray, gap_tolerance_s: float
+) -> FloatArray:
+    """Volumes of each record's own interval [m³] → flows [m³/h].
+
+    Record ``i`` (sorted ``times_ns``) holds the volume of ``[t_i, t_{i+1})``, the interval
+    the zero-order hold gives it; the last record, and a record followed by a gap longer than
+    ``gap_tolerance_s``, have no known interval: NaN.
+    """
+    dt_s = np.diff(times_ns) / 1e9
+    out = np.full(volume_m3.shape, np.nan)
+    ok = dt_s <= gap_tolerance_s
+    out[:-1][ok] = volume_m3[:-1][ok] * 3600.0 / dt_s[ok]
+    return out
 
 
 def parse_on_off(raw: pd.Series) -> tuple[FloatArray, BoolArray]:
@@ -236,6 +337,8 @@ def parse_timestamps(raw: pd.Series, spec: TimestampColumn, source: Source) -> P
             f"{source.name}: timestamp column {column!r} holds numbers (e.g. {example!r}), not dates; "
             f"export it as ISO 8601 text (2014-01-31T10:02:00) or set scada.timestamp.format"
         )
+    if raw.dtype == object and pd.api.types.infer_dtype(raw, skipna=True) in ("datetime", "datetime64"):
+        raw = pd.Series(pd.to_datetime(raw, errors="coerce"))  # Excel date cells under a units row
     if isinstance(raw.dtype, pd.DatetimeTZDtype) or raw.dtype.kind == "M":
         parsed = pd.Series(pd.DatetimeIndex(raw))
         tz_aware = isinstance(parsed.dtype, pd.DatetimeTZDtype)

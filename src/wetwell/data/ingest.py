@@ -8,7 +8,6 @@ temporary name and renamed at the end, so a bad file never leaves half an output
 
 from __future__ import annotations
 
-import csv
 import json
 import shutil
 import tempfile
@@ -24,8 +23,16 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from wetwell.config import Station
-from wetwell.data.columns import MappedSignals, find_column, map_columns, parse_timestamps, required_signals
+from wetwell.config import ScadaMap, Station
+from wetwell.data.columns import (
+    MappedSignals,
+    find_column,
+    map_columns,
+    mapped_export_columns,
+    parse_timestamps,
+    per_record_volumes_to_m3h,
+    required_signals,
+)
 from wetwell.data.episodes import (
     DEFAULT_SPLIT,
     EPISODES_FILE,
@@ -41,7 +48,13 @@ from wetwell.data.episodes import (
     split_episodes,
     valid_runs,
 )
-from wetwell.data.quality import QualityRules, check_level_unit, quality_mask
+from wetwell.data.quality import (
+    QualityRules,
+    check_level_unit,
+    clip_zero_offsets,
+    pumps_out_of_service,
+    quality_mask,
+)
 from wetwell.data.resample import (
     VIEW_STEP_S,
     grid_edges_ns,
@@ -49,13 +62,12 @@ from wetwell.data.resample import (
     resample_time_weighted,
     steps_touched,
 )
-from wetwell.data.source import Source
+from wetwell.data.source import Source, escape
+from wetwell.data.tables import read_export, strip_header_rows
 from wetwell.errors import DataError
 
 FloatArray = npt.NDArray[np.float64]
 
-_SNIFF_BYTES = 64 * 1024
-_DELIMITERS = ",;\t|"
 #: Gaps listed one by one in quality.json (all are counted).
 _MAX_GAPS_LISTED = 50
 _NS = 1_000_000_000
@@ -76,69 +88,10 @@ class IngestResult:
 # ---------------------------------------------------------------- reading
 
 
-def read_table(path: str | Path) -> tuple[pd.DataFrame, Source]:
-    """Read a SCADA export (CSV with any of ``, ; tab |`` as delimiter, or Parquet) as it is.
-
-    Raises DataError for a missing, empty or non-tabular file, naming the file and the fix.
-    """
-    p = Path(path)
-    name = str(path)
-    if not p.is_file():
-        raise DataError(f"{name}: file not found")
-    if p.stat().st_size == 0:
-        raise DataError(f"{name}: the file is empty (0 bytes); export the history again")
-    with p.open("rb") as fh:
-        head = fh.read(_SNIFF_BYTES)
-    if head[:4] == b"PAR1" or p.suffix.lower() in (".parquet", ".pq"):
-        source = Source(name=name, kind="parquet")
-        try:
-            frame = pd.read_parquet(p)
-        except Exception as err:  # pyarrow raises several types for a damaged file
-            raise DataError(f"{name}: not a readable Parquet table ({err}); export it again") from None
-        if isinstance(frame.index, pd.DatetimeIndex) or frame.index.name is not None:
-            frame = frame.reset_index()
-    else:
-        if head[:4] == b"PK\x03\x04":
-            raise DataError(
-                f"{name}: this is a zip or an Excel workbook, not a table; save it as CSV (UTF-8)"
-            )
-        if b"\x00" in head:
-            raise DataError(f"{name}: binary content, not a text table; export the history as CSV or Parquet")
-        encoding = "utf-8-sig"
-        try:
-            sample = head.decode(encoding)
-        except UnicodeDecodeError:
-            encoding = "latin-1"  # Windows exports (cp1252 / latin-1) are common among utilities
-            sample = head.decode(encoding)
-        if not sample.strip():
-            raise DataError(f"{name}: the file holds only blank lines; export the history again")
-        lines = sample.splitlines()
-        sniff_text = "\n".join(lines[:50] if len(lines) > 1 else lines)
-        try:
-            delimiter = csv.Sniffer().sniff(sniff_text, delimiters=_DELIMITERS).delimiter
-        except csv.Error:
-            delimiter = ","
-        source = Source(name=name, kind="csv", delimiter=delimiter)
-        try:
-            frame = pd.read_csv(p, sep=delimiter, encoding=encoding, skip_blank_lines=True)
-        except pd.errors.EmptyDataError:
-            raise DataError(f"{name}: no header and no records; export the history again") from None
-        except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as err:
-            raise DataError(
-                f"{name}: not a consistent table with delimiter {delimiter!r} ({err}); check that every line "
-                f"has the same number of fields"
-            ) from None
-        if frame.shape[1] == 1:
-            header = str(frame.columns[0])
-            guess = next((d for d in (" ", ",", ";", "\t", "|", ":") if d in header.strip()), None)
-            hint = f"it looks delimited by {guess!r}; " if guess else ""
-            raise DataError(
-                f"{name}: found a single column {header[:60]!r}; {hint}export the history as CSV "
-                f"with ',' or ';' between fields"
-            )
-    if len(frame) == 0:
-        raise DataError(f"{name}: a header ({', '.join(map(str, frame.columns))}) but no records")
-    return frame, source
+def read_table(path: str | Path, scada: ScadaMap | None = None) -> tuple[pd.DataFrame, Source]:
+    """Read a SCADA export as it is (``wetwell.data.tables.read_export``; header rows kept)."""
+    table = read_export(path, scada or ScadaMap())
+    return table.frame, table.source
 
 
 # ---------------------------------------------------------------- the stage
@@ -192,7 +145,7 @@ def ingest(
     split: SplitMethod = DEFAULT_SPLIT,
     seed: int = 0,
     test_frac: float = TEST_FRAC,
-    view_step_s: float = VIEW_STEP_S,
+    view_step_s: float | None = None,
     rules: QualityRules = QualityRules(),
     overwrite: bool = False,
     progress: Callable[[str], None] | None = None,
@@ -201,18 +154,26 @@ def ingest(
 
     ``min_steps``: shortest episode [grid steps]; ``split``: ``"chronological"`` (test after
     train, the default) or ``"random"`` (seeded by ``seed``); ``test_frac``: share of the
-    steps put in test (whole episodes, docs/ingest.md §6); ``view_step_s`` [s]: step of the smoothed view for the outflow model.
+    steps put in test (whole episodes, docs/ingest.md §6); ``view_step_s`` [s]: step of the smoothed view for the outflow model (default: 240 s, or
+    the control step when that is coarser).
     Raises DataError (bad file) or ConfigError (bad column map); writes nothing then.
     """
     say = progress or (lambda _msg: None)
+    if view_step_s is None:
+        # The paper's 4-min view; a station whose step is coarser than 4 min views at its step.
+        view_step_s = max(VIEW_STEP_S, station.step_s)
     out = Path(out_dir)
     _check_out_dir(out, overwrite)
     say("reading")
-    frame, source = read_table(path)
-    ts_col = _timestamp_column(frame, station, source)
+    table = read_export(path, station.scada)
+    ts_col = _timestamp_column(table.frame, station, table.source)
+    table = strip_header_rows(table, station.scada, ts_col, mapped_export_columns(table.frame, station))
+    frame, source = table.frame, table.source
+    if len(frame) == 0:
+        raise DataError(f"{source.name}: {source.skipped} header row(s) under the header and no records")
     say("parsing timestamps and mapping columns")
     times = parse_timestamps(frame[ts_col], station.scada.timestamp, source)
-    mapped = map_columns(frame, station, source)
+    mapped = map_columns(frame, station, source, units_row=table.header_rows[0] if table.header_rows else None)
     records_read = len(frame)
     del frame
 
@@ -245,10 +206,17 @@ def ingest(
     times_ns = times.utc_ns[order]
     values = {k: v[order] for k, v in mapped.values.items()}
     unparsable = {k: v[order] for k, v in mapped.unparsable.items()}
+    notes = dict(mapped.notes)
+    for name, to_m3 in mapped.per_record_m3.items():
+        values[name] = per_record_volumes_to_m3h(times_ns, values[name] * to_m3, station.scada.gap_tolerance_s)
+        notes[f"{name}_volume"] = (
+            f"volumes per record ({mapped.sources[name][1]}) divided by each record's own interval "
+            f"(to the next record) to m3/h"
+        )
 
     say("checking quality")
     check_level_unit(values["level_m"], order, station, source, mapped.sources["level_m"][1], rules)
-    notes = dict(mapped.notes)
+    offsets = clip_zero_offsets(values, station, station.scada.zero_offset_frac, rules)
     for name in ("level_m", "inflow_m3h"):
         if not np.isfinite(values[name]).any():
             column = mapped.sources[name][0]
@@ -258,9 +226,13 @@ def ingest(
             )
     times_s = (times_ns - times_ns[0]) / _NS
     cleaned, signal_quality = quality_mask(times_s, values, unparsable, mapped.sources, station, rules)
+    for name, count in offsets.items():
+        signal_quality[name].zero_offsets = count
     validity = _handle_empty_signals(station, mapped, values, cleaned, notes)
     del values, unparsable  # the cleaned signals replace them (memory: ~20 arrays of n records)
     _fill_offline_readings(station, mapped, cleaned, notes)
+    out_of_service = pumps_out_of_service(times_s, cleaned, station, rules)
+    _apply_out_of_service(station, mapped, cleaned, validity, out_of_service, notes)
     for name, note in notes.items():
         if name in signal_quality:
             signal_quality[name].note = note
@@ -298,6 +270,9 @@ def ingest(
         "file": source.name,
         "format": source.kind,
         "delimiter": source.delimiter,
+        "sheet": source.sheet,
+        "encoding": table.encoding,
+        "header_rows": {"count": source.skipped, "how": table.header_rows_how, "rows": table.header_rows},
         "records_read": records_read,
         "records_kept": int(order.size),
         "records_dropped": dropped,
@@ -308,6 +283,7 @@ def ingest(
         "signals": {k: v.to_dict() for k, v in signal_quality.items()},
         "notes": notes,
         "validity_signals": validity,
+        "pumps_out_of_service": out_of_service,
         "gaps": _gaps(times_ns, tol),
         "grid": {
             "step_s": station.step_s,
@@ -385,6 +361,38 @@ def _fill_offline_readings(
                 notes[name] = (
                     f"{int(fill.sum())} records with no valid reading while the pump was offline: taken as 0"
                 )
+
+
+def _apply_out_of_service(
+    station: Station,
+    mapped: MappedSignals,
+    cleaned: dict[str, FloatArray],
+    validity: list[str],
+    found: list[dict[str, Any]],
+    notes: dict[str, str],
+) -> None:
+    """A pump marked ``available: false``, or found idle for the whole export, is offline
+    throughout (online 0, power and frequency 0, not a validity signal): later stages then
+    skip it instead of learning a pump that never ran."""
+    whole = {f["pump"] for f in found if f["whole_export"]}
+    for i, pump in enumerate(station.pumps):
+        if pump.available and pump.name not in whole:
+            continue
+        for name in station.pump_columns(i):
+            cleaned[name] = np.zeros_like(cleaned[name])
+            if name in validity:
+                validity.remove(name)
+        power = station.pump_columns(i)[0]
+        if not pump.available:
+            ran = [f for f in found if f["pump"] == pump.name]
+            notes[power] = f"pump {pump.name} is marked available: false in the station file: offline throughout"
+            if not ran and np.nanmax(np.nan_to_num(mapped.values[power], nan=0.0), initial=0.0) > 0:
+                notes[power] += " (although its power column shows it running: check the station file)"
+        else:
+            notes[power] = (
+                f"pump {pump.name} drew no power in any record: taken as out of service for the whole "
+                f"export; confirm with `available: false` on it in the station file"
+            )
 
 
 def _no_episode_message(

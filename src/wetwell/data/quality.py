@@ -54,6 +54,8 @@ class QualityRules:
     """Frequency range is 0 … this × max_freq_hz of the drive [Hz]."""
     level_unit_multiple: float = 3.0
     """Level values above this × overflow_m mean the column is in another unit (cm)."""
+    idle_report_s: float = 3 * 86400.0
+    """A pump that draws no power for this long [s] is reported as possibly out of service."""
 
 
 @dataclass
@@ -69,6 +71,7 @@ class SignalQuality:
     stuck: int = 0
     spikes: int = 0
     valid: int = 0
+    zero_offsets: int = 0  # small negative readings clipped to 0 (counted within valid)
     range_low: float = 0.0
     range_high: float = 0.0
     note: str = ""
@@ -223,8 +226,8 @@ def quality_mask(
         empty = np.isnan(v) & ~bad_text
         q.missing = int(empty.sum())
         q.unparsable = int(bad_text.sum())
-        finite = np.isfinite(v)
-        outside = finite & ((v < low) | (v > high))
+        finite = ~np.isnan(v)  # ±inf (an "inf" cell, 1e309) is a value, out of any range
+        outside = finite & ((v < low) | (v > high) | ~np.isfinite(v))
         if kind == "state":
             outside |= finite & (v != 0.0) & (v != 1.0)
         q.out_of_range = int(outside.sum())
@@ -248,3 +251,61 @@ def quality_mask(
         cleaned[name] = v
         report[name] = q
     return cleaned, report
+
+
+def clip_zero_offsets(
+    values: dict[str, FloatArray], station: Station, offset_frac: float, rules: QualityRules = QualityRules()
+) -> dict[str, int]:
+    """Clip small negative readings of flows, powers and frequencies to 0, in place.
+
+    A meter reads −0.03 m³/h and a stopped drive −0.02 Hz instead of 0 (a zero offset); a
+    reading in ``[−offset_frac × range high, 0)`` is such an offset, and counted per signal.
+    Larger negative values stay, and the range check counts them out of range.
+    """
+    ranges = physical_ranges(station, rules)
+    counts: dict[str, int] = {}
+    for name, v in values.items():
+        if signal_kind(name) not in ("flow", "power", "frequency"):
+            continue
+        low_tol = -offset_frac * ranges[name][1]
+        small = (v < 0.0) & (v >= low_tol)
+        counts[name] = int(small.sum())
+        v[small] = 0.0
+    return counts
+
+
+def pumps_out_of_service(
+    times_s: FloatArray, power: dict[str, FloatArray], station: Station, rules: QualityRules = QualityRules()
+) -> list[dict[str, object]]:
+    """Pumps that drew no power for the whole export, or for a stretch of ``idle_report_s`` or more.
+
+    ``times_s`` sorted record times [s]; ``power`` the cleaned signals (``pumpN_power_kw``).
+    Each finding: pump name, ``whole_export``, and the longest idle stretch [s from the first
+    record, duration]. A pump marked ``available: false`` is reported too, so the report shows
+    whether the record agrees with the station file.
+    """
+    out: list[dict[str, object]] = []
+    for i, pump in enumerate(station.pumps):
+        p = power.get(station.pump_columns(i)[0])
+        if p is None:
+            continue
+        known = ~np.isnan(p)
+        if not known.any():
+            continue
+        running = np.flatnonzero(known & (p > 0))
+        if running.size == 0:
+            out.append(
+                {"pump": pump.name, "whole_export": True, "idle_s": float(times_s[-1] - times_s[0]),
+                 "idle_from_s": 0.0, "marked_unavailable": not pump.available}
+            )
+            continue
+        # Idle stretches: time between consecutive running records (and the two ends).
+        edges = np.concatenate([[times_s[0]], times_s[running], [times_s[-1]]])
+        gaps = np.diff(edges)
+        k = int(np.argmax(gaps))
+        if gaps[k] >= rules.idle_report_s:
+            out.append(
+                {"pump": pump.name, "whole_export": False, "idle_s": float(gaps[k]),
+                 "idle_from_s": float(edges[k] - times_s[0]), "marked_unavailable": not pump.available}
+            )
+    return out

@@ -6,10 +6,20 @@ which is what a user sees in an editor; a Parquet record by its 1-based row numb
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+
+
+_CONTROL = re.compile(r"[\x00-\x1f\x7f-\x9f\u2028\u2029\u202a-\u202e\u2066-\u2069]")
+
+
+def escape(text: str) -> str:
+    """``text`` with control characters (and bidirectional overrides) shown as ``\\xNN`` escapes,
+    so a header or cell read from a file cannot rewrite the terminal or the message."""
+    return _CONTROL.sub(lambda m: repr(m.group())[1:-1] if ord(m.group()) < 0x100 else f"\\u{ord(m.group()):04x}", text)
 
 
 @dataclass(frozen=True)
@@ -17,12 +27,15 @@ class Source:
     """A SCADA export being read: its display name and how its records are numbered."""
 
     name: str
-    kind: str  # "csv" or "parquet"
+    kind: str  # "csv", "xlsx" or "parquet"
     delimiter: str | None = None
+    sheet: str | None = None
+    skipped: int = 0  # rows under the header that are not records (a units row)
 
     @property
     def _first(self) -> int:
-        return 2 if self.kind == "csv" else 1
+        # The header is line / row 1 of a CSV file or a sheet; Parquet rows count from 1.
+        return (2 if self.kind in ("csv", "xlsx") else 1) + self.skipped
 
     @property
     def _word(self) -> str:
@@ -30,7 +43,8 @@ class Source:
 
     def where(self, positions: npt.ArrayLike, max_ranges: int = 3) -> str:
         """``"scada.csv lines 1042-1354, 2001"`` for 0-based record positions in file order."""
-        return f"{self.name} {self._word} {describe_rows(positions, self._first, max_ranges)}"
+        where = f"{self.name} (sheet {self.sheet!r})" if self.sheet else self.name
+        return f"{where} {self._word} {describe_rows(positions, self._first, max_ranges)}"
 
     def line(self, position: int) -> str:
         """The display number of one 0-based record position."""

@@ -46,7 +46,7 @@ def register(app: typer.Typer) -> None:
         station: Path = typer.Option(default_station_path(), help="station file [YAML]"),
         days: float = typer.Option(365.0, min=0.01, help="simulated time [days]"),
         seed: int = typer.Option(0, help="seed of every random draw (intake, maintenance, historian)"),
-        out: Path = typer.Option(Path("history.parquet"), help="SCADA record to write (.parquet or .csv)"),
+        out: Path = typer.Option(Path("history.parquet"), help="SCADA record to write (.parquet, .csv; .xlsx = the utility's export per the scada map)"),
         start: str = typer.Option("2024-01-01", help="first timestamp (UTC)"),
         intake: Path | None = typer.Option(
             None, help="measured intake [m³/h] (CSV/Parquet, timestamp + inflow_m3h) instead of the generator"
@@ -60,6 +60,6 @@ def register(app: typer.Typer) -> None:
         st = load_station(station)
         series = read_intake(intake) if intake is not None else None
         result = simulate_history(st, days, seed=seed, start=start, inflow_m3h=series, show_progress=True)
-        path, summary_path = write_history(result, out)
+        path, summary_path = write_history(result, out, st)
         console.print(summary_table(result.summary, f"{st.name}: {days:g} days under today's rules"))
         console.print(f"wrote {path} ({len(result.history):,} records) and {summary_path}")

@@ -40,6 +40,13 @@ def maintenance_online(
     return online
 
 
+def station_online(station: Station, n_steps: int, rng: np.random.Generator) -> npt.NDArray[np.bool_]:
+    """(n_steps, n_pumps) availability of the virtual station: maintenance outages
+    (:func:`maintenance_online`), and never a pump the station file marks ``available: false``."""
+    online = maintenance_online(n_steps, station.n_pumps, station.step_s, station.virtual.maintenance, rng)
+    return online & station.available[None, :]
+
+
 def sample_times_s(duration_s: float, model: RecorderModel, rng: np.random.Generator) -> FloatArray:
     """Irregular sample times [s from start] covering ``duration_s``, with outages removed.
 

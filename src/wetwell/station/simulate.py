@@ -24,7 +24,7 @@ from wetwell.errors import DataError
 from wetwell.plant import Plant
 from wetwell.station.intake import generate_intake
 from wetwell.station.plant import VirtualStation
-from wetwell.station.scada import maintenance_online, record, sampling_shares
+from wetwell.station.scada import record, sampling_shares, station_online
 
 FloatArray = npt.NDArray[np.float64]
 ForecastFn = Callable[[int], FloatArray | None]
@@ -159,7 +159,7 @@ def simulate_history(
             .reindex(grid)
             .interpolate(limit_direction="both")
         )
-    online = maintenance_online(n, station.n_pumps, step_s, station.virtual.maintenance, rng)
+    online = station_online(station, n, rng)
     plant = VirtualStation(station)
     level0 = station.virtual.initial_level_m or station.levels.setpoint_m
     if show_progress:
@@ -190,20 +190,35 @@ def check_output_format(out: str | Path) -> str:
         return "parquet"
     if suffix == ".csv":
         return "csv"
-    raise DataError(f"{out}: unknown output format {suffix!r}; use .parquet or .csv")
+    if suffix == ".xlsx":
+        return "xlsx"
+    raise DataError(
+        f"{out}: unknown output format {suffix!r}; use .parquet, .csv, or .xlsx (the utility's export "
+        f"laid out by the station's scada map, station/export.py)"
+    )
 
 
-def write_history(result: SimulationResult, out: str | Path) -> tuple[Path, Path]:
-    """Write the record (Parquet or CSV by extension) and ``<stem>.summary.json``, atomically."""
+def write_history(
+    result: SimulationResult, out: str | Path, station: Station | None = None
+) -> tuple[Path, Path]:
+    """Write the record (Parquet or CSV by extension; ``.xlsx``: the utility's export of
+    ``station``, ``station/export.py``) and ``<stem>.summary.json``, atomically."""
     path = Path(out)
     fmt = check_output_format(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    if fmt == "parquet":
+    if fmt == "xlsx":
+        from wetwell.station.export import write_export
+
+        if station is None:
+            raise DataError(f"{path}: an .xlsx export needs the station (its scada map)")
+        write_export(result.history, station, path)
+    elif fmt == "parquet":
         result.history.to_parquet(tmp, index=False)
     else:
         result.history.to_csv(tmp, index=False, date_format="%Y-%m-%dT%H:%M:%SZ")
-    tmp.replace(path)
+    if fmt != "xlsx":
+        tmp.replace(path)
     summary_path = path.with_name(path.stem + ".summary.json")
     summary_path.write_text(json.dumps(result.summary, indent=2) + "\n")
     return path, summary_path

@@ -171,7 +171,13 @@ def fit_power(
     s, pw, h, m = power_inputs(episodes, station)
     coef = np.zeros((station.n_pumps, len(POWER_TERMS)))
     mae = {}
+    skipped = []
     for i in range(station.n_pumps):
+        online_col = station.pump_columns(i)[2]
+        never_online = online_col in episodes and not bool((episodes[online_col] > 0).any())
+        if not station.pumps[i].available or never_online:
+            skipped.append(i)  # out of service: never runs in the data, nothing to learn
+            continue
         sel = steady_mask(episodes, station, i) & np.isfinite(pw[:, i]) & np.isfinite(h)
         if sel.sum() < MIN_STEADY_STEPS:
             raise DataError(
@@ -183,6 +189,13 @@ def fit_power(
         # Minimum-norm least squares: a fixed-speed pump (s ≡ 1) makes the terms collinear.
         coef[i], *_ = np.linalg.lstsq(design, pw[sel, i], rcond=None)
         mae[f"pump{i + 1}_power_mae_kw"] = float(np.abs(design @ coef[i] - pw[sel, i]).mean())
+    for i in skipped:
+        # An out-of-service pump takes the curve of a fitted pump of the same size, if any
+        # (it is offline in every episode, so the environment never runs it).
+        twins = [j for j in range(station.n_pumps) if j not in skipped and station.pumps[j].rated_power_kw
+                 == station.pumps[i].rated_power_kw and station.pumps[j].curve == station.pumps[i].curve]
+        if twins:
+            coef[i] = coef[twins[0]]
     return PowerModel.from_coef(station, coef), mae
 
 

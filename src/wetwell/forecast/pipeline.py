@@ -26,7 +26,7 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
-from wetwell.errors import ModelError
+from wetwell.errors import DataError, ModelError
 from wetwell.forecast import features as ft
 from wetwell.forecast import io, plots, report
 from wetwell.forecast.episodes import STATE_QUANTILES, episode_forecasts, out_of_sample_rows, training_rows
@@ -110,18 +110,24 @@ def fit_suite(
     t0 = time.perf_counter()
     if trials > 0:
         say(f"tuning GBT: {trials} Optuna trials x {folds} time-ordered folds")
-        tuning = tune_gbt(
-            series,
-            train,
-            n_lags=lags,
-            horizon=horizon,
-            n_trials=trials,
-            n_folds=folds,
-            max_rows=max_rows_tune,
-            n_jobs=n_jobs,
-            seed=seed,
-            progress=lambda i, best: say(f"  trial {i}/{trials}: best CV pinball {best:.1f} m³/h"),
-        )
+        try:
+            tuning = tune_gbt(
+                series,
+                train,
+                n_lags=lags,
+                horizon=horizon,
+                n_trials=trials,
+                n_folds=folds,
+                max_rows=max_rows_tune,
+                n_jobs=n_jobs,
+                seed=seed,
+                progress=lambda i, best: say(f"  trial {i}/{trials}: best CV pinball {best:.1f} m³/h"),
+            )
+        except DataError as err:
+            # A short history (days of 15-min data) leaves the tuning folds too few rows for
+            # a day of lags: fit with the defaults and say so, rather than stop.
+            say(f"tuning skipped, the GBT defaults are used: the tuning folds are too short ({err})")
+            tuning = {**tuning, "skipped": str(err)}
         timings["tuning"] = time.perf_counter() - t0
     params = {**GBT_DEFAULTS, **tuning["params"]}
 

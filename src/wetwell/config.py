@@ -324,11 +324,12 @@ class ScadaMap(_Strict):
         "unit error (e.g. inflow_m3h: 3.6 for l/s read as m3/h); the signal is divided by it",
     )
     zero_offset_frac: float = Field(
-        0.01,
+        0.001,
         ge=0,
-        le=0.2,
-        description="negative readings within this share of the signal's range are zero "
-        "offsets: clipped to 0 and counted (beyond it they are out of range)",
+        le=0.05,
+        description="negative readings within this share of the signal's scale (smallest pump's "
+        "best-efficiency flow, rated power, maximum frequency) are zero offsets: clipped to 0 and "
+        "counted (beyond it they are out of range)",
     )
 
 

@@ -70,7 +70,7 @@ def register(app: typer.Typer) -> None:
 
     @app.command("ingest")
     def ingest_command(
-        scada_file: Path = typer.Argument(..., help="SCADA export: CSV (, ; tab |) or Parquet"),
+        scada_file: Path = typer.Argument(..., help="SCADA export: Excel .xlsx, CSV (, ; tab |; UTF-8/16, decimal comma) or Parquet"),
         station: Path = typer.Option(default_station_path(), "--station", help="station file (YAML)"),
         out: Path = typer.Option(..., "--out", help="output folder (grid, view, episodes, quality.json)"),
         min_steps: int = typer.Option(MIN_STEPS, "--min-steps", help="shortest episode, in grid steps"),
@@ -81,7 +81,7 @@ def register(app: typer.Typer) -> None:
         test_frac: float = typer.Option(
             TEST_FRAC, "--test-frac", help="share of the steps (in whole episodes) put in test"
         ),
-        force: bool = typer.Option(False, "--force", help="replace a non-empty output folder"),
+        force: bool = typer.Option(False, "--force", help="replace an output folder an earlier `wetwell ingest` wrote"),
     ) -> None:
         """Read a utility's SCADA history: check it, resample it, cut it into episodes."""
         from wetwell.data.ingest import ingest
@@ -104,6 +104,7 @@ def register(app: typer.Typer) -> None:
                     test_frac=test_frac,
                     overwrite=force,
                     progress=lambda msg: status.update(f"ingest: {msg}"),
+                    station_file=station,
                 )
         except WetwellError as exc:
             err.print("[red]error:[/]", end=" ")

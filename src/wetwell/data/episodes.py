@@ -42,7 +42,9 @@ VIEW_FILE: Final = "view4min.parquet"
 EPISODES_FILE: Final = "episodes.parquet"
 EPISODES_JSON: Final = "episodes.json"
 QUALITY_JSON: Final = "quality.json"
-OUTPUT_FILES: Final = (GRID_FILE, VIEW_FILE, EPISODES_FILE, EPISODES_JSON, QUALITY_JSON)
+#: Written into every ingest output folder; ``--force`` replaces only a folder that holds it.
+MARKER_FILE: Final = ".wetwell-ingest"
+OUTPUT_FILES: Final = (GRID_FILE, VIEW_FILE, EPISODES_FILE, EPISODES_JSON, QUALITY_JSON, MARKER_FILE)
 
 _BASE_SIGNALS: Final = ("level_m", "inflow_m3h", "outflow_m3h")
 _PUMP_COLUMN = re.compile(r"^pump(\d+)_(power_kw|freq_hz|online)$")

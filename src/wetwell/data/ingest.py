@@ -8,11 +8,14 @@ temporary name and renamed at the end, so a bad file never leaves half an output
 
 from __future__ import annotations
 
+import contextlib
 import json
 import shutil
+import signal
+import threading
 import tempfile
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -38,6 +41,7 @@ from wetwell.data.episodes import (
     EPISODES_FILE,
     EPISODES_JSON,
     GRID_FILE,
+    MARKER_FILE,
     MIN_STEPS,
     QUALITY_JSON,
     TEST_FRAC,
@@ -128,11 +132,36 @@ def _timestamp_column(frame: pd.DataFrame, station: Station, source: Source) -> 
     return column
 
 
-def _check_out_dir(out_dir: Path, overwrite: bool) -> None:
-    if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())) and not overwrite:
+def _check_out_dir(out_dir: Path, overwrite: bool, protected: tuple[Path, ...] = ()) -> None:
+    """Refuse an output folder that would destroy anything but an earlier ingest output.
+
+    ``protected``: the input and station files, which must not lie inside it.
+    """
+    if not out_dir.exists():
+        return
+    if not out_dir.is_dir():
+        raise DataError(f"{out_dir}: is a file, not a folder; choose a folder name for --out")
+    target = out_dir.resolve()
+    if target == Path.cwd().resolve() or target in Path.cwd().resolve().parents:
+        raise DataError(
+            f"{out_dir}: is the current folder (or holds it); choose a new folder such as data/ for --out"
+        )
+    for path in protected:
+        if target in path.resolve().parents:
+            raise DataError(
+                f"{out_dir}: holds {path}, an input of this command; choose another folder for --out"
+            )
+    if not any(out_dir.iterdir()):
+        return
+    if not overwrite:
         raise DataError(
             f"{out_dir}: exists and is not empty; choose a new folder or pass --force to replace it "
             f"(files of later stages in it, such as forecasts.parquet, would be removed)"
+        )
+    if not (out_dir / MARKER_FILE).is_file():
+        raise DataError(
+            f"{out_dir}: --force replaces only a folder an earlier `wetwell ingest` wrote (it holds "
+            f"{MARKER_FILE}); this one does not, so it is left alone: choose another folder for --out"
         )
 
 
@@ -149,6 +178,7 @@ def ingest(
     rules: QualityRules = QualityRules(),
     overwrite: bool = False,
     progress: Callable[[str], None] | None = None,
+    station_file: str | Path | None = None,
 ) -> IngestResult:
     """Ingest the SCADA export ``path`` for ``station`` into ``out_dir``.
 
@@ -163,7 +193,9 @@ def ingest(
         # The paper's 4-min view; a station whose step is coarser than 4 min views at its step.
         view_step_s = max(VIEW_STEP_S, station.step_s)
     out = Path(out_dir)
-    _check_out_dir(out, overwrite)
+    protected = (Path(path),) + ((Path(station_file),) if station_file is not None else ())
+    _check_out_dir(out, overwrite, protected)
+    _remove_stale_temporaries(out)
     say("reading")
     table = read_export(path, station.scada)
     ts_col = _timestamp_column(table.frame, station, table.source)
@@ -216,7 +248,7 @@ def ingest(
 
     say("checking quality")
     check_level_unit(values["level_m"], order, station, source, mapped.sources["level_m"][1], rules)
-    offsets = clip_zero_offsets(values, station, station.scada.zero_offset_frac, rules)
+    offsets = clip_zero_offsets(values, station, station.scada.zero_offset_frac)
     for name in ("level_m", "inflow_m3h"):
         if not np.isfinite(values[name]).any():
             column = mapped.sources[name][0]
@@ -306,7 +338,7 @@ def ingest(
     }
 
     say("writing")
-    _write_atomically(out, overwrite, grid, view, episodes, quality, summary)
+    _write_atomically(out, overwrite, grid, view, episodes, quality, summary, protected)
     return IngestResult(
         out_dir=out, quality=quality, summary=summary, grid=grid, view=view, episodes=episodes
     )
@@ -371,28 +403,27 @@ def _apply_out_of_service(
     found: list[dict[str, Any]],
     notes: dict[str, str],
 ) -> None:
-    """A pump marked ``available: false``, or found idle for the whole export, is offline
-    throughout (online 0, power and frequency 0, not a validity signal): later stages then
-    skip it instead of learning a pump that never ran."""
-    whole = {f["pump"] for f in found if f["whole_export"]}
+    """A pump marked ``available: false`` is offline throughout (online 0, power and
+    frequency 0, not a validity signal), so later stages skip it. A pump found idle for the
+    whole export but not marked is only reported: it may be a standby pump."""
+    for f in found:
+        if f["whole_export"] and not f["marked_unavailable"]:
+            notes[f"{f['pump']}_idle"] = (
+                f"pump {f['pump']} drew no power in any record; if it was out of service, mark it "
+                f"`available: false` in the station file (the emulator cannot learn a pump that never ran)"
+            )
     for i, pump in enumerate(station.pumps):
-        if pump.available and pump.name not in whole:
+        if pump.available:
             continue
+        power = station.pump_columns(i)[0]
+        ran = bool(np.nan_to_num(cleaned[power], nan=0.0).max(initial=0.0) > 0)
         for name in station.pump_columns(i):
             cleaned[name] = np.zeros_like(cleaned[name])
             if name in validity:
                 validity.remove(name)
-        power = station.pump_columns(i)[0]
-        if not pump.available:
-            ran = [f for f in found if f["pump"] == pump.name]
-            notes[power] = f"pump {pump.name} is marked available: false in the station file: offline throughout"
-            if not ran and np.nanmax(np.nan_to_num(mapped.values[power], nan=0.0), initial=0.0) > 0:
-                notes[power] += " (although its power column shows it running: check the station file)"
-        else:
-            notes[power] = (
-                f"pump {pump.name} drew no power in any record: taken as out of service for the whole "
-                f"export; confirm with `available: false` on it in the station file"
-            )
+        notes[power] = f"pump {pump.name} is marked available: false in the station file: offline throughout"
+        if ran:
+            notes[power] += " (its power column shows it running in some records: check the station file)"
 
 
 def _no_episode_message(
@@ -423,24 +454,69 @@ def _write_atomically(
     episodes: pd.DataFrame,
     quality: dict[str, Any],
     summary: dict[str, Any],
+    protected: tuple[Path, ...] = (),
 ) -> None:
     out = out.absolute()
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+    with _terminate_as_exit():
+        try:
+            _write_into(tmp, out, overwrite, grid, view, episodes, quality, summary, protected)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+
+
+def _remove_stale_temporaries(out: Path) -> None:
+    """Temporary folders an interrupted ingest into ``out`` left behind (killed with -9)."""
+    parent = out.absolute().parent
+    if parent.is_dir():
+        for stale in parent.glob(f".{out.name}.*.tmp"):
+            # Only what this stage writes: parquet and json files, the marker, nothing else.
+            if stale.is_dir() and all(f.suffix in (".parquet", ".json", "") for f in stale.iterdir()):
+                shutil.rmtree(stale, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def _terminate_as_exit() -> Iterator[None]:
+    """SIGTERM (and SIGHUP) raise SystemExit while writing, so the temporary folder is removed."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def _exit(signum: int, _frame: object) -> None:
+        raise SystemExit(128 + signum)
+
+    old = {sig: signal.signal(sig, _exit) for sig in (signal.SIGTERM, signal.SIGHUP)}
     try:
-        _to_parquet(grid, tmp / GRID_FILE)
-        _to_parquet(view, tmp / VIEW_FILE)
-        _to_parquet(episodes, tmp / EPISODES_FILE)
-        (tmp / QUALITY_JSON).write_text(json.dumps(quality, indent=2, allow_nan=False) + "\n")
-        (tmp / EPISODES_JSON).write_text(json.dumps(summary, indent=2) + "\n")
-        if out.exists():
-            _check_out_dir(out, overwrite)
-            old = out.parent / f".{out.name}.old-{uuid.uuid4().hex[:8]}"
-            out.rename(old)
-            tmp.rename(out)
-            shutil.rmtree(old) if old.is_dir() else old.unlink()
-        else:
-            tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        yield
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+
+
+def _write_into(
+    tmp: Path,
+    out: Path,
+    overwrite: bool,
+    grid: pd.DataFrame,
+    view: pd.DataFrame,
+    episodes: pd.DataFrame,
+    quality: dict[str, Any],
+    summary: dict[str, Any],
+    protected: tuple[Path, ...],
+) -> None:
+    _to_parquet(grid, tmp / GRID_FILE)
+    _to_parquet(view, tmp / VIEW_FILE)
+    _to_parquet(episodes, tmp / EPISODES_FILE)
+    (tmp / QUALITY_JSON).write_text(json.dumps(quality, indent=2, allow_nan=False) + "\n")
+    (tmp / EPISODES_JSON).write_text(json.dumps(summary, indent=2) + "\n")
+    (tmp / MARKER_FILE).write_text(json.dumps({"written_by": "wetwell ingest", "file": quality["file"]}) + "\n")
+    if out.exists():
+        _check_out_dir(out, overwrite, protected)
+        old = out.parent / f".{out.name}.old-{uuid.uuid4().hex[:8]}"
+        out.rename(old)
+        tmp.rename(out)
+        shutil.rmtree(old) if old.is_dir() else old.unlink()
+    else:
+        tmp.rename(out)

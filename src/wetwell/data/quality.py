@@ -253,21 +253,27 @@ def quality_mask(
     return cleaned, report
 
 
-def clip_zero_offsets(
-    values: dict[str, FloatArray], station: Station, offset_frac: float, rules: QualityRules = QualityRules()
-) -> dict[str, int]:
+def clip_zero_offsets(values: dict[str, FloatArray], station: Station, offset_frac: float) -> dict[str, int]:
     """Clip small negative readings of flows, powers and frequencies to 0, in place.
 
     A meter reads −0.03 m³/h and a stopped drive −0.02 Hz instead of 0 (a zero offset); a
-    reading in ``[−offset_frac × range high, 0)`` is such an offset, and counted per signal.
-    Larger negative values stay, and the range check counts them out of range.
+    reading in ``[−offset_frac × scale, 0)`` is such an offset, and counted per signal. The
+    scale: for flows the smallest pump's best-efficiency flow [m³/h], for a pump's power its
+    rated power [kW], for its frequency the drive's maximum [Hz]. Larger negative values
+    stay, and the range check counts them out of range.
     """
-    ranges = physical_ranges(station, rules)
+    scale: dict[str, float] = {}
+    flow_scale = min(p.efficiency.bep_flow_m3s for p in station.pumps) * 3600.0
+    for i, pump in enumerate(station.pumps):
+        power, freq, _ = station.pump_columns(i)
+        scale[power] = pump.rated_power_kw
+        scale[freq] = pump.drive.max_freq_hz
     counts: dict[str, int] = {}
     for name, v in values.items():
-        if signal_kind(name) not in ("flow", "power", "frequency"):
+        kind = signal_kind(name)
+        if kind not in ("flow", "power", "frequency"):
             continue
-        low_tol = -offset_frac * ranges[name][1]
+        low_tol = -offset_frac * (flow_scale if kind == "flow" else scale[name])
         small = (v < 0.0) & (v >= low_tol)
         counts[name] = int(small.sum())
         v[small] = 0.0

@@ -34,8 +34,8 @@ def test_ingest_command_writes_and_reports(station, tmp_path, regular_records, w
 
 
 def test_ingest_command_prints_the_error_without_a_traceback(station, tmp_path, regular_records, write_csv):
-    src = write_csv(regular_records(station, 40).drop(columns="level_m"), tmp_path / "scada.csv")
+    src = write_csv(regular_records(station, 40).drop(columns="inflow_m3h"), tmp_path / "scada.csv")
     result = CliRunner().invoke(_app(), ["ingest", str(src), "--out", str(tmp_path / "out")])
     assert result.exit_code == 2
-    assert "required signal level_m not found" in result.output
+    assert "required signal inflow_m3h not found" in result.output
     assert "Traceback" not in result.output and not (tmp_path / "out").exists()

@@ -53,8 +53,9 @@ def signal_kind(name: str) -> str:
 
 
 def required_signals(station: Station) -> list[str]:
-    """Signals without which a file cannot be ingested."""
-    return ["level_m", "inflow_m3h"] + [station.pump_columns(i)[0] for i in range(station.n_pumps)]
+    """Signals without which a file cannot be ingested: the intake (the forecasts need only it);
+    a signal mapped under ``scada.columns`` must be found too (a typo in the map is no partial export)."""
+    return ["inflow_m3h", *sorted(station.scada.columns)]
 
 
 @dataclass
@@ -184,19 +185,20 @@ def map_columns(
                 raise ConfigError(f"scada.columns.{name}.unit = {escape(repr(unit))}: {err.args[0]}") from None
         if column is None:
             if name in required:
+                why = "mapped under scada.columns" if name in station.scada.columns else "required"
                 raise DataError(
-                    f"{source.name}: required signal {name} not found: no column {wanted!r}. "
-                    f"Columns in the file: {', '.join(map(str, frame.columns))}. "
+                    f"{source.name}: {why} signal {name} not found: no column {escape(repr(wanted))}. "
+                    f"Columns in the file: {', '.join(escape(str(c)) for c in frame.columns)}. "
                     f"Map it in the station file: scada.columns.{name}: {{column: <name in the export>, "
                     f"unit: {_canonical_unit(kind)}}}"
                 )
             mapped.sources[name] = (None, unit)
             if kind == "state":
                 mapped.values[name] = np.ones(n)
-                mapped.notes[name] = f"no column {wanted!r}: the pump is assumed online throughout"
+                mapped.notes[name] = f"no column {escape(repr(wanted))}: the pump is assumed online throughout"
             else:
                 mapped.values[name] = np.full(n, np.nan)
-                mapped.notes[name] = f"no column {wanted!r}: filled with NaN"
+                mapped.notes[name] = f"no column {escape(repr(wanted))}: filled with NaN (a partial export)"
             mapped.unparsable[name] = np.zeros(n, dtype=bool)
             continue
         if kind == "state":

@@ -195,7 +195,22 @@ def load_view(out_dir: str | Path, station: Station | None = None) -> pd.DataFra
     path = Path(out_dir) / VIEW_FILE
     frame = _read(path, "the 4-min view")
     _check_columns(frame, path, ["timestamp", *_BASE_SIGNALS, "valid"], station)
+    _check_emulator_signals(frame, path)
     return frame
+
+
+def _check_emulator_signals(frame: pd.DataFrame, path: Path) -> None:
+    """The emulator learns level, outflow and every pump's power: an ingest of a partial
+    export (timestamps and inflow only) serves the forecasts, not the emulator."""
+    pumps = sorted({int(m.group(1)) for c in frame.columns if (m := _PUMP_COLUMN.match(str(c)))})
+    needed = ["level_m", "outflow_m3h", *[f"pump{n}_power_kw" for n in pumps]]
+    empty = [c for c in needed if not frame[c].notna().any()]
+    if empty:
+        raise DataError(
+            f"{path}: the emulator needs {', '.join(needed)}; this ingest has no value for "
+            f"{', '.join(empty)} (the export had no such column: see quality.json notes). Add them to "
+            f"the export or map them under scada.columns, and re-run `wetwell ingest`"
+        )
 
 
 def load_episodes(out_dir: str | Path, station: Station | None = None) -> pd.DataFrame:

@@ -250,6 +250,8 @@ def ingest(
     check_level_unit(values["level_m"], order, station, source, mapped.sources["level_m"][1], rules)
     offsets = clip_zero_offsets(values, station, station.scada.zero_offset_frac)
     for name in ("level_m", "inflow_m3h"):
+        if name not in mapped.present:
+            continue
         if not np.isfinite(values[name]).any():
             column = mapped.sources[name][0]
             raise DataError(

@@ -114,7 +114,7 @@ def _read_excel(p: Path, name: str, sheet: str | int | None) -> Table:
                 f"scada.sheet = {escape(repr(wanted))}: {name} has no such sheet; its sheets are "
                 f"{', '.join(escape(repr(s)) for s in sheets)}"
             )
-        frame = book.parse(wanted)
+        frame = pd.read_excel(book, sheet_name=wanted)
     label = sheets[wanted] if isinstance(wanted, int) else wanted
     return Table(frame=frame, source=Source(name=name, kind="xlsx", sheet=label))
 

@@ -26,7 +26,7 @@ from wetwell.units import unit_factor, volume_per_interval
 FLOW_ZERO_OFFSET_M3H = -0.03
 FREQ_ZERO_OFFSET_HZ = -0.02
 #: Decimals a historian prints, by quantity kind.
-_DECIMALS = {"level": 3, "flow": 1, "power": 1, "frequency": 2, "state": 0}
+_DECIMALS = {"level": 3, "flow": 2, "power": 1, "frequency": 2, "state": 0}
 
 
 def export_frame(history: pd.DataFrame, station: Station) -> tuple[pd.DataFrame, list[str]]:

@@ -82,3 +82,101 @@ def test_different_pump_count_and_step(raw):
     st = station_from_dict(data)
     assert st.n_pumps == 3 and st.step_s == 900 and st.physics_dt_s == 150
     assert st.canonical_columns[-1] == "pump3_online"
+
+
+# ---------------------------------------------------------------- refusals of issue 14
+
+
+@pytest.mark.parametrize(
+    ("edit", "expect"),
+    [
+        (
+            lambda d: d["rising_main"].update(discharge_elevation_m=25.0),
+            "pumps[0] (P1): shut-off head 12.0 m at 50 Hz does not exceed the static head at the alarm "
+            "level (17.8 m",
+        ),
+        (lambda d: d["tank"].update(plan_area_m2=float("inf")), "tank.plan_area_m2 = inf"),
+        (lambda d: d["levels"].update(alarm_m=float("nan")), "levels.alarm_m = nan"),
+        (
+            lambda d: d["rules"].update(high_level_all_on_m=8.5, high_level_off_m=7.2),
+            "rules.high_level_all_on_m = 8.5 m is at or above levels.overflow_m = 8.0 m",
+        ),
+        (
+            lambda d: d["pumps"][0].update(drive={"kind": "vfd", "min_freq_hz": 52, "max_freq_hz": 50}),
+            "min_freq_hz (52.0) must be below max_freq_hz (50.0)",
+        ),
+        (
+            lambda d: d["pumps"][1]["efficiency"].update(bep_efficiency=1.2),
+            "pumps.1.efficiency.bep_efficiency = 1.2: Input should be less than or equal to 1",
+        ),
+        (lambda d: d["pumps"][2].update(motor_drive_efficiency=1.05), "pumps.2.motor_drive_efficiency = 1.05"),
+        (
+            lambda d: [p.update(available=False) for p in d["pumps"]],
+            "every pump is marked available: false",
+        ),
+        (
+            lambda d: d.update(tank={"level_m": [0, 1, 2, 3, 9], "volume_m3": [0, 0, 10, 10, 30]}),
+            "volume_m3 must rise strictly above the flat sump",
+        ),
+    ],
+)
+def test_station_files_refused_with_field_value_and_why(raw, edit, expect):
+    data = copy.deepcopy(raw)
+    edit(data)
+    with pytest.raises(ConfigError) as err:
+        station_from_dict(data, "bad.yaml")
+    assert expect in str(err.value)
+
+
+def test_inf_and_nan_in_a_yaml_file_are_refused(tmp_path):
+    text = (REPO / "stations" / "default.yaml").read_text().replace("plan_area_m2: 600", "plan_area_m2: .inf")
+    path = tmp_path / "inf.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=r"tank.plan_area_m2 = inf"):
+        load_station(path)
+
+
+def test_duplicate_yaml_keys_are_refused_naming_the_lines(tmp_path):
+    text = (REPO / "stations" / "default.yaml").read_text()
+    text = text.replace("  alarm_m: 7.2\n", "  alarm_m: 7.2\n  alarm_m: 7.6\n")
+    path = tmp_path / "dup.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=r"key 'alarm_m' is given twice in one mapping \(line \d+ and line \d+\)"):
+        load_station(path)
+
+
+def test_a_merged_key_may_be_overridden(station):
+    # default.yaml's P5 merges the VFD pump and overrides its drive: not a duplicate.
+    assert station.pumps[4].drive.kind == "fixed"
+
+
+def test_flat_sump_table_is_accepted_and_its_top_known(raw):
+    data = copy.deepcopy(raw)
+    data["tank"] = {"level_m": [0.0, 0.8, 1.5, 9.0], "volume_m3": [0.0, 0.0, 400.0, 9000.0]}
+    st = station_from_dict(data, "sump.yaml")
+    assert st.tank.sump_top_m == 0.8
+    from wetwell.station.tank import TankGeometry
+
+    geom = TankGeometry.from_station(st)
+    assert float(geom.volume(0.5)) == 0.0 and float(geom.volume(1.5)) == 400.0
+    assert float(geom.level(400.0)) == pytest.approx(1.5)
+
+
+def test_tunnel_station_is_plausible():
+    st = load_station(REPO / "stations" / "tunnel.yaml")
+    assert st.n_pumps == 8 and st.step_s == 900 and st.available.tolist() == [True] * 7 + [False]
+    assert sorted({p.rated_power_kw for p in st.pumps}) == [185, 350]
+    assert st.control.physics_substeps == 15 and st.scada.gap_tolerance_s == 1800
+    # Every available pump lifts at the alarm level even at its minimum frequency ...
+    from wetwell.station.hydraulics import PumpSet, operating_point
+
+    static_m = st.rising_main.discharge_elevation_m - st.levels.alarm_m
+    for p in st.pumps:
+        h0, _ = p.curve.coefficients
+        assert h0 * (p.drive.min_freq_hz / p.drive.rated_freq_hz) ** 2 > static_m
+    # ... and the seven in service at full speed carry the largest intake at the set-point.
+    pumps = PumpSet.from_station(st)
+    speed = st.available.astype(float)
+    _, flows_m3s = operating_point(speed, st.levels.setpoint_m, pumps)
+    total_m3h = float(flows_m3s.sum()) * 3600.0
+    assert total_m3h > st.virtual.intake.max_m3h

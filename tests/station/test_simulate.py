@@ -87,6 +87,6 @@ def test_cli_parquet_and_bad_extension(tmp_path):
     assert res.exit_code == 0, res.output
     frame = pd.read_parquet(tmp_path / "h.parquet")
     assert str(frame["timestamp"].dt.tz) == "UTC"
-    res = runner.invoke(app, ["simulate", "--days", "1", "--out", str(tmp_path / "h.xlsx")])
+    res = runner.invoke(app, ["simulate", "--days", "1", "--out", str(tmp_path / "h.xls")])
     assert res.exit_code != 0
-    assert not (tmp_path / "h.xlsx").exists() and not (tmp_path / "h.xlsx.tmp").exists()
+    assert not (tmp_path / "h.xls").exists() and not (tmp_path / "h.xls.tmp").exists()

@@ -40,8 +40,12 @@ class TankGeometry:
         return _interp_extrap(np.asarray(level_m, dtype=float), self.level_m, self.volume_m3)
 
     def level(self, volume_m3: npt.ArrayLike) -> FloatArray:
-        """Level [m] that holds ``volume_m3``; linear extrapolation beyond the table."""
-        return _interp_extrap(np.asarray(volume_m3, dtype=float), self.volume_m3, self.level_m)
+        """Level [m] that holds ``volume_m3``; linear extrapolation beyond the table.
+
+        A flat sump (equal volumes in the first rows) holds its volume at every level up to
+        its top: the inverse starts there (the top of the sump)."""
+        k = int(np.flatnonzero(self.volume_m3 == self.volume_m3[0])[-1])
+        return _interp_extrap(np.asarray(volume_m3, dtype=float), self.volume_m3[k:], self.level_m[k:])
 
     def area_m2(self, level_m: npt.ArrayLike) -> FloatArray:
         """Plan area [m²] at ``level_m`` (slope of the table)."""

@@ -318,10 +318,12 @@ class ScadaMap(_Strict):
         le=10,
         description="rows under the header that are not records (units, tag names); None = detect",
     )
-    unit_factor_confirmed: dict[str, float] = Field(
-        default_factory=dict,
-        description="signal -> factor the mass-balance check measured and you confirm is a "
-        "unit error (e.g. inflow_m3h: 3.6 for l/s read as m3/h); the signal is divided by it",
+    mass_balance_confirmed: float | None = Field(
+        None,
+        gt=0,
+        description="a unit factor (3.6, 10, 1000, ...) that the ingest's mass-balance check "
+        "measured and that you confirm is right as the export is mapped; without it the ingest "
+        "stops on such a factor",
     )
     zero_offset_frac: float = Field(
         0.001,

@@ -415,3 +415,43 @@ def test_sigterm_while_writing_removes_the_temporary_folder(tmp_path, monkeypatc
     with pytest.raises(SystemExit):
         ingest_module.ingest(src, st, tmp_path / "out", min_steps=20)
     assert _nothing_left(tmp_path / "out")
+
+
+# ---------------------------------------------------------------- mass balance
+
+
+def _no_units_row_station(tmp_path: Path, name: str, **scada: Any) -> Path:
+    data = yaml.safe_load(TUNNEL.read_text())
+    data["scada"]["header_rows"] = 0
+    data["scada"].update(scada)
+    path = tmp_path / name
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def test_mass_balance_agrees_on_the_tunnel_export(tmp_path, tunnel, tunnel_history):
+    src = write_export(tunnel_history, tunnel, tmp_path / "tunnel.xlsx")
+    code, text, q = _ingest(src, TUNNEL, tmp_path / "out")
+    assert code == 0, text
+    assert q is not None and q["mass_balance"]["checked"]
+    assert q["mass_balance"]["inflow_vs_outflow"] == pytest.approx(1.0, abs=0.02)
+    assert q["mass_balance"]["storage_vs_net"] == pytest.approx(1.0, abs=0.1)
+    assert "factor" not in q["mass_balance"]
+
+
+def test_mass_balance_factor_is_refused_unless_confirmed(tmp_path, tunnel, tunnel_history):
+    plain = load_station(_no_units_row_station(tmp_path, "plain.yaml"))
+    src = write_export(tunnel_history, plain, tmp_path / "tunnel.xlsx")
+    data = yaml.safe_load((tmp_path / "plain.yaml").read_text())
+    data["scada"]["columns"]["outflow_m3h"]["unit"] = "l/s"  # the export is in m3/h
+    wrong = tmp_path / "wrong.yaml"
+    wrong.write_text(yaml.safe_dump(data, sort_keys=False))
+    code, text, _ = _ingest(src, wrong, tmp_path / "out")
+    assert code == 2 and "mass balance" in text and "factor of 0.2778" in text
+    assert "different units" in text and "scada.mass_balance_confirmed: 0.2778" in text
+    assert _nothing_left(tmp_path / "out")
+    data["scada"]["mass_balance_confirmed"] = 0.2778
+    wrong.write_text(yaml.safe_dump(data, sort_keys=False))
+    code, text, q = _ingest(src, wrong, tmp_path / "out")
+    assert code == 0, text
+    assert q is not None and q["mass_balance"]["confirmed"] and q["mass_balance"]["factor"] == pytest.approx(1 / 3.6)

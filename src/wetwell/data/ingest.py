@@ -56,6 +56,7 @@ from wetwell.data.quality import (
     QualityRules,
     check_level_unit,
     clip_zero_offsets,
+    mass_balance,
     pumps_out_of_service,
     quality_mask,
 )
@@ -287,6 +288,8 @@ def ingest(
     excluded = steps_touched(times_ns, above, edges_v, tol)
     view = view_full.loc[~excluded].reset_index(drop=True)
 
+    balance = _check_mass_balance(grid, station, source, validity)
+
     say("cutting episodes")
     episodes = cut_episodes(grid, min_steps)
     n_episodes = int(episodes["episode_id"].max()) + 1 if len(episodes) else 0
@@ -318,6 +321,7 @@ def ingest(
         "notes": notes,
         "validity_signals": validity,
         "pumps_out_of_service": out_of_service,
+        "mass_balance": balance,
         "gaps": _gaps(times_ns, tol),
         "grid": {
             "step_s": station.step_s,
@@ -395,6 +399,39 @@ def _fill_offline_readings(
                 notes[name] = (
                     f"{int(fill.sum())} records with no valid reading while the pump was offline: taken as 0"
                 )
+
+
+def _check_mass_balance(
+    grid: pd.DataFrame, station: Station, source: Source, validity: list[str]
+) -> dict[str, Any]:
+    """Stop on a consistent unit factor between level, tank and flows, unless confirmed."""
+    if not {"level_m", "inflow_m3h", "outflow_m3h"} <= set(validity):
+        return {"checked": False, "reason": "level, inflow and outflow are not all in the export"}
+    result = mass_balance(
+        grid["level_m"].to_numpy(),
+        grid["inflow_m3h"].to_numpy(),
+        grid["outflow_m3h"].to_numpy(),
+        grid["valid"].to_numpy(),
+        station.step_s,
+        station,
+    )
+    factor = result.get("factor")
+    if factor is None:
+        return result
+    confirmed = station.scada.mass_balance_confirmed
+    if confirmed is not None and abs(np.log(float(factor) / confirmed)) < np.log(1.15):
+        result["confirmed"] = True
+        return result
+    what = (
+        "the inflow volume is {r:.3g} x the outflow volume plus the change in storage"
+        if result["ratio"] == "inflow_vs_outflow"
+        else "the change in stored volume (level x tank) is {r:.3g} x the net inflow volume"
+    ).format(r=float(result[str(result["ratio"])]))  # type: ignore[arg-type]
+    raise DataError(
+        f"{source.name}: mass balance over {result['pairs']} valid steps: {what}, a factor of "
+        f"{float(factor):.4g}: {result['meaning']}. Fix the unit in scada.columns, or if the export is "
+        f"right as mapped, confirm with scada.mass_balance_confirmed: {float(factor):.4g}"
+    )
 
 
 def _apply_out_of_service(

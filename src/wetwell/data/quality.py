@@ -315,3 +315,100 @@ def pumps_out_of_service(
                  "idle_from_s": float(edges[k] - times_s[0]), "marked_unavailable": not pump.available}
             )
     return out
+
+
+#: Factors a unit mix-up produces, and what each would mean (DIGEST-independent; FIELD facts).
+UNIT_FACTORS: dict[float, str] = {
+    3.6: "flows in l/s read as m3/h (set their unit: l/s)",
+    1 / 3.6: "flows in m3/h read as l/s (set their unit: m3/h)",
+    10.0: "the level in dm read as m, or the tank area 10x too large",
+    0.1: "the level in m read as dm, or the tank area 10x too small",
+    100.0: "the level in cm read as m (set scada.columns.level_m.unit: cm)",
+    0.01: "the level in m read as cm",
+    1000.0: "the level in mm read as m, or flows in thousands of m3/h",
+    0.001: "flows 1000x too large (l/h read as m3/h, or a thousands separator read as a decimal mark)",
+}
+
+
+def tank_volume_m3(station: Station, level_m: FloatArray) -> FloatArray:
+    """Stored volume [m³] at ``level_m`` from the station's plan area or level→volume table."""
+    t = station.tank
+    if t.plan_area_m2 is not None:
+        return np.asarray(level_m, dtype=float) * t.plan_area_m2
+    assert t.level_m is not None and t.volume_m3 is not None
+    return np.interp(level_m, t.level_m, t.volume_m3)
+
+
+def mass_balance(
+    grid_level_m: FloatArray,
+    grid_inflow_m3h: FloatArray,
+    grid_outflow_m3h: FloatArray,
+    valid: BoolArray,
+    step_s: float,
+    station: Station,
+    tolerance: float = 0.15,
+    min_pairs: int = 50,
+) -> dict[str, object]:
+    """Check level change × tank against inflow − outflow over the valid grid steps.
+
+    Two ratios, each compared with the factors of :data:`UNIT_FACTORS`:
+
+    * ``inflow_vs_outflow``: inflow volume / (outflow volume + stored change) over the valid
+      stretches — 1 when both flows are in one unit;
+    * ``storage_vs_net``: the least-squares slope of the change in stored volume between
+      consecutive step means on the net inflow volume between them [m³/m³] — 1 when level,
+      table and flows agree. Steps above the alarm level (bypass) are left out.
+
+    Returns the ratios, the pairs used, and ``factor``/``meaning`` when a ratio lies within
+    ``tolerance`` (relative) of a unit factor; ``checked`` False when too few pairs.
+    """
+    ok = valid & np.isfinite(grid_level_m) & np.isfinite(grid_inflow_m3h) & np.isfinite(grid_outflow_m3h)
+    ok &= grid_level_m <= station.levels.alarm_m
+    pair = ok[:-1] & ok[1:]
+    out: dict[str, object] = {"checked": False, "pairs": int(pair.sum())}
+    if pair.sum() < min_pairs:
+        out["reason"] = f"fewer than {min_pairs} consecutive valid steps with level, inflow and outflow"
+        return out
+    volume = tank_volume_m3(station, np.where(ok, grid_level_m, 0.0))
+    net = np.where(ok, grid_inflow_m3h - grid_outflow_m3h, 0.0)
+    # Step means sit mid-step: between two means the water of half of each step flowed.
+    p_net = np.where(pair, 0.5 * (net[:-1] + net[1:]) * step_s / 3600.0, 0.0)
+    # Over windows of about an hour the level moves well beyond its noise, and a controlled
+    # level (net inflow near 0 each step) still shows the balance. Windows lie inside a stretch.
+    w = max(1, int(round(3600.0 / step_s)))
+    c_net = np.concatenate([[0.0], np.cumsum(p_net)])
+    c_bad = np.concatenate([[0], np.cumsum(~pair)])
+    start = np.arange(0, pair.size - w + 1, w)
+    inside = (c_bad[start + w] - c_bad[start]) == 0
+    start = start[inside]
+    if start.size < 8:
+        start = np.flatnonzero(pair)
+        w = 1
+    d_storage = volume[start + w] - volume[start]
+    d_net = c_net[start + w] - c_net[start]
+    out["windows"] = int(start.size)
+    out["window_steps"] = w
+    inflow_v = float((0.5 * (grid_inflow_m3h[:-1] + grid_inflow_m3h[1:]))[pair].sum() * step_s / 3600.0)
+    outflow_v = float((0.5 * (grid_outflow_m3h[:-1] + grid_outflow_m3h[1:]))[pair].sum() * step_s / 3600.0)
+    io = inflow_v / (outflow_v + float(d_storage.sum())) if outflow_v + float(d_storage.sum()) > 0 else float("nan")
+    denom = float(np.dot(d_net, d_net))
+    slope = float(np.dot(d_net, d_storage) / denom) if denom > 0 else float("nan")
+    resid = d_storage - slope * d_net
+    total = float(np.dot(d_storage - d_storage.mean(), d_storage - d_storage.mean()))
+    r2 = 1.0 - float(np.dot(resid, resid)) / total if total > 0 else float("nan")
+    out.update({"checked": True, "inflow_vs_outflow": io, "storage_vs_net": slope, "storage_r2": r2})
+    for name, ratio in (("inflow_vs_outflow", io), ("storage_vs_net", slope)):
+        if not np.isfinite(ratio) or ratio <= 0:
+            continue
+        if name == "storage_vs_net" and not r2 >= 0.5:
+            continue  # the flows do not explain the level changes: no factor to claim
+        for factor, meaning in UNIT_FACTORS.items():
+            if abs(np.log(ratio / factor)) < np.log1p(tolerance):
+                if name == "inflow_vs_outflow":
+                    meaning = (
+                        "inflow and outflow are in different units (l/s against m3/h gives 3.6), or one "
+                        "of them is 10 or 1000 times off"
+                    )
+                out.update({"factor": factor, "ratio": name, "meaning": meaning})
+                return out
+    return out

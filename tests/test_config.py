@@ -109,7 +109,10 @@ def test_different_pump_count_and_step(raw):
             lambda d: d["pumps"][1]["efficiency"].update(bep_efficiency=1.2),
             "pumps.1.efficiency.bep_efficiency = 1.2: Input should be less than or equal to 1",
         ),
-        (lambda d: d["pumps"][2].update(motor_drive_efficiency=1.05), "pumps.2.motor_drive_efficiency = 1.05"),
+        (
+            lambda d: d["pumps"][2].update(motor_drive_efficiency=1.05),
+            "pumps.2.motor_drive_efficiency = 1.05",
+        ),
         (
             lambda d: [p.update(available=False) for p in d["pumps"]],
             "every pump is marked available: false",
@@ -141,7 +144,9 @@ def test_duplicate_yaml_keys_are_refused_naming_the_lines(tmp_path):
     text = text.replace("  alarm_m: 7.2\n", "  alarm_m: 7.2\n  alarm_m: 7.6\n")
     path = tmp_path / "dup.yaml"
     path.write_text(text)
-    with pytest.raises(ConfigError, match=r"key 'alarm_m' is given twice in one mapping \(line \d+ and line \d+\)"):
+    with pytest.raises(
+        ConfigError, match=r"key 'alarm_m' is given twice in one mapping \(line \d+ and line \d+\)"
+    ):
         load_station(path)
 
 

@@ -443,7 +443,10 @@ class Station(_Strict):
         if not any(p.available for p in self.pumps):
             raise ValueError("every pump is marked available: false; at least one must be in service")
         r = self.rules
-        for field, value in (("high_level_all_on_m", r.high_level_all_on_m), ("high_level_off_m", r.high_level_off_m)):
+        for field, value in (
+            ("high_level_all_on_m", r.high_level_all_on_m),
+            ("high_level_off_m", r.high_level_off_m),
+        ):
             if value is not None and value >= self.levels.overflow_m:
                 raise ValueError(
                     f"rules.{field} = {value} m is at or above levels.overflow_m = "

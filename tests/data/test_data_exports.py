@@ -42,7 +42,8 @@ def _app() -> typer.Typer:
 
 def _ingest(src: Path, station: Path, out: Path, *extra: str) -> tuple[int, str, dict[str, Any] | None]:
     result = CliRunner().invoke(
-        _app(), ["ingest", str(src), "--station", str(station), "--out", str(out), "--min-steps", "20", *extra]
+        _app(),
+        ["ingest", str(src), "--station", str(station), "--out", str(out), "--min-steps", "20", *extra],
     )
     assert "Traceback" not in result.output
     quality = json.loads((out / "quality.json").read_text()) if (out / "quality.json").is_file() else None
@@ -216,7 +217,9 @@ def test_thousands_separators_are_read_in_both_locales(tmp_path):
     rec = _records()
     # ';' file with a decimal comma: 7.012,35 means 7012.35.
     local = rec.copy()
-    local["inflow_m3h"] = rec["inflow_m3h"].map(lambda v: f"{v:,.2f}".replace(",", " ").replace(".", ",").replace(" ", "."))
+    local["inflow_m3h"] = rec["inflow_m3h"].map(
+        lambda v: f"{v:,.2f}".replace(",", " ").replace(".", ",").replace(" ", ".")
+    )
     local["level_m"] = rec["level_m"].map(lambda v: f"{v:.2f}".replace(".", ","))
     (tmp_path / "a").mkdir()
     src = tmp_path / "a" / "semicolon.csv"
@@ -258,13 +261,17 @@ def test_volume_per_record_is_divided_by_each_records_interval(tmp_path):
     rng = np.random.default_rng(3)
     rec = _records(300)
     dt_s = rng.choice([120.0, 180.0, 300.0], size=300)
-    t = pd.Timestamp("2024-01-08T00:00:00Z") + pd.to_timedelta(np.concatenate([[0.0], np.cumsum(dt_s[:-1])]), unit="s")
+    t = pd.Timestamp("2024-01-08T00:00:00Z") + pd.to_timedelta(
+        np.concatenate([[0.0], np.cumsum(dt_s[:-1])]), unit="s"
+    )
     rec["timestamp"] = t.strftime("%Y-%m-%dT%H:%M:%SZ")
     flow = rec["inflow_m3h"].to_numpy()
     rec["inflow_m3h"] = flow * dt_s / 3600.0 * 1000.0  # litres in the interval to the next record
     src = tmp_path / "scada.csv"
     rec.to_csv(src, index=False)
-    station = _canonical_csv_station(tmp_path, columns={"inflow_m3h": {"column": "inflow_m3h", "unit": "l per interval"}})
+    station = _canonical_csv_station(
+        tmp_path, columns={"inflow_m3h": {"column": "inflow_m3h", "unit": "l per interval"}}
+    )
     code, text, q = _ingest(src, station, tmp_path / "out")
     assert code == 0, text
     assert q is not None and "inflow_m3h_volume" in q["notes"]
@@ -454,4 +461,25 @@ def test_mass_balance_factor_is_refused_unless_confirmed(tmp_path, tunnel, tunne
     wrong.write_text(yaml.safe_dump(data, sort_keys=False))
     code, text, q = _ingest(src, wrong, tmp_path / "out")
     assert code == 0, text
-    assert q is not None and q["mass_balance"]["confirmed"] and q["mass_balance"]["factor"] == pytest.approx(1 / 3.6)
+    assert (
+        q is not None
+        and q["mass_balance"]["confirmed"]
+        and q["mass_balance"]["factor"] == pytest.approx(1 / 3.6)
+    )
+
+
+def test_split_warns_when_the_test_share_is_far_and_flows_only_in_test(tmp_path):
+    rec = _records(600)
+    rec = rec.drop(index=range(380, 400)).reset_index(drop=True)  # a gap: two episodes
+    rec.loc[400:, "inflow_m3h"] += 9000.0  # the storm is in the last episode only
+    rec.loc[400:, "pump3_power_kw"] = 90.0
+    src = tmp_path / "scada.csv"
+    rec.to_csv(src, index=False)
+    code, text, q = _ingest(src, default_station_path(), tmp_path / "out")
+    assert code == 0, text
+    assert q is not None
+    warnings = " ".join(q["split_warnings"])
+    assert "far from --test-frac 20%" in warnings
+    assert "pump P3 runs only in the test episodes" in warnings
+    assert "scores on the highest flows are extrapolation" in warnings
+    assert "split:" in text

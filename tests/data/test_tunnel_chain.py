@@ -28,8 +28,20 @@ def test_tunnel_station_end_to_end(tmp_path: Path) -> None:
         ["ingest", "tunnel.xlsx", "--station", TUNNEL, "--out", "data/"],
         ["forecast", "fit", "--data", "data/", "--out", "forecast/", "--trials", "0"],
         ["emulator", "fit", "--data", "data/", "--station", TUNNEL, "--out", "emulator/"],
-        ["train", "--data", "data/", "--emulator", "emulator/", "--forecasts", "all", "--out", "runs/",
-         "--iterations", "2", "--no-progress"],
+        [
+            "train",
+            "--data",
+            "data/",
+            "--emulator",
+            "emulator/",
+            "--forecasts",
+            "all",
+            "--out",
+            "runs/",
+            "--iterations",
+            "2",
+            "--no-progress",
+        ],
         ["evaluate", "--data", "data/", "--emulator", "emulator/", "--runs", "runs/", "--out", "report/"],
     ]
     cwd = os.getcwd()

@@ -182,7 +182,9 @@ def map_columns(
             try:
                 factor = unit_factor(kind, unit)
             except KeyError as err:
-                raise ConfigError(f"scada.columns.{name}.unit = {escape(repr(unit))}: {err.args[0]}") from None
+                raise ConfigError(
+                    f"scada.columns.{name}.unit = {escape(repr(unit))}: {err.args[0]}"
+                ) from None
         if column is None:
             if name in required:
                 why = "mapped under scada.columns" if name in station.scada.columns else "required"
@@ -195,7 +197,9 @@ def map_columns(
             mapped.sources[name] = (None, unit)
             if kind == "state":
                 mapped.values[name] = np.ones(n)
-                mapped.notes[name] = f"no column {escape(repr(wanted))}: the pump is assumed online throughout"
+                mapped.notes[name] = (
+                    f"no column {escape(repr(wanted))}: the pump is assumed online throughout"
+                )
             else:
                 mapped.values[name] = np.full(n, np.nan)
                 mapped.notes[name] = f"no column {escape(repr(wanted))}: filled with NaN (a partial export)"

@@ -58,6 +58,19 @@ def _print_summary(console: Console, quality: dict[str, Any]) -> None:
         f"[bold]{e['n_episodes']} episodes[/] ({e['n_train']} train / {e['n_test']} test, split {e['split']}), "
         f"{e['steps_total']:,} steps, {e['steps_min']}–{e['steps_max']} per episode"
     )
+    for warning in quality.get("split_warnings", []):
+        console.print(f"[yellow]split[/]: {warning}")
+    for f in quality.get("pumps_out_of_service", []):
+        span = "the whole export" if f["whole_export"] else f"{f['idle_s'] / 86400:.1f} days"
+        mark = " (marked available: false)" if f["marked_unavailable"] else ""
+        console.print(f"[yellow]pump {f['pump']}[/]: no power drawn for {span}{mark}")
+    balance = quality.get("mass_balance", {})
+    if balance.get("checked"):
+        console.print(
+            f"mass balance: inflow / (outflow + storage) {balance['inflow_vs_outflow']:.3f}, "
+            f"storage change / net inflow {balance['storage_vs_net']:.3f}"
+            + (f" (factor {balance['factor']:.4g} confirmed)" if balance.get("confirmed") else "")
+        )
     if e["n_test"] == 0:
         console.print(
             "[yellow]no test episode[/]: with fewer than two episodes every one goes to train; "
@@ -70,7 +83,9 @@ def register(app: typer.Typer) -> None:
 
     @app.command("ingest")
     def ingest_command(
-        scada_file: Path = typer.Argument(..., help="SCADA export: Excel .xlsx, CSV (, ; tab |; UTF-8/16, decimal comma) or Parquet"),
+        scada_file: Path = typer.Argument(
+            ..., help="SCADA export: Excel .xlsx, CSV (, ; tab |; UTF-8/16, decimal comma) or Parquet"
+        ),
         station: Path = typer.Option(default_station_path(), "--station", help="station file (YAML)"),
         out: Path = typer.Option(..., "--out", help="output folder (grid, view, episodes, quality.json)"),
         min_steps: int = typer.Option(MIN_STEPS, "--min-steps", help="shortest episode, in grid steps"),
@@ -81,7 +96,9 @@ def register(app: typer.Typer) -> None:
         test_frac: float = typer.Option(
             TEST_FRAC, "--test-frac", help="share of the steps (in whole episodes) put in test"
         ),
-        force: bool = typer.Option(False, "--force", help="replace an output folder an earlier `wetwell ingest` wrote"),
+        force: bool = typer.Option(
+            False, "--force", help="replace an output folder an earlier `wetwell ingest` wrote"
+        ),
     ) -> None:
         """Read a utility's SCADA history: check it, resample it, cut it into episodes."""
         from wetwell.data.ingest import ingest

@@ -125,6 +125,41 @@ def split_episodes(
     return labels
 
 
+def split_warnings(
+    episodes: pd.DataFrame, station: Station, test_frac: float, share_tolerance: float = 0.1
+) -> list[str]:
+    """What a reader of scores on the test episodes should know about the split.
+
+    Warns when the test share of the steps is more than ``share_tolerance`` from ``test_frac``,
+    when a pump runs only in the test episodes (the models never saw it run), and when the
+    test episodes hold intake more than 10 % above the highest in training (extrapolation).
+    """
+    out: list[str] = []
+    test = (episodes["split"] == "test").to_numpy()
+    if not test.any() or test.all():
+        return out
+    share = float(test.mean())
+    if abs(share - test_frac) > share_tolerance:
+        out.append(
+            f"the test episodes hold {share:.0%} of the steps, far from --test-frac {test_frac:.0%}: "
+            f"the history has few, long episodes"
+        )
+    for i, pump in enumerate(station.pumps):
+        power = episodes[station.pump_columns(i)[0]].to_numpy()
+        runs_train = bool((power[~test] > 0).any())
+        runs_test = bool((power[test] > 0).any())
+        if runs_test and not runs_train:
+            out.append(f"pump {pump.name} runs only in the test episodes: the models never saw it run")
+    q_train = float(np.nanmax(episodes["inflow_m3h"].to_numpy()[~test], initial=0.0))
+    q_test = float(np.nanmax(episodes["inflow_m3h"].to_numpy()[test], initial=0.0))
+    if q_test > 1.1 * q_train:
+        out.append(
+            f"the test episodes hold intake up to {q_test:,.0f} m3/h, training only up to "
+            f"{q_train:,.0f} m3/h: scores on the highest flows are extrapolation"
+        )
+    return out
+
+
 def episodes_summary(episodes: pd.DataFrame) -> dict[str, int | float]:
     """The figures of ``episodes.json``; ``test_steps_frac`` = test steps / all steps."""
     lengths = episodes.groupby("episode_id").size()

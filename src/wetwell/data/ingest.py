@@ -12,8 +12,8 @@ import contextlib
 import json
 import shutil
 import signal
-import threading
 import tempfile
+import threading
 import uuid
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -50,6 +50,7 @@ from wetwell.data.episodes import (
     cut_episodes,
     episodes_summary,
     split_episodes,
+    split_warnings,
     valid_runs,
 )
 from wetwell.data.quality import (
@@ -67,7 +68,7 @@ from wetwell.data.resample import (
     resample_time_weighted,
     steps_touched,
 )
-from wetwell.data.source import Source, escape
+from wetwell.data.source import Source
 from wetwell.data.tables import read_export, strip_header_rows
 from wetwell.errors import DataError
 
@@ -206,7 +207,9 @@ def ingest(
         raise DataError(f"{source.name}: {source.skipped} header row(s) under the header and no records")
     say("parsing timestamps and mapping columns")
     times = parse_timestamps(frame[ts_col], station.scada.timestamp, source)
-    mapped = map_columns(frame, station, source, units_row=table.header_rows[0] if table.header_rows else None)
+    mapped = map_columns(
+        frame, station, source, units_row=table.header_rows[0] if table.header_rows else None
+    )
     records_read = len(frame)
     del frame
 
@@ -241,7 +244,9 @@ def ingest(
     unparsable = {k: v[order] for k, v in mapped.unparsable.items()}
     notes = dict(mapped.notes)
     for name, to_m3 in mapped.per_record_m3.items():
-        values[name] = per_record_volumes_to_m3h(times_ns, values[name] * to_m3, station.scada.gap_tolerance_s)
+        values[name] = per_record_volumes_to_m3h(
+            times_ns, values[name] * to_m3, station.scada.gap_tolerance_s
+        )
         notes[f"{name}_volume"] = (
             f"volumes per record ({mapped.sources[name][1]}) divided by each record's own interval "
             f"(to the next record) to m3/h"
@@ -322,6 +327,7 @@ def ingest(
         "validity_signals": validity,
         "pumps_out_of_service": out_of_service,
         "mass_balance": balance,
+        "split_warnings": split_warnings(episodes, station, test_frac),
         "gaps": _gaps(times_ns, tol),
         "grid": {
             "step_s": station.step_s,
@@ -415,22 +421,23 @@ def _check_mass_balance(
         station.step_s,
         station,
     )
-    factor = result.get("factor")
-    if factor is None:
+    if "factor" not in result:
         return result
+    factor = float(result["factor"])  # type: ignore[arg-type]
+    ratio = float(result[str(result["ratio"])])  # type: ignore[arg-type]
     confirmed = station.scada.mass_balance_confirmed
-    if confirmed is not None and abs(np.log(float(factor) / confirmed)) < np.log(1.15):
+    if confirmed is not None and abs(np.log(factor / confirmed)) < np.log(1.15):
         result["confirmed"] = True
         return result
     what = (
-        "the inflow volume is {r:.3g} x the outflow volume plus the change in storage"
+        f"the inflow volume is {ratio:.3g} x the outflow volume plus the change in storage"
         if result["ratio"] == "inflow_vs_outflow"
-        else "the change in stored volume (level x tank) is {r:.3g} x the net inflow volume"
-    ).format(r=float(result[str(result["ratio"])]))  # type: ignore[arg-type]
+        else f"the change in stored volume (level x tank) is {ratio:.3g} x the net inflow volume"
+    )
     raise DataError(
         f"{source.name}: mass balance over {result['pairs']} valid steps: {what}, a factor of "
-        f"{float(factor):.4g}: {result['meaning']}. Fix the unit in scada.columns, or if the export is "
-        f"right as mapped, confirm with scada.mass_balance_confirmed: {float(factor):.4g}"
+        f"{factor:.4g}: {result['meaning']}. Fix the unit in scada.columns, or if the export is "
+        f"right as mapped, confirm with scada.mass_balance_confirmed: {factor:.4g}"
     )
 
 
@@ -550,7 +557,9 @@ def _write_into(
     _to_parquet(episodes, tmp / EPISODES_FILE)
     (tmp / QUALITY_JSON).write_text(json.dumps(quality, indent=2, allow_nan=False) + "\n")
     (tmp / EPISODES_JSON).write_text(json.dumps(summary, indent=2) + "\n")
-    (tmp / MARKER_FILE).write_text(json.dumps({"written_by": "wetwell ingest", "file": quality["file"]}) + "\n")
+    (tmp / MARKER_FILE).write_text(
+        json.dumps({"written_by": "wetwell ingest", "file": quality["file"]}) + "\n"
+    )
     if out.exists():
         _check_out_dir(out, overwrite, protected)
         old = out.parent / f".{out.name}.old-{uuid.uuid4().hex[:8]}"

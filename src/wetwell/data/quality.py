@@ -301,8 +301,13 @@ def pumps_out_of_service(
         running = np.flatnonzero(known & (p > 0))
         if running.size == 0:
             out.append(
-                {"pump": pump.name, "whole_export": True, "idle_s": float(times_s[-1] - times_s[0]),
-                 "idle_from_s": 0.0, "marked_unavailable": not pump.available}
+                {
+                    "pump": pump.name,
+                    "whole_export": True,
+                    "idle_s": float(times_s[-1] - times_s[0]),
+                    "idle_from_s": 0.0,
+                    "marked_unavailable": not pump.available,
+                }
             )
             continue
         # Idle stretches: time between consecutive running records (and the two ends).
@@ -311,8 +316,13 @@ def pumps_out_of_service(
         k = int(np.argmax(gaps))
         if gaps[k] >= rules.idle_report_s:
             out.append(
-                {"pump": pump.name, "whole_export": False, "idle_s": float(gaps[k]),
-                 "idle_from_s": float(edges[k] - times_s[0]), "marked_unavailable": not pump.available}
+                {
+                    "pump": pump.name,
+                    "whole_export": False,
+                    "idle_s": float(gaps[k]),
+                    "idle_from_s": float(edges[k] - times_s[0]),
+                    "marked_unavailable": not pump.available,
+                }
             )
     return out
 
@@ -390,7 +400,11 @@ def mass_balance(
     out["window_steps"] = w
     inflow_v = float((0.5 * (grid_inflow_m3h[:-1] + grid_inflow_m3h[1:]))[pair].sum() * step_s / 3600.0)
     outflow_v = float((0.5 * (grid_outflow_m3h[:-1] + grid_outflow_m3h[1:]))[pair].sum() * step_s / 3600.0)
-    io = inflow_v / (outflow_v + float(d_storage.sum())) if outflow_v + float(d_storage.sum()) > 0 else float("nan")
+    io = (
+        inflow_v / (outflow_v + float(d_storage.sum()))
+        if outflow_v + float(d_storage.sum()) > 0
+        else float("nan")
+    )
     denom = float(np.dot(d_net, d_net))
     slope = float(np.dot(d_net, d_storage) / denom) if denom > 0 else float("nan")
     resid = d_storage - slope * d_net

@@ -93,7 +93,9 @@ def _read_parquet(p: Path, name: str) -> Table:
     try:
         frame = pd.read_parquet(p)
     except Exception as err:  # pyarrow raises several types for a damaged file
-        raise DataError(f"{name}: not a readable Parquet table ({escape(str(err))}); export it again") from None
+        raise DataError(
+            f"{name}: not a readable Parquet table ({escape(str(err))}); export it again"
+        ) from None
     if isinstance(frame.index, pd.DatetimeIndex) or frame.index.name is not None:
         frame = frame.reset_index()
     return Table(frame=frame, source=Source(name=name, kind="parquet"))
@@ -109,7 +111,12 @@ def _read_excel(p: Path, name: str, sheet: str | int | None) -> Table:
     with book:
         sheets = [str(s) for s in book.sheet_names]
         wanted: str | int = 0 if sheet is None else sheet
-        if isinstance(wanted, str) and wanted not in sheets or isinstance(wanted, int) and wanted >= len(sheets):
+        if (
+            isinstance(wanted, str)
+            and wanted not in sheets
+            or isinstance(wanted, int)
+            and wanted >= len(sheets)
+        ):
             raise ConfigError(
                 f"scada.sheet = {escape(repr(wanted))}: {name} has no such sheet; its sheets are "
                 f"{', '.join(escape(repr(s)) for s in sheets)}"
@@ -122,7 +129,9 @@ def _read_excel(p: Path, name: str, sheet: str | int | None) -> Table:
 def _read_csv(p: Path, name: str, head: bytes) -> Table:
     encoding = _detect_encoding(head)
     if encoding != "utf-16" and b"\x00" in head:
-        raise DataError(f"{name}: binary content, not a text table; export the history as CSV, XLSX or Parquet")
+        raise DataError(
+            f"{name}: binary content, not a text table; export the history as CSV, XLSX or Parquet"
+        )
     sample = head.decode(encoding, errors="ignore")
     if not sample.strip():
         raise DataError(f"{name}: the file holds only blank lines; export the history again")

@@ -192,8 +192,13 @@ def fit_power(
     for i in skipped:
         # An out-of-service pump takes the curve of a fitted pump of the same size, if any
         # (it is offline in every episode, so the environment never runs it).
-        twins = [j for j in range(station.n_pumps) if j not in skipped and station.pumps[j].rated_power_kw
-                 == station.pumps[i].rated_power_kw and station.pumps[j].curve == station.pumps[i].curve]
+        twins = [
+            j
+            for j in range(station.n_pumps)
+            if j not in skipped
+            and station.pumps[j].rated_power_kw == station.pumps[i].rated_power_kw
+            and station.pumps[j].curve == station.pumps[i].curve
+        ]
         if twins:
             coef[i] = coef[twins[0]]
     return PowerModel.from_coef(station, coef), mae

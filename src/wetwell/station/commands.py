@@ -46,7 +46,10 @@ def register(app: typer.Typer) -> None:
         station: Path = typer.Option(default_station_path(), help="station file [YAML]"),
         days: float = typer.Option(365.0, min=0.01, help="simulated time [days]"),
         seed: int = typer.Option(0, help="seed of every random draw (intake, maintenance, historian)"),
-        out: Path = typer.Option(Path("history.parquet"), help="SCADA record to write (.parquet, .csv; .xlsx = the utility's export per the scada map)"),
+        out: Path = typer.Option(
+            Path("history.parquet"),
+            help="SCADA record to write (.parquet, .csv; .xlsx = the utility's export per the scada map)",
+        ),
         start: str = typer.Option("2024-01-01", help="first timestamp (UTC)"),
         intake: Path | None = typer.Option(
             None, help="measured intake [m³/h] (CSV/Parquet, timestamp + inflow_m3h) instead of the generator"

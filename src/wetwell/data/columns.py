@@ -190,7 +190,7 @@ def map_columns(
                 why = "mapped under scada.columns" if name in station.scada.columns else "required"
                 raise DataError(
                     f"{source.name}: {why} signal {name} not found: no column {escape(repr(wanted))}. "
-                    f"Columns in the file: {', '.join(escape(str(c)) for c in frame.columns)}. "
+                    f"Columns in the file: {', '.join(escape(str(c)) for c in frame.attrs.get('header', frame.columns))}. "
                     f"Map it in the station file: scada.columns.{name}: {{column: <name in the export>, "
                     f"unit: {_canonical_unit(kind)}}}"
                 )

@@ -199,7 +199,11 @@ def ingest(
     _check_out_dir(out, overwrite, protected)
     _remove_stale_temporaries(out)
     say("reading")
-    table = read_export(path, station.scada)
+    wanted = [station.scada.timestamp.column] + [
+        spec.column if (spec := station.scada.columns.get(name)) is not None else name
+        for name in station.canonical_columns
+    ]
+    table = read_export(path, station.scada, wanted)
     ts_col = _timestamp_column(table.frame, station, table.source)
     table = strip_header_rows(table, station.scada, ts_col, mapped_export_columns(table.frame, station))
     frame, source = table.frame, table.source

@@ -57,8 +57,15 @@ def _detect_encoding(head: bytes) -> str:
         return "latin-1"  # Windows exports (cp1252 / latin-1) are common among utilities
 
 
-def read_export(path: str | Path, scada: ScadaMap) -> Table:
-    """Read the export ``path`` as a table (all columns, header rows removed).
+def read_export(path: str | Path, scada: ScadaMap, wanted: list[str] | None = None) -> Table:
+    """Read the export ``path`` as a table (header rows kept; :func:`strip_header_rows`).
+
+    ``wanted``: the timestamp column, then the columns the map looks for (matched as
+    :func:`wetwell.data.columns.find_column` does); a
+    ``,``-delimited UTF-8 CSV is then read by pyarrow's reader, those columns only, numbers
+    typed as float64 and ISO times as timestamps — a fraction of the memory of reading every
+    column as text. A file that does not fit that (text in a number column, a units row) is
+    read by pandas as it is.
 
     Raises DataError for a missing, empty, binary or non-tabular file, an unknown sheet, or
     declared header rows that hold records; each message names the file and the fix.
@@ -81,7 +88,7 @@ def read_export(path: str | Path, scada: ScadaMap) -> Table:
             f"{name}: an old Excel 97-2003 workbook (.xls); open it and save it as .xlsx (or CSV UTF-8)"
         )
     else:
-        table = _read_csv(p, name, head)
+        table = _read_csv(p, name, head, wanted)
     if len(table.frame) == 0:
         raise DataError(
             f"{name}: a header ({', '.join(escape(str(c)) for c in table.frame.columns)}) but no records"
@@ -126,7 +133,34 @@ def _read_excel(p: Path, name: str, sheet: str | int | None) -> Table:
     return Table(frame=frame, source=Source(name=name, kind="xlsx", sheet=label))
 
 
-def _read_csv(p: Path, name: str, head: bytes) -> Table:
+def _read_csv_arrow(p: Path, delimiter: str, header: list[str], wanted: list[str]) -> pd.DataFrame | None:
+    """The columns of ``header`` that ``wanted`` names, read by pyarrow; None if it cannot."""
+    import pyarrow as pa
+    import pyarrow.csv as pcsv
+
+    folded = {w.strip().lower() for w in wanted}
+    keep = [c for c in header if c in wanted or c.strip().lower() in folded]
+    if len(set(keep)) != len(keep) or wanted[0].strip().lower() not in {c.strip().lower() for c in keep}:
+        return None  # a missing timestamp: the pandas path reads every column for the message
+    try:
+        table = pcsv.read_csv(
+            p,
+            parse_options=pcsv.ParseOptions(delimiter=delimiter),
+            convert_options=pcsv.ConvertOptions(include_columns=keep, strings_can_be_null=True),
+        )
+    except (pa.ArrowInvalid, pa.ArrowNotImplementedError, UnicodeError):
+        return None
+    time_column = wanted[0].strip().lower()
+    for field_ in table.schema:
+        text = pa.types.is_string(field_.type) or pa.types.is_large_string(field_.type)
+        if text and field_.name.strip().lower() != time_column:
+            return None  # text in a value column: the pandas path parses and counts it cell by cell
+    frame = table.to_pandas()
+    frame.attrs["header"] = list(header)  # every column of the file, for messages
+    return frame
+
+
+def _read_csv(p: Path, name: str, head: bytes, wanted: list[str] | None = None) -> Table:
     encoding = _detect_encoding(head)
     if encoding != "utf-16" and b"\x00" in head:
         raise DataError(
@@ -142,6 +176,11 @@ def _read_csv(p: Path, name: str, head: bytes) -> Table:
     except csv.Error:
         delimiter = ","
     source = Source(name=name, kind="csv", delimiter=delimiter)
+    if wanted is not None and delimiter == "," and encoding in ("utf-8", "utf-8-sig") and lines:
+        header = next(csv.reader([lines[0].lstrip("\ufeff")], delimiter=delimiter))
+        fast = _read_csv_arrow(p, delimiter, header, wanted)
+        if fast is not None and len(fast.columns) > 1:
+            return Table(frame=fast, source=source, encoding=encoding)
     # Outside ',' files the decimal mark may be ',' and '.' a thousands separator: keep text.
     dtype = None if delimiter == "," else str
     try:

@@ -193,11 +193,11 @@ def _read_csv(p: Path, name: str, head: bytes, wanted: list[str] | None = None) 
             f"that every line has the same number of fields"
         ) from None
     if frame.shape[1] == 1:
-        header = str(frame.columns[0])
-        guess = next((d for d in (" ", ",", ";", "\t", "|", ":") if d in header.strip()), None)
+        only = str(frame.columns[0])
+        guess = next((d for d in (" ", ",", ";", "\t", "|", ":") if d in only.strip()), None)
         hint = f"it looks delimited by {guess!r}; " if guess else ""
         raise DataError(
-            f"{name}: found a single column {escape(header[:60])!r}; {hint}export the history as CSV "
+            f"{name}: found a single column {escape(only[:60])!r}; {hint}export the history as CSV "
             f"with ',' or ';' between fields"
         )
     return Table(frame=frame, source=source, encoding=encoding)

@@ -9,9 +9,11 @@ temp folder, then times
 
 Peak memory is measured in a fresh interpreter (the high-water RSS ``VmHWM``, and the
 ``tracemalloc`` peak of Python/NumPy allocations), so the synthesis does not count.
-Writes ``benchmarks/results/ingest.md``.
+A second, large export (``--large``, 5 M records, ≈ 550 MB of CSV; issue 14) is ingested
+once in a fresh interpreter: its wall time and peak RSS against the targets ≤ 60 s and
+≤ 2 GB. Writes ``benchmarks/results/ingest.md``.
 
-    .venv/bin/python benchmarks/bench_ingest.py [--records 470962]
+    .venv/bin/python benchmarks/bench_ingest.py [--records 470962] [--large 5000000]
 """
 
 from __future__ import annotations
@@ -38,10 +40,13 @@ from wetwell.data.synthetic import synthetic_history
 
 PAPER_RECORDS = 470_962  # DIGEST §1
 TARGET_S = 10.0
+LARGE_RECORDS = 5_000_000  # issue 14: a large utility export
+LARGE_TARGET_S = 60.0
+LARGE_TARGET_MB = 2048.0
 RESULTS = Path(__file__).parent / "results" / "ingest.md"
 
 _MEMORY_CHILD = """
-import json, resource, sys, tracemalloc
+import json, resource, sys, time, tracemalloc
 from pathlib import Path
 from wetwell.config import default_station_path, load_station
 from wetwell.data.ingest import ingest
@@ -58,9 +63,11 @@ base = high_water_mb()
 trace = sys.argv[3] == "trace"
 if trace:
     tracemalloc.start()
+t0 = time.perf_counter()
 ingest(sys.argv[1], station, sys.argv[2], overwrite=True)
+wall = time.perf_counter() - t0
 traced = tracemalloc.get_traced_memory()[1] / 2**20 if trace else 0.0
-print(json.dumps({"base_mb": base, "peak_mb": high_water_mb(), "traced_mb": traced}))
+print(json.dumps({"base_mb": base, "peak_mb": high_water_mb(), "traced_mb": traced, "wall_s": wall}))
 """
 
 
@@ -84,6 +91,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--records", type=int, default=PAPER_RECORDS)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--large", type=int, default=LARGE_RECORDS, help="records of the large run (0: skip)")
     args = parser.parse_args()
 
     station = load_station(default_station_path())
@@ -140,6 +148,27 @@ def main() -> None:
         empty_bins = int(np.isnan(peer_q[full]).sum())
         step_err = np.abs(peer_q[full] - exact.means["q"][full]) / exact.means["q"][full]
 
+    large_lines: list[str] = []
+    if args.large:
+        with tempfile.TemporaryDirectory(prefix="bench-ingest-large-") as tmp:
+            root = Path(tmp)
+            big = synthetic_history(station, args.large, np.random.default_rng(args.seed + 1), outages=200)
+            big_csv = root / "large.csv"
+            big.to_csv(big_csv, index=False)
+            del big
+            big_mb = big_csv.stat().st_size / 2**20
+            large = memory(big_csv, root / "out", "rss")
+        ok = large["wall_s"] <= LARGE_TARGET_S and large["peak_mb"] <= LARGE_TARGET_MB
+        large_lines = [
+            f"## Large export: {'PASS' if ok else 'FAIL'} (targets ≤ {LARGE_TARGET_S:g} s, "
+            f"≤ {LARGE_TARGET_MB / 1024:g} GB peak RSS)",
+            "",
+            f"{args.large:,} records, CSV {big_mb:.0f} MB, one ingest in a fresh interpreter: "
+            f"**{large['wall_s']:.1f} s**, peak RSS **{large['peak_mb']:.0f} MB** (after imports "
+            f"{large['base_mb']:.0f} MB).",
+            "",
+        ]
+
     res_csv = results["csv"]
     summary = res_csv.summary  # type: ignore[attr-defined]
     ratio = ours_med / peer_med
@@ -194,6 +223,7 @@ def main() -> None:
         f"by {np.nanmedian(step_err):.2%} (median) / {np.nanpercentile(step_err, 99):.1%} (99th percentile).",
         "Ours preserves the volume exactly (tests/data/test_data_resample.py).",
         "",
+        *large_lines,
     ]
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text("\n".join(lines))

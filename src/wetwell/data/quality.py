@@ -122,12 +122,14 @@ def check_level_unit(
     limit = rules.level_unit_multiple * station.levels.overflow_m
     high = np.flatnonzero(level_m > limit)
     if high.size >= 3 and np.unique(level_m[high]).size >= 3:
-        peak = float(np.nanmax(level_m))
+        peak = float(np.nanmax(level_m[np.isfinite(level_m)]))
         guess = "cm" if peak / 100.0 <= limit else "mm"
+        # The factor measured: the typical high value against the middle of the station's range.
+        measured = float(np.median(level_m[high])) / (0.5 * (station.levels.band_low_m + station.levels.alarm_m))
         raise DataError(
             f"level_m has {high.size} values above {limit:g} m (max {peak:.1f}) in "
-            f"{source.where(positions[high])}; is the column in {guess}? "
-            f"set scada.columns.level_m.unit: {guess}"
+            f"{source.where(positions[high])}, about {measured:.3g} x the station's operating levels; "
+            f"is the column in {guess}? set scada.columns.level_m.unit: {guess}"
         )
     finite = level_m[np.isfinite(level_m)]
     if unit.lower() != "m" and finite.size > 0 and float(finite.max()) < station.levels.overflow_m / 20.0:

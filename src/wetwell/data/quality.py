@@ -125,7 +125,9 @@ def check_level_unit(
         peak = float(np.nanmax(level_m[np.isfinite(level_m)]))
         guess = "cm" if peak / 100.0 <= limit else "mm"
         # The factor measured: the typical high value against the middle of the station's range.
-        measured = float(np.median(level_m[high])) / (0.5 * (station.levels.band_low_m + station.levels.alarm_m))
+        measured = float(np.median(level_m[high])) / (
+            0.5 * (station.levels.band_low_m + station.levels.alarm_m)
+        )
         raise DataError(
             f"level_m has {high.size} values above {limit:g} m (max {peak:.1f}) in "
             f"{source.where(positions[high])}, about {measured:.3g} x the station's operating levels; "

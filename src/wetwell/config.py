@@ -247,6 +247,18 @@ class TimestampColumn(_Strict):
     format: str | None = Field(None, description="strftime format; None lets the parser infer ISO 8601")
 
 
+class StuckCheck(_Strict):
+    """Thresholds of the frozen-sensor rule (``wetwell.data.stuck``), for ingest and service."""
+
+    min_s: float = Field(1800.0, gt=0, description="shortest flat run that is a frozen sensor [s]")
+    min_records: int = Field(5, ge=2, description="... spanning at least this many records")
+    noise_frac: float = Field(0.1, ge=0, description="values within this × the signal's noise σ are equal")
+    limits: dict[str, list[float]] = Field(
+        default_factory=dict,
+        description="per canonical signal, values where a flat reading is true (meter range ends)",
+    )
+
+
 class ScadaMap(_Strict):
     """How a utility's export names and scales each canonical signal.
 
@@ -258,6 +270,7 @@ class ScadaMap(_Strict):
     timestamp: TimestampColumn = TimestampColumn()
     columns: dict[str, Column] = Field(default_factory=dict)
     gap_tolerance_s: float = Field(600.0, gt=0, description="longest gap bridged by resampling")
+    stuck: StuckCheck = StuckCheck()
 
 
 # ---------------------------------------------------------------- virtual station only

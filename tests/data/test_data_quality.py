@@ -13,7 +13,6 @@ from wetwell.data.quality import (
     physical_ranges,
     quality_mask,
     spike_mask,
-    stuck_mask,
 )
 from wetwell.data.source import Source
 from wetwell.errors import DataError
@@ -35,27 +34,7 @@ def _noisy(n, seed=0, level=6.0, sd=0.01):
     return level + sd * np.random.default_rng(seed).standard_normal(n)
 
 
-def test_a_flat_lined_level_is_stuck_only_past_the_threshold():
-    t = np.arange(200) * 120.0
-    v = _noisy(200)
-    v[50:71] = 6.3  # 21 records = 40 min flat
-    v[100:110] = 6.4  # 10 records = 18 min flat: a quiet spell, not a frozen probe
-    mask = stuck_mask(t, v, 1800.0, 0.5)
-    assert np.flatnonzero(mask).tolist() == list(range(50, 71))
-
-
-def test_a_stopped_pump_at_zero_kw_is_not_stuck_but_a_frozen_reading_is():
-    t = np.arange(300) * 120.0
-    p = np.where(np.arange(300) < 150, 0.0, 80.0 + np.random.default_rng(1).standard_normal(300))
-    p[200:230] = 81.5  # frozen at a running value for an hour
-    mask = stuck_mask(t, p, 1800.0, 0.5, exempt=0.0)
-    assert np.flatnonzero(mask).tolist() == list(range(200, 230))
-
-
-def test_a_signal_that_is_normally_held_is_not_checked():
-    t = np.arange(100) * 120.0
-    f = np.repeat([45.0, 50.0, 47.0, 50.0], 25)  # set-points held for 50 min: normal
-    assert not stuck_mask(t, f, 1800.0, 0.5).any()
+# The frozen-sensor rule has its own tests: tests/data/test_stuck.py.
 
 
 def test_a_spike_is_masked_and_a_step_change_is_not():

@@ -6,10 +6,16 @@ Every record of every signal ends in exactly one class, counted in the report:
 ``unparsable``   the cell held text that is not a value (``"Comm Fail"``)
 ``out_of_range`` outside the physical range of the station (negative flows, a level above the
                  overflow plus a margin, power above 1.2 × rated, a state that is not 0/1)
-``stuck``        the same value for ``stuck_s`` or longer in a signal that normally moves
+``stuck``        a frozen sensor in a signal that normally moves (level, flows, the power of a
+                 running pump): a flat run by the one rule of :mod:`wetwell.data.stuck`
+                 (``scada.stuck`` of the station file), never at a declared limit
 ``spike``        a jump out and straight back, both steps ``spike_z`` robust standard
                  deviations (MAD of the rate of change) away from the typical rate
 ``valid``        the rest
+
+Not a class but counted beside them: ``at_limit``, the records of flat runs that rest at a
+declared limit (the intake cap, zero flow with every pump off, a stopped pump) or of an
+intake meter at its limit while the level and the outflow move; they stay valid.
 
 Masked records become NaN; resampling then holds the previous valid value across them as
 long as the hole is shorter than the gap tolerance (``wetwell.data.resample``).
@@ -25,6 +31,7 @@ import numpy.typing as npt
 from wetwell.config import Station
 from wetwell.data.columns import signal_kind
 from wetwell.data.source import Source
+from wetwell.data.stuck import StuckRule, declared_limits, flat_runs, meter_at_limit, near_limits, noise_sigma
 from wetwell.errors import DataError
 
 FloatArray = npt.NDArray[np.float64]
@@ -38,10 +45,6 @@ MAD_TO_SIGMA = 1.4826
 class QualityRules:
     """Thresholds of the quality checks (defaults are ours; the paper gives none)."""
 
-    stuck_s: float = 1800.0
-    """A value repeated this long [s] in a signal that normally moves is a frozen sensor."""
-    stuck_max_repeat_share: float = 0.5
-    """Signals whose consecutive records repeat more often than this share are not checked."""
     spike_z: float = 8.0
     """Robust z-score of the rate of change, into and out of a record, that makes it a spike."""
     level_margin_frac: float = 0.25
@@ -69,6 +72,8 @@ class SignalQuality:
     stuck: int = 0
     spikes: int = 0
     valid: int = 0
+    at_limit: int = 0
+    """Records of flat runs at a declared limit or of a meter at its limit (valid, not a class)."""
     range_low: float = 0.0
     range_high: float = 0.0
     note: str = ""
@@ -134,39 +139,6 @@ def check_level_unit(
         )
 
 
-def stuck_mask(
-    times_s: FloatArray,
-    values: FloatArray,
-    stuck_s: float,
-    max_repeat_share: float,
-    exempt: float | None = None,
-) -> BoolArray:
-    """Records that belong to a run of one repeated value lasting ``stuck_s`` [s] or more.
-
-    NaN records are skipped (a frozen sensor stays frozen across a missing record). Runs at
-    ``exempt`` (0 kW: a stopped pump) are never stuck. Signals whose consecutive records repeat
-    in more than ``max_repeat_share`` of cases are quantised or held, not frozen: no mask.
-    """
-    mask = np.zeros(values.shape, dtype=bool)
-    idx = np.flatnonzero(np.isfinite(values))
-    if idx.size < 2:
-        return mask
-    v = values[idx]
-    t = times_s[idx]
-    same = v[1:] == v[:-1]
-    moving = np.ones(same.shape, dtype=bool) if exempt is None else v[1:] != exempt
-    if moving.sum() == 0 or same[moving].mean() > max_repeat_share:
-        return mask
-    run_id = np.concatenate([[0], np.cumsum(~same)])
-    starts = np.concatenate([[0], np.flatnonzero(~same) + 1])
-    ends = np.concatenate([starts[1:] - 1, [v.size - 1]])
-    long_run = (t[ends] - t[starts]) >= stuck_s
-    if exempt is not None:
-        long_run &= v[starts] != exempt
-    mask[idx] = long_run[run_id]
-    return mask
-
-
 def spike_mask(times_s: FloatArray, values: FloatArray, z: float) -> BoolArray:
     """Single records that jump away and straight back.
 
@@ -193,6 +165,33 @@ def spike_mask(times_s: FloatArray, values: FloatArray, z: float) -> BoolArray:
     spike = (np.abs(into) > z) & (np.abs(out) > z) & (np.sign(into) != np.sign(out)) & back
     mask[idx[1:-1]] = spike
     return mask
+
+
+def _stuck(
+    name: str, times_s: FloatArray, v: FloatArray, raw: dict[str, FloatArray], station: Station
+) -> tuple[BoolArray, BoolArray]:
+    """(stuck, at_limit) records of one signal by the shared rule (module docstring)."""
+    rule = StuckRule.from_station(station)
+    tol = rule.noise_frac * noise_sigma(v)
+    limit = near_limits(v, declared_limits(station, name), tol)
+    kind = signal_kind(name)
+    if kind == "power":
+        limit |= v == 0.0  # a stopped pump
+    if name == "outflow_m3h":
+        powers = [
+            raw[station.pump_columns(i)[0]]
+            for i in range(station.n_pumps)
+            if station.pump_columns(i)[0] in raw
+        ]
+        if powers:
+            all_off = np.all(np.stack(powers) == 0.0, axis=0)
+            limit |= near_limits(v, [0.0], tol) & all_off
+    flat = flat_runs(times_s, v, rule, tol)
+    stuck = flat & ~limit
+    if name == "inflow_m3h" and "level_m" in raw and "outflow_m3h" in raw:
+        meter = meter_at_limit(stuck, raw["level_m"], raw["outflow_m3h"], rule)
+        stuck &= ~meter
+    return stuck, flat & ~stuck
 
 
 def quality_mask(
@@ -230,14 +229,9 @@ def quality_mask(
         q.out_of_range = int(outside.sum())
         v[outside] = np.nan
         if kind in ("level", "flow", "power"):
-            stuck = stuck_mask(
-                times_s,
-                v,
-                rules.stuck_s,
-                rules.stuck_max_repeat_share,
-                exempt=0.0 if kind == "power" else None,
-            )
+            stuck, at_limit = _stuck(name, times_s, v, values, station)
             q.stuck = int(stuck.sum())
+            q.at_limit = int(at_limit.sum())
             v[stuck] = np.nan
         if kind in ("level", "flow"):
             spikes = spike_mask(times_s, v, rules.spike_z)

@@ -7,7 +7,8 @@ seconds (DIGEST §8) until stopped or for ``steps`` steps:
 2. validate them (:class:`~wetwell.service.validate.ReadingValidator`), holding the last valid
    value of an invalid signal;
 3. build the :class:`~wetwell.control.base.Observation`, with live intake forecasts from the
-   rolling window when a forecaster is given;
+   rolling window when a forecaster is given (the window is filled at start from the
+   service's own log or a history export, :mod:`wetwell.service.history`);
 4. act with the policy through the :class:`~wetwell.control.safety.SafetySupervisor`;
 5. write the supervised set-points (not in shadow mode);
 6. commit the step to the :class:`~wetwell.service.log.TransitionLog`.
@@ -17,6 +18,12 @@ with reason ``connection_lost``; the service reconnects with exponential backoff
 cancels any step that hangs longer than ``watchdog_s`` and forces a reconnect. On stop
 (SIGINT/SIGTERM, or after ``steps``) it writes the rule control's last safe set-points, so
 the pumps are left under today's rules, and closes the log.
+
+The service keeps a *station clock*: step ``k`` of a run is at ``clock_start + k · step_s``.
+It is the issue time of the forecasts (their calendar features) and is logged as
+``state_json.station_time``. ``clock_start`` is, in this order: given; the log's last
+station time plus the wall time since, scaled by the speed-up (a restart); the end of the
+history export under a speed-up (a virtual station replaying the days after it); now.
 """
 
 from __future__ import annotations
@@ -27,6 +34,7 @@ import math
 import signal
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -53,6 +61,7 @@ class ServiceConfig:
     watchdog_s: float = 10.0
     backoff_initial_s: float = 0.2
     backoff_max_s: float = 10.0
+    clock_start: pd.Timestamp | None = None
 
 
 def _command_dict(cmd: PumpCommand | None) -> dict[str, Any] | None:
@@ -94,10 +103,58 @@ class ControlService:
         self.backoff = Backoff(config.backoff_initial_s, config.backoff_max_s)
         self._retry_at = 0.0
         self._stop = asyncio.Event()
-        self._clock0_wall_s = time.time()
-        self._clock0_sim = pd.Timestamp.now(tz="UTC")
+        self._clock0_sim = _utc(config.clock_start) if config.clock_start is not None else None
+        self._first_step = log.next_step
+        self.history_note = "no forecaster: no intake history needed"
         self.steps_done = 0
         self.last_decision: Decision | None = None
+
+    # ------------------------------------------------------------------ history and clock
+    def prepare(self, history: Path | None = None, now_s: float | None = None) -> str:
+        """Set the station clock and fill the forecast window (before connecting); returns the note.
+
+        Sources: this service's own log (a restart), then ``history`` (an export). Raises
+        DataError for an unreadable export.
+        """
+        from wetwell.service.history import (
+            History,
+            fill_window,
+            log_resume_time,
+            read_history_file,
+            read_log_history,
+        )
+
+        now = time.time() if now_s is None else now_s
+        st = self.station
+        exported = read_history_file(history, st) if history is not None else None
+        if self._clock0_sim is None:
+            resumed = log_resume_time(self.log.path, st, self.config.speedup, now)
+            if resumed is not None:
+                self._clock0_sim = resumed
+            elif exported is not None and self.config.speedup != 1.0:
+                self._clock0_sim = exported.end + pd.Timedelta(seconds=st.step_s)
+            else:
+                self._clock0_sim = pd.Timestamp(now, unit="s", tz="UTC").floor(f"{int(st.step_s)}s")
+        if self.forecast is None:
+            return self.history_note
+        need = self.forecast.history_steps
+        sources: list[History] = []
+        logged = read_log_history(self.log.path, st, need)
+        if logged is not None:
+            sources.append(logged)
+        if exported is not None:
+            sources.append(exported)
+        values, note = fill_window(sources, self.station_time(self.log.next_step), st, need)
+        if values.size:
+            self.forecast.prefill(values)
+        self.history_note = note
+        return note
+
+    def station_time(self, step: int) -> pd.Timestamp:
+        """Station time of ``step`` of this run [UTC] (see the module docstring)."""
+        if self._clock0_sim is None:
+            self._clock0_sim = pd.Timestamp.now(tz="UTC").floor(f"{int(self.station.step_s)}s")
+        return self._clock0_sim + pd.Timedelta(seconds=(step - self._first_step) * self.station.step_s)
 
     # ------------------------------------------------------------------ lifecycle
     def request_stop(self) -> None:
@@ -107,6 +164,8 @@ class ControlService:
         """Run until stopped or ``config.steps`` steps; returns the number of steps run."""
         cfg = self.config
         self.supervisor.reset(self.station)
+        if self._clock0_sim is None:
+            self.prepare()
         self.log.start_run(
             policy=cfg.policy,
             shadow=cfg.shadow,
@@ -118,12 +177,18 @@ class ControlService:
                 "speedup": cfg.speedup,
                 "safety": self.supervisor.limits.model_dump(),
                 "forecaster": None if self.forecast is None else type(self.forecast.forecaster).__name__,
+                "forecast_rows": None
+                if self.forecast is None or self.forecast.selection is None
+                else self.forecast.selection.note,
+                "history": self.history_note,
+                "clock_start": str(self.station_time(self.log.next_step)),
                 "reward": "wetwell.emulator.reward.reward with its defaults (c1 = 1, c2 = 0.4)",
             },
         )
         loop = asyncio.get_running_loop()
         period_s = self.station.step_s / cfg.speedup
         try:
+            self.log.event("history", self.history_note)
             await self._connect_first()
             next_t = loop.time()
             while not self._stop.is_set() and (cfg.steps is None or self.steps_done < cfg.steps):
@@ -201,10 +266,6 @@ class ControlService:
         self.log.close()
 
     # ------------------------------------------------------------------ one step
-    def _sim_time(self, now_s: float) -> pd.Timestamp:
-        """The service clock (wall time scaled by the speed-up of a virtual station)."""
-        return self._clock0_sim + pd.Timedelta(seconds=(now_s - self._clock0_wall_s) * self.config.speedup)
-
     async def _step(self, step: int) -> None:
         t0 = time.perf_counter()
         now_s = time.time()
@@ -256,7 +317,7 @@ class ControlService:
         forecast = None
         if self.forecast is not None:
             self.forecast.push(inflow)
-            forecast = self.forecast.forecast(self._sim_time(now_s))
+            forecast = self.forecast.forecast(self.station_time(step))
         obs = Observation(
             step=step,
             level_m=val("level_m"),
@@ -303,6 +364,7 @@ class ControlService:
             "power_kw": obs.power_kw,
             "freq_hz": obs.freq_hz,
             "forecast_m3h": obs.forecast_m3h,
+            "station_time": self.station_time(step).isoformat(),
         }
         self.log.append(
             StepRecord(
@@ -326,6 +388,8 @@ class ControlService:
         )
 
     def _log_unread(self, step: int, now_s: float, reason: str, t0: float) -> None:
+        if self.forecast is not None:  # keep the window on the grid: this step has no intake
+            self.forecast.push(math.nan)
         self.log.append(
             StepRecord(
                 step=step,
@@ -334,7 +398,7 @@ class ControlService:
                 inflow_m3h=None,
                 total_power_kw=None,
                 raw={},
-                state={},
+                state={"station_time": self.station_time(step).isoformat()},
                 proposed=None,
                 written=None,
                 fallback=True,
@@ -346,6 +410,11 @@ class ControlService:
                 cycle_ms=(time.perf_counter() - t0) * 1e3 if t0 else None,
             )
         )
+
+
+def _utc(t: pd.Timestamp | str) -> pd.Timestamp:
+    ts = pd.Timestamp(t)
+    return ts.tz_localize("UTC") if ts.tzinfo is None else ts.tz_convert("UTC")
 
 
 def install_signal_handlers(service: ControlService) -> None:

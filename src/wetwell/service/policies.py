@@ -12,6 +12,7 @@ from pathlib import Path
 
 from wetwell.config import Station
 from wetwell.control.base import Controller
+from wetwell.control.ppo.policy import ForecastSpec
 from wetwell.errors import ConfigError, ModelError
 from wetwell.service.forecasting import Forecaster
 
@@ -49,6 +50,13 @@ def load_forecaster(model_dir: str | Path) -> Forecaster:
             f"--forecaster {path}: {type(model).__name__} lacks history_steps / predict_one(history_m3h, issue_time)"
         )
     return model
+
+
+def forecast_spec(controller: Controller) -> ForecastSpec | None:
+    """The forecast rows a saved policy reads (its artifact's contract), None for other controllers."""
+    meta = getattr(getattr(controller, "policy", None), "meta", None)
+    spec = getattr(meta, "forecast", None)
+    return spec if isinstance(spec, ForecastSpec) else None
 
 
 def needs_forecasts(controller: Controller) -> bool:

@@ -4,16 +4,24 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pandas as pd
+
 from wetwell.config import Station
 from wetwell.control.base import Controller
 from wetwell.control.rules import RuleController
 from wetwell.control.safety import SafetySupervisor
 from wetwell.errors import ConfigError
-from wetwell.service.forecasting import Forecaster, RollingForecast
+from wetwell.service.forecasting import Forecaster, RollingForecast, forecast_selection
 from wetwell.service.log import TransitionLog
 from wetwell.service.loop import ControlService, ServiceConfig
 from wetwell.service.opcua_client import ScadaClient
-from wetwell.service.policies import RULES, load_controller, load_forecaster, needs_forecasts
+from wetwell.service.policies import (
+    RULES,
+    forecast_spec,
+    load_controller,
+    load_forecaster,
+    needs_forecasts,
+)
 from wetwell.service.security import ClientSecurity
 from wetwell.service.tags import TagMap, load_tagmap
 
@@ -32,11 +40,17 @@ def build_service(
     forecaster: Path | Forecaster | None = None,
     watchdog_s: float = 10.0,
     timeout_s: float = 2.0,
+    history: Path | None = None,
+    clock_start: pd.Timestamp | None = None,
 ) -> ControlService:
     """A ready-to-run service; every configuration error is raised here, before connecting.
 
     ``policy`` is ``"rules"``, a policy folder, or a Controller object (tests, benchmarks);
-    the fallback is always a fresh :class:`RuleController`.
+    the fallback is always a fresh :class:`RuleController`. A policy that records the
+    forecast rows it was trained on (:class:`~wetwell.control.ppo.policy.ForecastSpec`) gets
+    exactly those rows from the forecaster, or the service is refused here, naming both.
+    ``history`` (an export) and the log itself fill the forecast window
+    (:meth:`ControlService.prepare`); ``clock_start`` sets the station time of the first step.
     """
     tagmap = tags if isinstance(tags, TagMap) else load_tagmap(tags, station)
     tagmap.check_against(station)
@@ -52,16 +66,29 @@ def build_service(
             "sends frequency set-points, so every pump needs one"
         )
     fc_model = load_forecaster(forecaster) if isinstance(forecaster, str | Path) else forecaster
-    rolling = RollingForecast(fc_model) if fc_model is not None else None
     needs = needs_forecasts(controller)
-    if needs and rolling is None:
+    if needs and fc_model is None:
         raise ConfigError(
             f"--policy {name} uses intake forecasts; give --forecaster MODEL_DIR (the folder `wetwell forecast fit` wrote)"
         )
+    spec = forecast_spec(controller)
+    where = f"--forecaster {forecaster}" if isinstance(forecaster, str | Path) else "the forecaster"
+    selection = (
+        forecast_selection(spec, fc_model, where) if spec is not None and fc_model is not None else None
+    )
+    rolling = RollingForecast(fc_model, selection) if fc_model is not None else None
     supervisor = SafetySupervisor(controller, fallback, tagmap.safety)
     client = ScadaClient(endpoint, tagmap, security or ClientSecurity(), timeout_s=timeout_s)
-    config = ServiceConfig(endpoint, name, shadow=shadow, steps=steps, speedup=speedup, watchdog_s=watchdog_s)
-    return ControlService(
+    config = ServiceConfig(
+        endpoint,
+        name,
+        shadow=shadow,
+        steps=steps,
+        speedup=speedup,
+        watchdog_s=watchdog_s,
+        clock_start=clock_start,
+    )
+    service = ControlService(
         station,
         tagmap,
         client,
@@ -71,3 +98,5 @@ def build_service(
         forecast=rolling,
         needs_forecasts=needs,
     )
+    service.prepare(history)
+    return service

@@ -5,8 +5,15 @@ A policy folder holds two files and needs neither torch nor the trainer to run:
 * ``policy.npz`` — the policy network's weights (``pi_w0, pi_b0, …, pi_out_w, pi_out_b``) and the
   observation normalisation (``obs_mean``, ``obs_std``);
 * ``policy.json`` — ``format``, ``station`` (name, n_pumps, step_s), ``obs_names`` (the observation
-  layout, one name per input column), ``act_dim``, ``hidden``, ``obs_clip`` and the training
-  ``config``.
+  layout, one name per input column), ``forecast`` (the forecast rows the policy reads, see
+  :class:`ForecastSpec`; absent for a policy without forecasts), ``act_dim``, ``hidden``,
+  ``obs_clip`` and the training ``config``.
+
+``forecast`` is the forecaster → policy contract: which quantiles, how many lead steps, at which
+step. A service selects exactly those rows from its forecaster's output (the forecaster may
+issue more quantiles or a longer horizon) and refuses, before connecting, a forecaster that
+cannot supply them. A policy written before the field existed gets it from ``obs_names``
+(``fc_q25_k1 … fc_q75_k20``: quantiles 0.25/0.5/0.75, 20 leads, the station's step).
 
 :func:`load_policy` refuses a policy for a station or observation layout it was not trained
 for, with a :class:`~wetwell.errors.ModelError` that says what differs. The forward pass is
@@ -16,6 +23,7 @@ numpy: one observation takes a few tens of microseconds.
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +43,82 @@ _WEIGHTS, _META = "policy.npz", "policy.json"
 
 Array = npt.NDArray[np.floating]
 
+_FC_QUANTILE = re.compile(r"^fc_q(\d+)_k(\d+)$")
+_FC_TRUE = re.compile(r"^fc_true_k(\d+)$")
+
+
+@dataclass(frozen=True)
+class ForecastSpec:
+    """The intake forecasts a policy reads: ``kind``, quantiles, leads 1…``horizon``, ``step_s``.
+
+    ``kind`` is ``"quantiles"`` (rows = ``quantiles`` in that order, each over leads 1…H, as
+    ``Observation.forecast_m3h`` of shape (len(quantiles), H)) or ``"perfect"`` (one row, the
+    recorded intake: only a simulation can supply it).
+    """
+
+    kind: str
+    quantiles: tuple[float, ...]
+    horizon: int
+    step_s: float
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (len(self.quantiles) if self.kind == "quantiles" else 1, self.horizon)
+
+    def describe(self) -> str:
+        if self.kind == "perfect":
+            return f"perfect forecasts (the recorded intake), {self.horizon} leads at {self.step_s:g} s"
+        qs = "/".join(f"q{round(q * 100):02d}" for q in self.quantiles)
+        return f"quantiles {qs}, {self.horizon} leads at {self.step_s:g} s"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "kind": self.kind,
+            "quantiles": list(self.quantiles),
+            "horizon": self.horizon,
+            "step_s": self.step_s,
+        }
+
+    @classmethod
+    def from_dict(cls, doc: Mapping[str, Any]) -> ForecastSpec:
+        return cls(
+            kind=str(doc["kind"]),
+            quantiles=tuple(float(q) for q in doc.get("quantiles", ())),
+            horizon=int(doc["horizon"]),
+            step_s=float(doc["step_s"]),
+        )
+
+
+def forecast_spec_from_obs_names(obs_names: Sequence[str], step_s: float) -> ForecastSpec | None:
+    """The forecast rows an observation layout reads (``fc_qQ_kK`` or ``fc_true_kK``), or None.
+
+    Quantiles keep their order of first appearance (the layout is row-major: all leads of
+    one quantile, then the next). Raises :class:`ModelError` when the leads are not 1…H for
+    every quantile.
+    """
+    quantiles: dict[int, list[int]] = {}
+    true_leads: list[int] = []
+    for name in obs_names:
+        m = _FC_QUANTILE.match(str(name))
+        if m:
+            quantiles.setdefault(int(m.group(1)), []).append(int(m.group(2)))
+            continue
+        t = _FC_TRUE.match(str(name))
+        if t:
+            true_leads.append(int(t.group(1)))
+    if not quantiles and not true_leads:
+        return None
+    leads = list(quantiles.values()) + ([true_leads] if true_leads else [])
+    horizon = len(leads[0])
+    if any(sorted(ls) != list(range(1, horizon + 1)) for ls in leads):
+        raise ModelError(
+            f"forecast columns of the policy do not cover leads 1…H alike for every row: "
+            f"{ {q: (min(ls), max(ls), len(ls)) for q, ls in quantiles.items()} }; re-export the policy"
+        )
+    if true_leads:
+        return ForecastSpec("perfect", (), horizon, float(step_s))
+    return ForecastSpec("quantiles", tuple(q / 100.0 for q in quantiles), horizon, float(step_s))
+
 
 @dataclass(frozen=True)
 class PolicyMeta:
@@ -51,6 +135,11 @@ class PolicyMeta:
     @property
     def obs_dim(self) -> int:
         return len(self.obs_names)
+
+    @property
+    def forecast(self) -> ForecastSpec | None:
+        """The forecast rows the policy reads (from ``obs_names`` and the station step)."""
+        return forecast_spec_from_obs_names(self.obs_names, self.step_s)
 
 
 class PPOPolicy:
@@ -109,6 +198,7 @@ def save_policy(
         "format": POLICY_FORMAT,
         "station": {"name": meta.station_name, "n_pumps": meta.n_pumps, "step_s": meta.step_s},
         "obs_names": list(meta.obs_names),
+        "forecast": None if meta.forecast is None else meta.forecast.to_dict(),
         "act_dim": meta.n_pumps,
         "hidden": list(meta.hidden),
         "obs_clip": meta.obs_clip,
@@ -145,6 +235,18 @@ def load_policy(
         ) from None
     if fmt != POLICY_FORMAT:
         raise ModelError(f"{d / _META}: policy format {fmt}, this wetwell reads format {POLICY_FORMAT}")
+    recorded = doc.get("forecast")
+    if recorded is not None:  # written since the field exists: it must agree with the layout
+        try:
+            spec = ForecastSpec.from_dict(recorded)
+        except (KeyError, TypeError, ValueError) as err:
+            raise ModelError(f"{d / _META}: malformed 'forecast' ({err!r}); re-export the policy") from None
+        if spec != meta.forecast:
+            inferred = "none" if meta.forecast is None else meta.forecast.describe()
+            raise ModelError(
+                f"{d / _META}: 'forecast' says {spec.describe()} but obs_names read {inferred}; "
+                "the file was edited or comes from another run"
+            )
     with np.load(d / _WEIGHTS) as z:
         arrays = {k: z[k] for k in z.files}
     obs_mean, obs_std = arrays.pop("obs_mean"), arrays.pop("obs_std")

@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install test lint typecheck demo bench clean
+.PHONY: install test lint typecheck demo live bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -28,6 +28,10 @@ test: lint typecheck
 
 demo: $(STAMP)
 	$(BIN)/wetwell demo --out demo-out
+
+# The demo's agent operating two served test days through the OPC UA loop (docs/service.md).
+live: $(STAMP)
+	$(BIN)/wetwell control live --demo demo-out --days 2
 
 $(VENV)/.bench-installed: $(STAMP)
 	$(BIN)/python -m pip install -q -e ".[dev,bench]"

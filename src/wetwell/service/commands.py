@@ -143,6 +143,11 @@ def register(app: typer.Typer) -> None:
         user: str | None = typer.Option(None, "--user", help="login; password from $WETWELL_OPCUA_PASSWORD"),
         watchdog_s: float = typer.Option(10.0, "--watchdog-s", help="a step hanging longer is cancelled [s]"),
         quiet: bool = typer.Option(False, "--quiet", help="no per-step status lines"),
+        history: Path | None = typer.Option(
+            None,
+            "--history",
+            help="SCADA export (the station's format, or the canonical record) that fills the forecast window",
+        ),
     ) -> None:
         """Run the control service: read, validate, forecast, act, supervise, write, log."""
         from wetwell.service.loop import install_signal_handlers
@@ -170,7 +175,9 @@ def register(app: typer.Typer) -> None:
                 speedup=speedup,
                 forecaster=forecaster,
                 watchdog_s=watchdog_s,
+                history=history,
             )
+            console.print(f"forecast window: {service.history_note}")
             install_signal_handlers(service)
             reporter = None if quiet else asyncio.create_task(_report(service))
             try:
@@ -227,6 +234,35 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(2) from None
         d = res.decision
         typer.echo(json.dumps({k: d[k] for k in ("promoted", "reason", "running", "candidate")}))
+
+    @control_app.command("live")
+    def live_cmd(
+        demo: Path = typer.Option(Path("demo-out"), "--demo", help="folder `wetwell demo` wrote"),
+        out: Path | None = typer.Option(
+            None, "--out", help="where live.json and live.sqlite go (default DEMO/live)"
+        ),
+        station_path: Path = typer.Option(default_station_path(), "--station", help="station file [YAML]"),
+        days: float = typer.Option(2.0, "--days", help="test days served through the OPC UA loop [d]"),
+        speedup: float = typer.Option(600.0, "--speedup", help="station seconds per wall second"),
+    ) -> None:
+        """The demo's probabilistic agent runs the served test days through OPC UA; figures beside the evaluation's."""
+        import json
+
+        from wetwell.service.live import run_live
+
+        doc = run_live(
+            demo,
+            out or demo / "live",
+            load_station(station_path),
+            days=days,
+            speedup=speedup,
+            progress=lambda msg: console.print(f"[cyan]live[/]: {msg}"),
+        )
+        keys = ("alarm_records", "energy_mwh", "starts_per_day", "level_mean_m")
+        typer.echo(f"policy in charge: {doc['policy_in_charge_share']:.1%} of {doc['steps']} steps")
+        typer.echo(f"takeovers: {json.dumps(doc['takeover_reasons'])}")
+        for name in ("live", "evaluation_path_supervised", "evaluation_path_rules"):
+            typer.echo(f"{name}: " + ", ".join(f"{k} {doc[name][k]}" for k in keys))
 
 
 async def _report(service: object) -> None:

@@ -83,8 +83,9 @@ def forecast_selection(spec: ForecastSpec, forecaster: object, where: str = "--f
         )
     quantiles = getattr(forecaster, "quantiles", None)
     leads = getattr(forecaster, "leads", None)
-    if leads is None and getattr(forecaster, "horizon", None) is not None:
-        leads = list(range(1, int(forecaster.horizon) + 1))
+    horizon_attr = getattr(forecaster, "horizon", None)
+    if leads is None and horizon_attr is not None:
+        leads = list(range(1, int(horizon_attr) + 1))
     step_s = getattr(forecaster, "step_s", None)
     if quantiles is None or leads is None:
         n_rows, horizon = spec.shape

@@ -244,6 +244,9 @@ def register(app: typer.Typer) -> None:
         station_path: Path = typer.Option(default_station_path(), "--station", help="station file [YAML]"),
         days: float = typer.Option(2.0, "--days", help="test days served through the OPC UA loop [d]"),
         speedup: float = typer.Option(600.0, "--speedup", help="station seconds per wall second"),
+        policy: Path | None = typer.Option(
+            None, "--policy", help="run folder of the agent (default DEMO/runs/probabilistic)"
+        ),
     ) -> None:
         """The demo's probabilistic agent runs the served test days through OPC UA; figures beside the evaluation's."""
         import json
@@ -256,6 +259,7 @@ def register(app: typer.Typer) -> None:
             load_station(station_path),
             days=days,
             speedup=speedup,
+            policy=policy,
             progress=lambda msg: console.print(f"[cyan]live[/]: {msg}"),
         )
         keys = ("alarm_records", "energy_mwh", "starts_per_day", "level_mean_m")

@@ -106,9 +106,13 @@ def run_live(
     speedup: float = 600.0,
     tags: Path | None = None,
     port: int = 48431,
+    policy: Path | None = None,
     progress: Any = None,
 ) -> dict[str, Any]:
-    """Run the demo's probabilistic agent through the OPC UA loop for ``days``; returns live.json."""
+    """Run the demo's probabilistic agent through the OPC UA loop for ``days``; returns live.json.
+
+    ``policy`` replaces ``DEMO/runs/probabilistic`` (another run of the same agent).
+    """
     from wetwell.control.rules import RuleController
     from wetwell.control.safety import SafetySupervisor
     from wetwell.emulator.env import load_policy_controller
@@ -123,7 +127,8 @@ def run_live(
 
     say = progress or (lambda _m: None)
     root, out = Path(demo_dir), Path(out_dir)
-    data_dir, run_dir = root / "data", root / "runs" / "probabilistic"
+    data_dir = root / "data"
+    run_dir = Path(policy) if policy is not None else root / "runs" / "probabilistic"
     for need in (
         data_dir / "episodes.parquet",
         root / "history.parquet",
@@ -200,7 +205,7 @@ def run_live(
     eps = {e.episode_id: e for e in load_test_episodes(data_dir, station, ["probabilistic"])}
     ep = eps[eid]
     fc = ep.forecasts["probabilistic"][:n_steps]
-    policy = load_policy_controller(run_dir, station)
+    agent = load_policy_controller(run_dir, station)
 
     def offline(controller: Any, forecasts: bool) -> EpisodeResult:
         traj = run_closed_loop(
@@ -220,9 +225,10 @@ def run_live(
             overflow_m3=None,
         )
 
-    supervised = SafetySupervisor(policy, RuleController(), tagmap.safety)
+    supervised = SafetySupervisor(agent, RuleController(), tagmap.safety)
     doc: dict[str, Any] = {
         "demo_dir": str(root),
+        "policy": str(run_dir),
         "episode_id": eid,
         "start": str(start),
         "steps": n_steps,

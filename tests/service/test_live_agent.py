@@ -1,12 +1,13 @@
 """The trained agent runs the station: real server, real service, a trained policy, its real forecaster.
 
-Everything is real at small sizes: 14 simulated summer days of the test station under
-today's rules → ingest → ``forecast fit`` (7 quantiles, GBT among them) → emulator fit → a
+Everything is real at small sizes: 14 simulated days of the test station under today's
+rules → ingest → the GBT fit of ``forecast fit`` (7 quantiles) and its episode forecasts → emulator fit → a
 short PPO run of the probabilistic agent (which reads q25/q50/q75 only). Then the next,
 calm day is served by a virtual station behind OPC UA, and the service runs the policy with
 the forecaster, its rolling window filled from the history export. Checked: the policy is
 in charge on ≥ 95 % of the day's steps, every takeover carries a named reason, and a
-restarted service (same log, no export) has the policy in charge again within 2 steps.
+restarted service (same log, no export: the day it logged fills the window) has the policy
+in charge again within 2 steps.
 """
 
 from __future__ import annotations
@@ -31,8 +32,12 @@ from wetwell.data.ingest import ingest
 from wetwell.emulator.env import make_batched_env
 from wetwell.emulator.fit import fit_emulator
 from wetwell.errors import ConfigError
-from wetwell.forecast.forecaster import load_forecaster
-from wetwell.forecast.pipeline import fit_suite
+from wetwell.forecast import features as ft
+from wetwell.forecast import io as fio
+from wetwell.forecast.episodes import STATE_QUANTILES, episode_forecasts, out_of_sample_rows, training_rows
+from wetwell.forecast.forecaster import DEFAULT_QUANTILES, Forecaster, load_forecaster
+from wetwell.forecast.models import GBT_DEFAULTS
+from wetwell.service.loop import ControlService
 from wetwell.service.opcua_server import PlantServer
 from wetwell.service.runner import build_service
 from wetwell.service.security import ServerSecurity
@@ -43,14 +48,15 @@ from wetwell.station.simulate import simulate_history, write_history
 
 DAYS = 14
 HORIZON = 10
-SPEEDUP = 3000.0  # 120 s steps → 40 ms of wall time per step
+RESTART_STEPS = 10
+SPEEDUP = 2400.0  # 120 s steps → 50 ms of wall time per step
 TRAIN = dict(
-    iterations=40,
+    iterations=400,
     timesteps_per_update=400,
     gae_horizon=HORIZON,
     minibatch_size=200,
     epochs=4,
-    eval_every=40,
+    eval_every=400,
     learning_rate=1e-3,
 )
 
@@ -72,25 +78,42 @@ def _station() -> Station:
     return station_from_dict(data, "test station")
 
 
+def _forecast_fit(data_dir: Path, model_dir: Path) -> None:
+    """What ``wetwell forecast fit`` does for its GBT model, at a small size.
+
+    The same calls as :func:`wetwell.forecast.pipeline.fit_suite` — the out-of-sample rows,
+    the purged training rows, the 7-quantile fit saved where ``load_forecaster`` finds it,
+    and the episode forecasts (q25/q50/q75, test episodes from that saved model, training
+    episodes out of fold) — without the three benchmark models (the linear quantile fit alone
+    takes minutes on a loaded 2-core machine).
+    """
+    series, _ = ft.uniform_series(fio.load_grid_inflow(data_dir)[0])
+    eps = fio.load_episodes(data_dir)
+    test, _ = out_of_sample_rows(pd.DatetimeIndex(series.index), eps)
+    train_rows = training_rows(test, HORIZON, ft.history_steps(ft.uniform_series(series)[1], 8))
+    opts = dict(horizon=HORIZON, n_lags=8, params=dict(GBT_DEFAULTS), seed=0, max_rows=4000)
+    model = Forecaster("gbt", quantiles=DEFAULT_QUANTILES, **opts).fit(series, train_rows)  # type: ignore[arg-type]
+    model.save(model_dir / "gbt")
+    frame, _ = episode_forecasts(
+        series,
+        eps,
+        lambda: Forecaster("gbt", quantiles=STATE_QUANTILES, **opts),  # type: ignore[arg-type]
+        test,
+        n_folds=2,
+        test_model=model,
+    )
+    frame.to_parquet(data_dir / fio.FORECASTS, index=False)
+
+
 @pytest.fixture(scope="module")
 def artifacts(tmp_path_factory: pytest.TempPathFactory) -> Artifacts:
     st = _station()
     root = tmp_path_factory.mktemp("live")
-    start = pd.Timestamp("2024-06-03", tz="UTC")  # summer: few storms
+    start = pd.Timestamp("2024-03-01", tz="UTC")
     sim = simulate_history(st, days=DAYS, seed=11, start=start)
     write_history(sim, root / "history.parquet")
     ingest(root / "history.parquet", st, root / "data")
-    fit_suite(
-        root / "data",
-        root / "forecast",
-        horizon=HORIZON,
-        lags=8,
-        trials=0,
-        episode_folds=2,
-        max_rows_gbt=4000,
-        max_rows_lqr=4000,
-        seed=0,
-    )
+    _forecast_fit(root / "data", root / "forecast")
     fit_emulator(root / "data", st, root / "emulator", checks=False, drift=False)
     cfg = PPOConfig(**TRAIN)  # type: ignore[arg-type]
     env = make_batched_env(
@@ -104,7 +127,7 @@ def artifacts(tmp_path_factory: pytest.TempPathFactory) -> Artifacts:
     train(env, None, cfg, root / "run", progress=False)
     # The calm day after the record: the intake the served station will see.
     day_start = start + pd.Timedelta(days=DAYS)
-    n = int(86400 / st.step_s)
+    n = int(86400 / st.step_s) + RESTART_STEPS
     q = generate_intake(st.virtual.intake, day_start, n, st.step_s, np.random.default_rng(12))
     return Artifacts(
         st, root / "history.parquet", root / "forecast", root / "run", day_start, q["inflow_m3h"].to_numpy()
@@ -124,6 +147,25 @@ def _server(art: Artifacts, pki: Path, level_m: float) -> PlantServer:
         initial_level_m=level_m,
         inflow_m3h=art.day_inflow_m3h,
     )
+
+
+async def _lockstep(server: PlantServer, service: ControlService) -> None:
+    """Run ``service`` with the served station one step ahead of it, step for step.
+
+    The station advances (and publishes) right after each service step, instead of on its
+    own clock: on a loaded 2-core machine a stall of one wall second is 20 station steps at
+    ×2400, which would test the machine's load rather than the policy. The OPC UA reads,
+    writes, validation and timestamps are the real ones.
+    """
+    task = asyncio.create_task(service.run())
+    seen = 0
+    while not task.done():
+        if service.steps_done > seen:
+            seen = service.steps_done
+            server.advance()
+            await server._publish()  # the server's own publishing of the new state
+        await asyncio.sleep(0.001)
+    await task
 
 
 def test_the_policy_artifact_states_its_forecast_rows(artifacts: Artifacts) -> None:
@@ -162,30 +204,35 @@ def test_policy_in_charge_of_a_calm_day_and_after_a_restart(
     artifacts: Artifacts, tagmap: TagMap, pki: Path, tmp_path: Path
 ) -> None:
     art = artifacts
-    n_day = art.day_inflow_m3h.size
+    n_day = int(86400 / art.station.step_s)
+    restart_steps = RESTART_STEPS
     assert art.day_inflow_m3h.max() < 0.9 * art.station.virtual.intake.max_m3h, "a calm day"
     db = tmp_path / "log.sqlite"
-    restart_steps = 10
 
     server = _server(art, pki, art.station.levels.setpoint_m)
-    common = dict(
-        station=art.station,
-        tags=tagmap,
-        policy=str(art.policy),
-        log=db,
-        endpoint=server.endpoint,
-        speedup=SPEEDUP,
-        forecaster=art.forecaster,
-    )
+    common = dict(station=art.station, tags=tagmap, log=db, endpoint=server.endpoint, speedup=SPEEDUP)
     # Built before the server starts, so the station does not run ahead while the export is read.
-    first = build_service(**common, steps=n_day - restart_steps, history=art.history)  # type: ignore[arg-type]
+    first = build_service(
+        **common,  # type: ignore[arg-type]
+        policy=str(art.policy),
+        forecaster=art.forecaster,
+        steps=n_day,
+        history=art.history,
+    )
+    # The restart reuses the loaded policy and forecaster, so it takes milliseconds of wall
+    # time (at ×SPEEDUP each wall second is 20 station steps the window would miss).
+    policy, forecaster = first.supervisor.primary, first.forecast.forecaster  # type: ignore[union-attr]
 
     async def main() -> tuple[str, str]:
-        async with server:
-            await first.run()
-            second = build_service(**common, steps=restart_steps)  # type: ignore[arg-type]
-            await second.run()
-            return first.history_note, second.history_note
+        await server.start_endpoint()
+        await first.client.connect(check_nodes=True)
+        try:
+            await _lockstep(server, first)
+            second = build_service(**common, policy=policy, forecaster=forecaster, steps=restart_steps)  # type: ignore[arg-type]
+            await _lockstep(server, second)
+        finally:
+            await server.stop()
+        return first.history_note, second.history_note
 
     note1, note2 = asyncio.run(main())
     # Where the window came from, and how full it was.
@@ -195,8 +242,8 @@ def test_policy_in_charge_of_a_calm_day_and_after_a_restart(
     assert note2.startswith(f"{need}/{need} steps of intake history from transition log"), note2
 
     got = rows(db)
-    assert [r["step"] for r in got] == list(range(n_day))
-    day = got[: n_day - restart_steps]
+    assert [r["step"] for r in got] == list(range(n_day + restart_steps))
+    day = got[:n_day]
     in_charge = [not r["fallback"] for r in day]
     share = sum(in_charge) / len(day)
     takeovers = Counter(r["reason"].split(":")[0] for r in day if r["fallback"])
@@ -207,7 +254,7 @@ def test_policy_in_charge_of_a_calm_day_and_after_a_restart(
     state = json.loads(day[5]["state_json"])
     assert np.shape(state["forecast_m3h"]) == (3, HORIZON)
     # The restart: the policy is back in charge within 2 steps.
-    after = got[n_day - restart_steps :]
+    after = got[n_day:]
     first_policy = next(k for k, r in enumerate(after) if not r["fallback"])
     assert first_policy <= 2, [r["reason"] for r in after[:4]]
     policy = load_policy(art.policy / "policy")

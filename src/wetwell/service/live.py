@@ -40,6 +40,8 @@ from wetwell.plant import Plant, PlantStep
 
 if TYPE_CHECKING:
     from wetwell.evaluate.kpis import EpisodeResult
+    from wetwell.service.loop import ControlService
+    from wetwell.service.opcua_server import PlantServer
 
 LIVE_JSON = "live.json"
 LIVE_LOG = "live.sqlite"
@@ -86,6 +88,19 @@ def _episode_result(level0_m: float, steps: list[PlantStep]) -> EpisodeResult:
         power_kw=np.array([s.power_kw for s in steps]),
         overflow_m3=np.array([s.overflow_m3 for s in steps]),
     )
+
+
+async def start_when_connected(server: PlantServer, service: ControlService) -> None:
+    """Open the server's endpoint, connect the service, then start the station's clock.
+
+    So the served station's step 0 is the service's step 0: no steps under the station's
+    local rules while the client connects (seconds under load, many steps at a speed-up).
+    """
+    await server.start_endpoint()
+    await service.client.connect(check_nodes=True)
+    # PlantServer.start() opens the endpoint and starts the clock together; the clock alone
+    # is its _run task (stopped by PlantServer.stop()).
+    server._task = asyncio.create_task(server._run())
 
 
 def _log_rows(db: Path) -> list[sqlite3.Row]:
@@ -183,8 +198,11 @@ def run_live(
             initial_level_m=level0,
             inflow_m3h=inflow[:-1],
         )
-        async with server:
+        await start_when_connected(server, service)
+        try:
             await service.run()
+        finally:
+            await server.stop()
 
     asyncio.run(serve_and_run())
     if len(plant.steps) < n_steps:

@@ -211,7 +211,14 @@ class ControlService:
         return self.steps_done
 
     async def _connect_first(self) -> None:
-        """The first connection: configuration errors stop the service; outages are retried."""
+        """The first connection: configuration errors stop the service; outages are retried.
+
+        A client connected beforehand (a caller that starts a virtual station's clock only once
+        the service is connected) is used as it is.
+        """
+        if self.client.connected:
+            self.log.event("connected", self.config.endpoint)
+            return
         while not self._stop.is_set():
             try:
                 await self.client.connect(check_nodes=True)

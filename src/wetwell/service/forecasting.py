@@ -11,8 +11,9 @@ The policy reads only some of the forecaster's rows (the contract of
 leads those are, once, at start, and refuses a forecaster that cannot supply them;
 :class:`RollingForecast` then returns just that block each step.
 
-A forecast is *unavailable* (``None``) while the window is still filling, when the window
-holds an invalid reading, or when the model raises or returns non-finite values; the
+A forecast is *unavailable* (``None``) while the window is still filling, when the latest
+intake reading is invalid or more than half the window is missing (older gaps are filled by
+the forecaster from earlier values, as in the evaluation's episode forecasts), or when the model raises or returns non-finite values; the
 service then tells the supervisor, which falls back to the rule control if the policy needs
 forecasts.
 """
@@ -32,6 +33,8 @@ from wetwell.control.base import FloatArray
 from wetwell.control.ppo.policy import ForecastSpec
 from wetwell.errors import ConfigError
 
+#: A window with more missing intake values than this share gives no forecast.
+MAX_MISSING_SHARE = 0.5
 #: Two quantile levels closer than this are the same level.
 _Q_TOL = 1e-6
 
@@ -157,9 +160,17 @@ class RollingForecast:
             self.reason = f"warm-up {len(self._window)}/{self.history_steps} steps"
             return None
         history = np.fromiter(self._window, dtype=float, count=len(self._window))
-        if not np.isfinite(history).all():
-            self.reason = f"{int((~np.isfinite(history)).sum())} invalid intake readings in the window"
+        missing = int((~np.isfinite(history)).sum())
+        if not np.isfinite(history[-1]) or missing > self.history_steps * MAX_MISSING_SHARE:
+            where = (
+                "the latest intake reading is"
+                if not np.isfinite(history[-1])
+                else f"{missing} intake readings are"
+            )
+            self.reason = f"{where} invalid in the window ({missing}/{self.history_steps} missing)"
             return None
+        # Older gaps are left to the forecaster, which fills them from earlier values as the
+        # evaluation's episode forecasts do (``predict_one`` / ``predict_array(impute=True)``).
         try:
             out = np.asarray(self.forecaster.predict_one(history, issue_time), dtype=float)
         except Exception as err:

@@ -182,6 +182,7 @@ def run_live(
         steps=n_steps,
         forecaster=root / "forecast",
         history=root / "history.parquet",
+        clock_start=start,  # the served days, not the end of the record (which covers them)
     )
     say(service.history_note)
 

@@ -265,7 +265,12 @@ def register(app: typer.Typer) -> None:
         keys = ("alarm_records", "energy_mwh", "starts_per_day", "level_mean_m")
         typer.echo(f"policy in charge: {doc['policy_in_charge_share']:.1%} of {doc['steps']} steps")
         typer.echo(f"takeovers: {json.dumps(doc['takeover_reasons'])}")
-        for name in ("live", "evaluation_path_supervised", "evaluation_path_rules"):
+        for name in (
+            "live",
+            "evaluation_path_supervised",
+            "evaluation_path_unsupervised",
+            "evaluation_path_rules",
+        ):
             typer.echo(f"{name}: " + ", ".join(f"{k} {doc[name][k]}" for k in keys))
 
 

@@ -15,7 +15,8 @@ On the folder ``wetwell demo`` wrote, :func:`run_live`:
 4. beside them, the evaluation's own path for the same steps: the same policy under the
    same :class:`~wetwell.control.safety.SafetySupervisor` in :func:`run_closed_loop` on the
    physics, with the episode forecasts of ``forecasts.parquet`` (as ``wetwell evaluate``
-   runs it), and the rules alone.
+   runs it; and without the supervisor, as ``wetwell evaluate`` runs it today), and the rules
+   alone.
 
 It writes ``OUT/live.json`` and ``OUT/live.sqlite`` (the transition log).
 """
@@ -262,6 +263,7 @@ def run_live(
         "live": figures(station, [live]),
         "live_log_steps": len(rows),
         "evaluation_path_supervised": figures(station, [offline(supervised, True)]),
+        "evaluation_path_unsupervised": figures(station, [offline(agent, True)]),
         "evaluation_path_rules": figures(station, [offline(RuleController(), False)]),
     }
     (out / LIVE_JSON).write_text(json.dumps(doc, indent=2, default=float) + "\n")

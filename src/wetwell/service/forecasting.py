@@ -104,7 +104,7 @@ def forecast_selection(spec: ForecastSpec, forecaster: object, where: str = "--f
         if not hit:
             raise ConfigError(
                 f"{side} but {policy_side}: q{q * 100:g} is missing; refit with "
-                f"`wetwell forecast fit` including quantile {q:g}"
+                f"`wetwell forecast fit --quantiles …` including {q:g}"
             )
         rows.append(hit[0])
     missing = [k for k in range(1, spec.horizon + 1) if k not in leads]

@@ -99,7 +99,7 @@ class ControlService:
         self.config = config
         self.forecast = forecast
         self.needs_forecasts = needs_forecasts
-        self.validator = ReadingValidator(tagmap, config.speedup)
+        self.validator = ReadingValidator(tagmap, config.speedup, station)
         self.backoff = Backoff(config.backoff_initial_s, config.backoff_max_s)
         self._retry_at = 0.0
         self._stop = asyncio.Event()

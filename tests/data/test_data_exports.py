@@ -472,7 +472,8 @@ def test_split_warns_when_the_test_share_is_far_and_flows_only_in_test(tmp_path)
     rec = _records(600)
     rec = rec.drop(index=range(380, 400)).reset_index(drop=True)  # a gap: two episodes
     rec.loc[400:, "inflow_m3h"] += 9000.0  # the storm is in the last episode only
-    rec.loc[400:, "pump3_power_kw"] = 90.0
+    # a real meter's noise: a flat 90.000 kW for 400 min is a frozen reading (data/stuck.py)
+    rec.loc[400:, "pump3_power_kw"] = 90.0 + np.random.default_rng(1).standard_normal(len(rec) - 400)
     src = tmp_path / "scada.csv"
     rec.to_csv(src, index=False)
     code, text, q = _ingest(src, default_station_path(), tmp_path / "out")

@@ -193,3 +193,45 @@ def test_supervised_command_always_within_limits(
             assert ((v == 0) | ((v >= lo) & (v <= hi))).all()
         if not np.isfinite(level) or raises or not forecast_ok:
             assert d.fallback
+
+
+# ---------------------------------------------------------------- low-level guard
+
+
+def test_low_guard_steps_down_and_stops_at_the_bottom(station: Station) -> None:
+    sup = make(station, Fixed(frac(1, 1, 1, 1, 1)))
+    low_m = SafetyLimits().low_guard_m(station)
+    assert low_m == pytest.approx(station.levels.band_low_m + 0.3)
+    d = sup.decide(obs_at(station, low_m + 0.5, 0))
+    assert not d.fallback  # above the guard the policy's (rate-limited) command passes
+    d = sup.decide(obs_at(station, low_m, 1))
+    assert d.fallback and any(r.startswith("low_level_guard") for r in d.reasons)
+    vfd = station.is_vfd
+    lo = np.array([p.drive.min_freq_hz for p in station.pumps])
+    v = d.command.values
+    # The rules' minimum: VFDs at most at minimum frequency, the fixed-speed pump stopped.
+    assert (v[~vfd] == 0).all() and (v[vfd] <= lo[vfd] + 1e-9).all()
+    d = sup.decide(obs_at(station, station.levels.bottom_m - 0.01, 2))
+    assert (d.command.values == 0).all()
+
+
+def test_full_power_policy_never_leaves_the_band_low_edge(station: Station) -> None:
+    """Every pump flat out for two days of the virtual station's own intake: the level stays in the band."""
+    import pandas as pd
+
+    from wetwell.station.intake import generate_intake
+    from wetwell.station.plant import VirtualStation
+    from wetwell.station.simulate import run_closed_loop
+
+    n = int(2 * 86400 / station.step_s)
+    intake = generate_intake(
+        station.virtual.intake, pd.Timestamp("2024-06-01"), n, station.step_s, np.random.default_rng(3)
+    )["inflow_m3h"].to_numpy()
+    online = np.ones((n, station.n_pumps), dtype=bool)
+    full = Fixed(frac(*([1.0] * station.n_pumps)))
+    raw = run_closed_loop(VirtualStation(station), full, intake, online, station.levels.setpoint_m)
+    # Unsupervised, the same policy drains the tank to the floor (the test can fail).
+    assert raw["level_m"].min() < station.levels.band_low_m
+    sup = SafetySupervisor(full, RuleController(), SafetyLimits())
+    traj = run_closed_loop(VirtualStation(station), sup, intake, online, station.levels.setpoint_m)
+    assert traj["level_m"].min() >= station.levels.band_low_m

@@ -15,6 +15,13 @@ DIGEST §2) and guarantees two things, whatever the inputs:
    malformed command, or the forecasts it needs are unavailable. The policy gets control
    back only after ``recovery_steps`` consecutive clean steps, and the level guard releases
    only ``guard_release_m`` below the guard (hysteresis, so the two do not chatter).
+3. **Low-level guard.** When the level, or the level one step ahead at its last step's rate
+   of fall, is at or below ``levels.band_low_m + low_guard_above_band_m``, the fallback
+   takes over as well (it releases ``guard_release_m`` higher), and whatever is sent
+   steps down to the rules' minimum: a running variable-speed pump at most at its minimum
+   frequency (a power set-point at the stop threshold, which the drive realises at minimum
+   speed), a fixed-speed pump stopped. At or below ``levels.bottom_m`` every pump stops. A
+   policy that runs every pump flat out therefore cannot empty the tank.
 
 The fallback runs on every step, even while the policy is in charge, so its internal state
 (PI integrator, pump staging) stays warm and the switch is bumpless. Each step's
@@ -41,6 +48,7 @@ from wetwell.errors import ConfigError
 #: Reasons recorded in :attr:`Decision.reasons` (a prefix, then ``:detail``).
 REASON_SENSOR = "sensor_invalid"
 REASON_GUARD = "level_guard"
+REASON_LOW_GUARD = "low_level_guard"
 REASON_POLICY_ERROR = "policy_error"
 REASON_POLICY_SLOW = "policy_slow"
 REASON_POLICY_OUTPUT = "policy_bad_output"
@@ -60,6 +68,11 @@ class SafetyLimits(BaseModel):
     )
     guard_release_m: float = Field(
         0.3, ge=0, description="the guard releases this far [m] below guard_level_m"
+    )
+    low_guard_above_band_m: float = Field(
+        default=0.3,
+        ge=0,
+        description="at or below levels.band_low_m + this [m] the fallback takes over and the pumps step down",
     )
     max_delta_frac: float = Field(
         default=0.5, gt=0, le=1, description="largest policy power change per step [-]"
@@ -85,6 +98,17 @@ class SafetyLimits(BaseModel):
                 f"safety.guard_release_m = {self.guard_release_m} m puts the release level below the "
                 f"bottom level {station.levels.bottom_m} m; use a smaller release"
             )
+        low_m = self.low_guard_m(station)
+        if not low_m + self.guard_release_m < self.guard_level_m - self.guard_release_m:
+            raise ConfigError(
+                f"safety.low_guard_above_band_m = {self.low_guard_above_band_m} m puts the low-level guard "
+                f"({low_m:.2f} m, released {self.guard_release_m} m higher) into the high-level guard's "
+                f"range (released below {self.guard_level_m - self.guard_release_m:.2f} m); use a smaller value"
+            )
+
+    def low_guard_m(self, station: Station) -> float:
+        """The level [m] at or below which the low-level guard engages."""
+        return station.levels.band_low_m + self.low_guard_above_band_m
 
 
 @dataclass(frozen=True)
@@ -140,6 +164,10 @@ class SafetySupervisor:
         self._in_fallback = True  # until the policy has shown recovery_steps clean steps
         self._clean_steps = self.limits.recovery_steps  # a clean start hands over at once
         self._guard_on = False
+        self._low_on = False
+        self._low_m = self.limits.low_guard_m(station)
+        self._bottom_m = station.levels.bottom_m
+        self._prev_level_m = math.nan
         self._last_sent: PumpCommand | None = None
         self._last_fallback: PumpCommand | None = None
         self.last = None
@@ -179,8 +207,19 @@ class SafetySupervisor:
                 self._guard_on = True
             elif obs.level_m < lim.guard_level_m - lim.guard_release_m:
                 self._guard_on = False
+            # Look one step ahead at the last step's rate of fall: at full power a tank can fall
+            # further in a step than any fixed margin (0.5 m on the default station).
+            fall_m = obs.level_m - self._prev_level_m
+            ahead_m = obs.level_m + min(fall_m, 0.0) if math.isfinite(fall_m) else obs.level_m
+            if ahead_m <= self._low_m:
+                self._low_on = True
+            elif ahead_m > self._low_m + lim.guard_release_m:
+                self._low_on = False
+            self._prev_level_m = obs.level_m
         if self._guard_on:
             reasons.append(f"{REASON_GUARD}:{obs.level_m:.3f}m")
+        if self._low_on:
+            reasons.append(f"{REASON_LOW_GUARD}:{obs.level_m:.3f}m")
 
         # The fallback runs every step so its state stays warm.
         fb_limited: list[str] = []
@@ -190,6 +229,7 @@ class SafetySupervisor:
         except Exception as err:  # the rule control itself failed: hold the last safe command
             reasons.append(f"{REASON_FALLBACK_ERROR}:{type(err).__name__}: {err}")
             fb_cmd = self._hold(obs)
+        fb_cmd = self._step_down(fb_cmd, obs, fb_limited)
         self._last_fallback = fb_cmd
 
         # The policy: every failure is a reason, never an exception.
@@ -227,7 +267,9 @@ class SafetySupervisor:
         if use_fallback or proposed is None:
             command, limited = fb_cmd, fb_limited
         else:
-            command = self._limit(proposed, obs, rate_limit=True, notes=limited)
+            command = self._step_down(
+                self._limit(proposed, obs, rate_limit=True, notes=limited), obs, limited
+            )
         self._last_sent = command
         decision = Decision(
             step=obs.step,
@@ -342,6 +384,28 @@ class SafetySupervisor:
         if (v[~online] > 0).any():
             notes.append("offline pumps stopped")
         return np.where(online, v, 0.0)
+
+    def _step_down(self, cmd: PumpCommand, obs: Observation, notes: list[str]) -> PumpCommand:
+        """The low-level guard's cap: the rules' minimum while it is on, every pump stopped at the bottom."""
+        if not math.isfinite(obs.level_m):
+            return cmd
+        if obs.level_m <= self._bottom_m:
+            if (cmd.values > 0).any():
+                notes.append("stopped at the bottom level")
+            zeros = np.zeros_like(cmd.values, dtype=float)
+            return PumpCommand(power_frac=zeros) if cmd.power_frac is not None else PumpCommand(freq_hz=zeros)
+        if not self._low_on:
+            return cmd
+        v = np.asarray(cmd.values, dtype=float)
+        if cmd.power_frac is not None:
+            # A set-point at the stop threshold runs a VFD at its minimum speed (station/drives.py).
+            floor = max(self._stop_frac, 1e-3)
+            out = np.where(self._is_vfd, np.where(v > self._stop_frac, np.minimum(v, floor), 0.0), 0.0)
+        else:
+            out = np.where(self._is_vfd, np.where(v > 0, np.minimum(v, self._min_hz), 0.0), 0.0)
+        if not np.allclose(out, v):
+            notes.append("stepped down to minimum speed (low level)")
+        return PumpCommand(power_frac=out) if cmd.power_frac is not None else PumpCommand(freq_hz=out)
 
     def _hold(self, obs: Observation) -> PumpCommand:
         """The last command sent, re-limited; all stopped when there is none."""

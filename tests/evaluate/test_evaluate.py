@@ -16,7 +16,7 @@ from wetwell.errors import ModelError
 from wetwell.evaluate.kpis import FIGURES
 from wetwell.evaluate.scenarios import find_policy_runs
 
-SCENARIOS = {"history", "rules", "ppo_none", "ppo_perfect", "optimum"}
+SCENARIOS = {"history", "rules", "ppo_none", "ppo_perfect", "ppo_none_raw", "ppo_perfect_raw", "optimum"}
 
 
 def _invoke(*args: str) -> None:
@@ -97,6 +97,22 @@ def test_report_shape(pipeline):
     html = (d / "report" / "index.html").read_text()
     assert html.count("data:image/png;base64,") >= 3 and "Model versus plant" in html
     assert doc["training_quartiles"]["ppo_none"]["evaluations"] >= 1
+
+
+def test_agents_run_supervised_with_the_tag_maps_limits(pipeline):
+    """The headline agents run under the supervisor (takeovers counted); the raw rows without it."""
+    _, doc = pipeline
+    assert doc["safety"]["tags"].endswith("default.tags.yaml")
+    assert doc["safety"]["limits"]["guard_level_m"] == 7.0
+    steps = doc["test_steps"] - doc["test_episodes"]
+    for variant in ("none", "perfect"):
+        for side in ("emulator", "plant"):
+            sup, raw = doc["scenarios"][f"ppo_{variant}"][side], doc["scenarios"][f"ppo_{variant}_raw"][side]
+            assert 0 <= sup["fallback_steps"] <= steps and sup["takeovers_per_day"] >= 0
+            assert raw["fallback_steps"] is None and raw["takeovers_per_day"] is None
+            # The low-level guard keeps a deployed agent out of dry running on the physics.
+            if side == "plant":
+                assert sup["dry_records"] == 0, variant
 
 
 def test_optimum_is_the_yardstick(pipeline):

@@ -17,20 +17,38 @@ def headline_table(doc: dict, side: str = "emulator") -> Table:
     table = Table(
         title=f"{doc['station']}: {doc['test_episodes']} test episodes, {doc['test_days']:.1f} days, on the {side}"
     )
-    for col in ("scenario", "alarm records", "energy MWh", "vs rules", "level m", "saving captured"):
+    cols = (
+        "scenario",
+        "alarm records",
+        "dry records",
+        "energy MWh",
+        "vs rules",
+        "vs rules corrected",
+        "level m",
+        "starts/day",
+        "takeovers/day",
+        "saving captured",
+    )
+    for col in cols:
         table.add_column(col, justify="left" if col == "scenario" else "right")
     for r in headline_rows(doc["scenarios"], side):
-        vs = "–" if r["saving_vs_rules_pct"] is None else f"{r['saving_vs_rules_pct']:+.1f} %"
-        cap = "–" if r["saving_captured"] is None else f"{r['saving_captured']:.2f}"
         table.add_row(
-            SCENARIO_LABELS[r["scenario"]],
+            SCENARIO_LABELS.get(r["scenario"], r["scenario"]),
             str(r["alarm_records"]),
+            str(r["dry_records"]),
             f"{r['energy_mwh']:.1f}",
-            vs,
+            _pct(r["saving_vs_rules_pct"]),
+            _pct(r["saving_vs_rules_corrected_pct"]),
             r["level"],
-            cap,
+            f"{r['starts_per_day']:.1f}",
+            "–" if r["takeovers_per_day"] is None else f"{r['takeovers_per_day']:.1f}",
+            "–" if r["saving_captured"] is None else f"{r['saving_captured']:.2f}",
         )
     return table
+
+
+def _pct(v: float | None) -> str:
+    return "–" if v is None else f"{v:+.1f} %"
 
 
 def register(app: typer.Typer) -> None:
@@ -47,6 +65,11 @@ def register(app: typer.Typer) -> None:
         ),
         sweep: Path | None = typer.Option(
             None, "--sweep", help="a `wetwell sweep` folder whose alarms-energy trade-off joins the report"
+        ),
+        tags: Path | None = typer.Option(
+            None,
+            "--tags",
+            help="the service's tag map whose safety limits the agents run under (default: the built-in one)",
         ),
     ) -> None:
         """Score rules, PPO and the optimum on the test episodes, on the emulator and the physics."""
@@ -66,6 +89,7 @@ def register(app: typer.Typer) -> None:
                     station,
                     progress=lambda m: bar.update(task, description=m),
                     sweep_dir=sweep,
+                    tags=tags,
                 )
         except WetwellError as err:
             console.print(f"[red]error:[/red] {err}")

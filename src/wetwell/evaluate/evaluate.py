@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from wetwell.config import Station, load_station
+from wetwell.control.safety import SafetyLimits
 from wetwell.emulator.model import load_emulator
 from wetwell.evaluate.report import write_report
 from wetwell.evaluate.scenarios import find_policy_runs, load_test_episodes, run_scenarios
@@ -20,11 +21,14 @@ def evaluate(
     station: Station | str | Path | None = None,
     progress: Callable[[str], None] | None = None,
     sweep_dir: str | Path | None = None,
+    tags: str | Path | None = None,
 ) -> dict[str, Any]:
     """Run every scenario on the test episodes of ``data_dir``; write ``out_dir``; return evaluation.json.
 
     ``station``: the plant's physics (a station file or object); by default the station the
     emulator was fitted for. ``sweep_dir``: a reward sweep whose trade-off joins the report.
+    ``tags``: the service's tag map whose ``safety:`` limits the supervised agents run under
+    (default: the built-in one, ``stations/default.tags.yaml``).
     """
     emulator = load_emulator(emulator_dir)
     st = (
@@ -34,9 +38,28 @@ def evaluate(
         if isinstance(station, Station)
         else load_station(station)
     )
+    limits, tags_path = deployed_limits(st, tags)
     runs = find_policy_runs(run_dirs)
     episodes = load_test_episodes(data_dir, st, runs.keys())
-    results, disc = run_scenarios(st, emulator, episodes, runs, progress)
+    results, disc = run_scenarios(st, emulator, episodes, runs, progress, limits)
+    safety = {"tags": tags_path, "limits": limits.model_dump()}
     return write_report(
-        out_dir, st, episodes, results, {v: r.run_dir for v, r in runs.items()}, disc, sweep_dir
+        out_dir, st, episodes, results, {v: r.run_dir for v, r in runs.items()}, disc, sweep_dir, safety
     )
+
+
+def deployed_limits(station: Station, tags: str | Path | None = None) -> tuple[SafetyLimits, str]:
+    """The supervisor's limits as the service reads them (``wetwell.service.tags.load_tagmap``).
+
+    A tag map given is checked against ``station`` in full, as ``wetwell control run`` does;
+    the built-in one (written for the default station's pumps) lends only its ``safety:``
+    block, checked against the station's levels.
+    """
+    from wetwell.service.tags import default_tagmap_path, load_tagmap
+
+    if tags is not None:
+        return load_tagmap(tags, station).safety, str(tags)
+    path = default_tagmap_path()
+    limits = load_tagmap(path).safety
+    limits.check_against(station)
+    return limits, str(path)

@@ -6,16 +6,26 @@ simulated scenario and the recorded history have the same number of records.
 
 | figure | unit | definition |
 |---|---|---|
-| ``alarm_records`` | records | levels above ``levels.alarm_m`` |
+| ``alarm_records`` | records | levels above ``levels.alarm_m`` (:func:`wetwell.alarm.above_alarm`) |
 | ``alarm_events`` | events | entries above ``levels.alarm_m`` (an episode that starts above counts one) |
 | ``unavoidable_alarms`` | events | episodes that start above ``levels.alarm_m`` |
+| ``dry_records`` | records | levels below the band's low edge ``levels.band_low_m`` (:func:`wetwell.alarm.dry_running`) |
+| ``dry_events`` | events | entries below ``levels.band_low_m`` |
 | ``overflow_records`` | records | levels at or above ``levels.overflow_m`` |
 | ``overflow_m3`` | m³ | spilled volume (``None`` where the model does not estimate it) |
 | ``energy_mwh`` | MWh | pump energy |
 | ``kwh_per_m3`` | kWh/m³ | energy per pumped volume |
+| ``stored_change_m3`` | m³ | water left in the tank: Σ over episodes of V(last level) − V(first level) |
+| ``energy_corrected_mwh`` | MWh | ``energy_mwh`` + ``stored_change_m3`` × ``kwh_per_m3``: what pumping the tank back to its initial level at the scenario's own kWh/m³ would add (less, when it ends lower) |
 | ``level_mean_m``, ``level_std_m`` | m | over all records |
 | ``starts_per_day`` | 1/day | pump starts per day of operation |
+| ``fallback_steps`` | steps | steps the supervisor sent the fallback's command (``None`` without a supervisor) |
+| ``takeovers_per_day`` | 1/day | entries into fallback per day (``None`` without a supervisor) |
 | ``saving_captured`` | – | (rules − this) / (rules − optimum) on energy, same model |
+| ``saving_captured_corrected`` | – | the same on ``energy_corrected_mwh`` |
+
+Every energy comparison between scenarios is given raw and corrected for the water left in
+the tank: scenarios start from the same recorded level but end at different ones.
 """
 
 from __future__ import annotations
@@ -26,7 +36,9 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from wetwell.alarm import above_alarm, dry_running, events
 from wetwell.config import Station
+from wetwell.station.tank import TankGeometry
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -34,34 +46,43 @@ FIGURES = (
     "alarm_records",
     "alarm_events",
     "unavoidable_alarms",
+    "dry_records",
+    "dry_events",
     "overflow_records",
     "overflow_m3",
     "energy_mwh",
     "kwh_per_m3",
+    "stored_change_m3",
+    "energy_corrected_mwh",
     "level_mean_m",
     "level_std_m",
     "starts_per_day",
+    "fallback_steps",
+    "takeovers_per_day",
     "saving_captured",
+    "saving_captured_corrected",
 )
 
 
 @dataclass(frozen=True)
 class EpisodeResult:
-    """One episode of one scenario: ``level_m`` (N,) records, the rest per step (N − 1,)."""
+    """One episode of one scenario: ``level_m`` (N,) records, the rest per step (N − 1,).
+
+    ``fallback`` (N − 1,): True where the safety supervisor sent its fallback's command;
+    ``None`` for a scenario that runs without a supervisor.
+    """
 
     level_m: FloatArray
     energy_kwh: FloatArray
     outflow_m3h: FloatArray
     power_kw: FloatArray  # (N − 1, n_pumps)
     overflow_m3: FloatArray | None
+    fallback: npt.NDArray[np.bool_] | None = None
 
 
 def alarm_events(level_m: npt.ArrayLike, alarm_m: float) -> int:
     """Entries above ``alarm_m``: rising crossings, plus one if the record starts above."""
-    above = np.asarray(level_m) > alarm_m
-    if above.size == 0:
-        return 0
-    return int(above[0]) + int(np.count_nonzero(above[1:] & ~above[:-1]))
+    return events(np.asarray(level_m) > alarm_m)
 
 
 def pump_starts(power_kw: npt.ArrayLike) -> int:
@@ -76,6 +97,7 @@ def figures(station: Station, episodes: Sequence[EpisodeResult]) -> dict[str, fl
     """The scenario's figures over all its episodes (``saving_captured`` is filled in later)."""
     lv = station.levels
     dt_h = station.step_s / 3600.0
+    tank = TankGeometry.from_station(station)
     levels = np.concatenate([e.level_m for e in episodes])
     energy_kwh = float(sum(e.energy_kwh.sum() for e in episodes))
     pumped_m3 = float(sum(e.outflow_m3h.sum() for e in episodes)) * dt_h
@@ -85,19 +107,44 @@ def figures(station: Station, episodes: Sequence[EpisodeResult]) -> dict[str, fl
         if any(e.overflow_m3 is None for e in episodes)
         else float(sum(e.overflow_m3.sum() for e in episodes if e.overflow_m3 is not None))
     )
+    days = max(steps * dt_h / 24.0, 1e-9)
+    kwh_per_m3 = energy_kwh / pumped_m3 if pumped_m3 > 0 else None
+    stored_m3 = float(sum(float(tank.volume(e.level_m[-1]) - tank.volume(e.level_m[0])) for e in episodes))
+    supervised = all(e.fallback is not None for e in episodes)
     return {
-        "alarm_records": int(np.count_nonzero(levels > lv.alarm_m)),
-        "alarm_events": sum(alarm_events(e.level_m, lv.alarm_m) for e in episodes),
-        "unavoidable_alarms": sum(int(e.level_m[0] > lv.alarm_m) for e in episodes),
+        "alarm_records": int(np.count_nonzero(above_alarm(levels, lv))),
+        "alarm_events": sum(events(above_alarm(e.level_m, lv)) for e in episodes),
+        "unavoidable_alarms": sum(int(above_alarm(e.level_m[0], lv)) for e in episodes),
+        "dry_records": int(np.count_nonzero(dry_running(levels, lv))),
+        "dry_events": sum(events(dry_running(e.level_m, lv)) for e in episodes),
         "overflow_records": int(np.count_nonzero(levels >= lv.overflow_m - 1e-9)),
         "overflow_m3": spilled,
         "energy_mwh": energy_kwh / 1000.0,
-        "kwh_per_m3": energy_kwh / pumped_m3 if pumped_m3 > 0 else None,
+        "kwh_per_m3": kwh_per_m3,
+        "stored_change_m3": stored_m3,
+        "energy_corrected_mwh": corrected_energy_kwh(energy_kwh, stored_m3, kwh_per_m3) / 1000.0,
         "level_mean_m": float(levels.mean()),
         "level_std_m": float(levels.std()),
-        "starts_per_day": sum(pump_starts(e.power_kw) for e in episodes) / max(steps * dt_h / 24.0, 1e-9),
+        "starts_per_day": sum(pump_starts(e.power_kw) for e in episodes) / days,
+        "fallback_steps": sum(int(np.count_nonzero(e.fallback)) for e in episodes if e.fallback is not None)
+        if supervised
+        else None,
+        "takeovers_per_day": sum(events(e.fallback) for e in episodes if e.fallback is not None) / days
+        if supervised
+        else None,
         "saving_captured": None,
+        "saving_captured_corrected": None,
     }
+
+
+def corrected_energy_kwh(energy_kwh: float, stored_change_m3: float, kwh_per_m3: float | None) -> float:
+    """Energy [kWh] with the water left in the tank priced at the scenario's own kWh/m³.
+
+    A scenario that ends with ``stored_change_m3`` more water than it started with has still
+    to pump it; one that ends lower has pumped ahead. Without pumping (``kwh_per_m3`` None)
+    there is no price to apply and the energy stands.
+    """
+    return energy_kwh + (stored_change_m3 * kwh_per_m3 if kwh_per_m3 is not None else 0.0)
 
 
 def saving_captured(energy_mwh: float, rules_mwh: float, optimum_mwh: float) -> float | None:

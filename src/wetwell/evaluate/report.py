@@ -49,14 +49,21 @@ FIGURE_LABELS = {
     "alarm_records": "alarm records",
     "alarm_events": "alarm events",
     "unavoidable_alarms": "unavoidable",
+    "dry_records": "dry-running records",
+    "dry_events": "dry-running events",
     "overflow_records": "overflow records",
     "overflow_m3": "spilled m³",
     "energy_mwh": "energy MWh",
     "kwh_per_m3": "kWh/m³",
+    "stored_change_m3": "water left m³",
+    "energy_corrected_mwh": "energy corrected MWh",
     "level_mean_m": "level mean",
     "level_std_m": "level std",
     "starts_per_day": "starts/day",
+    "fallback_steps": "steps under fallback",
+    "takeovers_per_day": "takeovers/day",
     "saving_captured": "saving captured",
+    "saving_captured_corrected": "saving captured (corrected)",
 }
 
 SCENARIO_LABELS = {
@@ -65,6 +72,9 @@ SCENARIO_LABELS = {
     "ppo_none": "PPO, no forecasts",
     "ppo_probabilistic": "PPO, probabilistic forecasts",
     "ppo_perfect": "PPO, perfect forecasts",
+    "ppo_none_raw": "PPO, no forecasts — raw policy, no supervisor",
+    "ppo_probabilistic_raw": "PPO, probabilistic forecasts — raw policy, no supervisor",
+    "ppo_perfect_raw": "PPO, perfect forecasts — raw policy, no supervisor",
     "optimum": "perfect-information optimum",
 }
 
@@ -83,11 +93,15 @@ def scenario_figures(
             continue
         for sides in out.values():
             if side in sides:
-                sides[side]["saving_captured"] = saving_captured(
-                    float(sides[side]["energy_mwh"] or 0.0),
-                    float(rules["energy_mwh"] or 0.0),
-                    float(best["energy_mwh"] or 0.0),
-                )
+                for key, energy in (
+                    ("saving_captured", "energy_mwh"),
+                    ("saving_captured_corrected", "energy_corrected_mwh"),
+                ):
+                    sides[side][key] = saving_captured(
+                        float(sides[side][energy] or 0.0),
+                        float(rules[energy] or 0.0),
+                        float(best[energy] or 0.0),
+                    )
     return out
 
 
@@ -224,35 +238,48 @@ def headline_rows(figs: dict[str, dict[str, dict[str, Any]]], side: str) -> list
         f = sides.get(side)
         if f is None:
             continue
-        vs = (
-            None
-            if rules is None or rules["energy_mwh"] == 0
-            else 100.0 * (rules["energy_mwh"] - f["energy_mwh"]) / rules["energy_mwh"]
-        )
         rows.append(
             {
                 "scenario": name,
                 "alarm_records": f["alarm_records"],
                 "alarm_events": f["alarm_events"],
+                "dry_records": f["dry_records"],
                 "energy_mwh": f["energy_mwh"],
-                "saving_vs_rules_pct": vs,
+                "energy_corrected_mwh": f["energy_corrected_mwh"],
+                "saving_vs_rules_pct": saving_pct(f, rules, "energy_mwh"),
+                "saving_vs_rules_corrected_pct": saving_pct(f, rules, "energy_corrected_mwh"),
                 "level": f"{f['level_mean_m']:.2f} ± {f['level_std_m']:.2f}",
+                "starts_per_day": f["starts_per_day"],
+                "takeovers_per_day": f["takeovers_per_day"],
                 "saving_captured": f["saving_captured"],
             }
         )
     return rows
 
 
+def saving_pct(f: dict[str, Any], rules: dict[str, Any] | None, key: str) -> float | None:
+    """Energy saved against the rules on the same side [%], on ``key`` (raw or corrected energy)."""
+    if rules is None or not rules[key]:
+        return None
+    return 100.0 * (rules[key] - f[key]) / rules[key]
+
+
+def _pct(v: float | None) -> str:
+    return "–" if v is None else f"{v:+.1f} %"
+
+
 def headline_markdown(figs: dict[str, dict[str, dict[str, Any]]], side: str) -> str:
     lines = [
-        "| scenario | alarm records | alarm events | energy [MWh] | saving vs rules | level [m] | saving captured |",
-        "|---|---|---|---|---|---|---|",
+        "| scenario | alarm records | alarm events | dry-running records | energy [MWh] | vs rules | "
+        "corrected [MWh] | vs rules, corrected | level [m] | starts/day | takeovers/day |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in headline_rows(figs, side):
-        vs = "–" if r["saving_vs_rules_pct"] is None else f"{r['saving_vs_rules_pct']:+.1f} %"
-        cap = "–" if r["saving_captured"] is None else f"{r['saving_captured']:.2f}"
+        tk = "–" if r["takeovers_per_day"] is None else f"{r['takeovers_per_day']:.1f}"
         lines.append(
-            f"| {r['scenario']} | {r['alarm_records']} | {r['alarm_events']} | {r['energy_mwh']:.1f} | {vs} | {r['level']} | {cap} |"
+            f"| {r['scenario']} | {r['alarm_records']} | {r['alarm_events']} | {r['dry_records']} | "
+            f"{r['energy_mwh']:.1f} | {_pct(r['saving_vs_rules_pct'])} | {r['energy_corrected_mwh']:.1f} | "
+            f"{_pct(r['saving_vs_rules_corrected_pct'])} | {r['level']} | {r['starts_per_day']:.1f} | {tk} |"
         )
     return "\n".join(lines)
 
@@ -292,6 +319,7 @@ def write_report(
     run_dirs: dict[str, Path],
     discretisation_kwh: dict[str, float],
     sweep_dir: str | Path | None = None,
+    safety: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Write ``evaluation.json``, ``index.html`` and the figures (PNG) into ``out_dir``.
 
@@ -309,6 +337,7 @@ def write_report(
         "test_days": float(sum(ep.level_m.size for ep in episodes) * station.step_s / 86400.0),
         "scenarios": figs,
         "optimum_discretisation_mwh": {k: v / 1000.0 for k, v in discretisation_kwh.items()},
+        "safety": safety,
         "training_quartiles": training_quartiles(run_dirs),
         "paper": PAPER_TABLE,
     }
@@ -407,6 +436,10 @@ td,th{{border:1px solid #ccc;padding:3px 8px;text-align:right}}th{{background:#f
 on the learned emulator and on the virtual station's physics (closed loop, same intake and pump availability).
 The optimum is solved on the model it runs on; its estimated discretisation error is
 {doc["optimum_discretisation_mwh"].get("emulator", 0):.3f} MWh (emulator) and {doc["optimum_discretisation_mwh"].get("plant", 0):.3f} MWh (plant).</p>
+<p>The PPO agents run as they would be deployed: under the safety supervisor with the limits of
+{html.escape(str((safety or {}).get("tags", "the default limits")))} and today's rules as the fallback; the rows marked
+“raw policy” are the same policies without it. Energies are given raw and corrected for the water
+left in the tank at each episode's end (priced at the scenario's own kWh/m³).</p>
 <h2>The paper's table beside ours (emulator side)</h2>
 <p>The paper's figures are over its own 90-day test set on its emulator of the Lisbon station (DIGEST §7); ours over the test
 episodes here. Compare the relative columns.</p>

@@ -2,8 +2,12 @@
 
 Scenarios (issue 7): ``history`` (today's rules as they ran — the record itself, plant side
 only), ``rules`` (the rule controller), ``ppo_none`` / ``ppo_probabilistic`` /
-``ppo_perfect`` (trained policies, found in the run folders given), and ``optimum`` (the
-perfect-information optimum solved on the same model it runs on). Each runs on the test
+``ppo_perfect`` (trained policies, found in the run folders given) as they would be
+deployed — under the :class:`~wetwell.control.safety.SafetySupervisor` with the limits of
+the service's tag map and today's rules as the fallback, exactly as
+``wetwell.service.runner.build_service`` assembles them — with ``ppo_*_raw`` the same
+policies unsupervised, and ``optimum`` (the perfect-information optimum solved on the same
+model it runs on). Each runs on the test
 episodes, full length, from their recorded initial level, with their recorded intake and
 pump availability — on the emulator (``EmulatorPlant``) and on the virtual station's
 physics (``VirtualStation``), through the one loop :func:`run_closed_loop`.
@@ -20,10 +24,11 @@ import numpy.typing as npt
 import pandas as pd
 
 from wetwell.config import Station
-from wetwell.control.base import Controller
+from wetwell.control.base import Controller, Observation, PumpCommand
 from wetwell.control.optimum import OptimumController, PerfectInformationOptimum, StepModel
 from wetwell.control.ppo.policy import load_policy
 from wetwell.control.rules import RuleController
+from wetwell.control.safety import SafetyLimits, SafetySupervisor
 from wetwell.data.episodes import load_episodes
 from wetwell.emulator.env import load_policy_controller, policy_variant
 from wetwell.emulator.episodes import EpisodeBank, load_bank
@@ -132,7 +137,31 @@ def run_episode(
         outflow_m3h=traj["outflow_m3h"].to_numpy(),
         power_kw=power,
         overflow_m3=traj["overflow_m3"].to_numpy() if estimates_spill else None,
+        fallback=np.array(controller.fallback, dtype=bool) if isinstance(controller, Supervised) else None,
     )
+
+
+class Supervised:
+    """A controller under the :class:`SafetySupervisor`, recording which steps fell back.
+
+    ``fallback[k]`` is the supervisor's :attr:`~wetwell.control.safety.Decision.fallback` of
+    step ``k`` (the rules' command was sent instead of the policy's).
+    """
+
+    def __init__(self, primary: Controller, limits: SafetyLimits) -> None:
+        # The service's assembly (wetwell.service.runner.build_service): a fresh rule
+        # controller as the fallback of any policy.
+        self.supervisor = SafetySupervisor(primary, RuleController(), limits)
+        self.fallback: list[bool] = []
+
+    def reset(self, station: Station) -> None:
+        self.supervisor.reset(station)
+        self.fallback = []
+
+    def act(self, obs: Observation) -> PumpCommand:
+        decision = self.supervisor.decide(obs)
+        self.fallback.append(decision.fallback)
+        return decision.command
 
 
 class EmulatorStepModel:
@@ -194,10 +223,24 @@ def _constant_factory(ctl: Controller) -> Callable[[TestEpisode, str], Controlle
     return make
 
 
+def _supervised_factory(ctl: Controller, limits: SafetyLimits) -> Callable[[TestEpisode, str], Controller]:
+    """A factory that wraps one stateless policy in a fresh supervisor per episode."""
+
+    def make(ep: TestEpisode, side: str) -> Controller:
+        return Supervised(ctl, limits)
+
+    return make
+
+
 def scenario_controllers(
-    station: Station, emulator: Emulator, runs: dict[str, PolicyRun]
+    station: Station, emulator: Emulator, runs: dict[str, PolicyRun], limits: SafetyLimits | None = None
 ) -> dict[str, tuple[Callable[[TestEpisode, str], Controller], str | None]]:
-    """Each scenario's controller factory (per episode and side) and its forecast variant."""
+    """Each scenario's controller factory (per episode and side) and its forecast variant.
+
+    ``limits``: the supervisor's (the ``safety:`` block of the service's tag map); default
+    :class:`SafetyLimits`' defaults.
+    """
+    lim = limits if limits is not None else SafetyLimits()
     models: dict[str, StepModel] = {
         "emulator": EmulatorStepModel(emulator),
         "plant": PhysicsStepModel(station),
@@ -207,7 +250,12 @@ def scenario_controllers(
         "rules": (lambda ep, side: RuleController(), None),
     }
     for variant, run in runs.items():
-        out[f"ppo_{variant}"] = (_constant_factory(load_policy_controller(run.run_dir, station)), variant)
+        out[f"ppo_{variant}"] = (
+            _supervised_factory(load_policy_controller(run.run_dir, station), lim),
+            variant,
+        )
+    for variant, run in runs.items():
+        out[f"ppo_{variant}_raw"] = (_constant_factory(load_policy_controller(run.run_dir, station)), variant)
     out["optimum"] = (
         lambda ep, side: OptimumController(
             optima[side], ep.inflow_m3h[:-1], ep.online[:-1], float(ep.level_m[0])
@@ -223,13 +271,14 @@ def run_scenarios(
     episodes: list[TestEpisode],
     runs: dict[str, PolicyRun],
     progress: Callable[[str], None] | None = None,
+    limits: SafetyLimits | None = None,
 ) -> tuple[dict[str, dict[str, list[EpisodeResult]]], dict[str, float]]:
     """Results per scenario and side, and the optimum's discretisation error per side [kWh]."""
     results: dict[str, dict[str, list[EpisodeResult]]] = {
         "history": {"plant": [history_result(e, station) for e in episodes]}
     }
     disc = {side: 0.0 for side in SIDES}
-    for name, (make, variant) in scenario_controllers(station, emulator, runs).items():
+    for name, (make, variant) in scenario_controllers(station, emulator, runs, limits).items():
         results[name] = {}
         for side in SIDES:
             rs = []

@@ -15,6 +15,8 @@ inside it), for alarm and dry-running events alike.
 
 from __future__ import annotations
 
+from typing import Protocol
+
 import numpy as np
 import numpy.typing as npt
 
@@ -23,7 +25,17 @@ from wetwell.config import Levels
 BoolArray = npt.NDArray[np.bool_]
 
 
-def in_band(level_m: npt.ArrayLike, levels: Levels) -> BoolArray:
+class Band(Protocol):
+    """Anything with a band: the station's :class:`~wetwell.config.Levels`, a :class:`~wetwell.reward.Reward`."""
+
+    @property
+    def band_low_m(self) -> float: ...
+
+    @property
+    def band_high_m(self) -> float: ...
+
+
+def in_band(level_m: npt.ArrayLike, levels: Band) -> BoolArray:
     """True where the level [m] lies within the band [``band_low_m``, ``band_high_m``]."""
     h = np.asarray(level_m)
     return np.asarray((h >= levels.band_low_m) & (h <= levels.band_high_m))

@@ -60,10 +60,10 @@ def run_demo(
     """Simulate → ingest → forecast → emulate → train three agents → evaluate; returns evaluation.json."""
     from wetwell.control.ppo.train import PPOConfig, train
     from wetwell.data.ingest import ingest
-    from wetwell.emulator.env import make_batched_env, make_eval_env
     from wetwell.emulator.fit import fit_emulator
     from wetwell.evaluate.evaluate import evaluate
     from wetwell.forecast.pipeline import evaluate_suite, fit_suite
+    from wetwell.stages import build_envs
     from wetwell.station.simulate import simulate_history, write_history
 
     con = console or Console()
@@ -116,14 +116,9 @@ def run_demo(
             },
             "demo",
         )
-        common = dict(
-            data_dir=root / "data",
-            emulator_dir=root / "emulator",
-            forecasts=variant,
-            **cfg.reward.model_dump(),
+        env, eval_env = build_envs(
+            cfg, data_dir=root / "data", emulator_dir=root / "emulator", forecasts=variant
         )
-        env = make_batched_env(n_envs=cfg.n_envs, seed=cfg.seed, **common)
-        eval_env = make_eval_env(**common)
         con.log(f"training the agent with forecasts = {variant}")
         train(env, eval_env, cfg, root / "runs" / variant, progress=True)
         run_dirs.append(root / "runs" / variant)

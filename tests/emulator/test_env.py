@@ -192,3 +192,28 @@ def test_vector_env_adapter(fitted):
     assert term.any()
     i = int(np.flatnonzero(term)[0])
     assert infos["_final_obs"][i] and infos["final_obs"][i][0] > 7.2
+
+
+def test_a_new_reward_term_touches_only_the_reward(fitted):
+    """A dummy term added in a Reward subclass reaches the env's reward, and nothing else changes."""
+    import dataclasses
+
+    from wetwell.reward import Reward
+
+    class WithDummy(Reward):
+        def terms(self, step):
+            out = super().terms(step)
+            out["dummy"] = -0.01 * step.level_m
+            return out
+
+    plain = _batched(fitted, n_envs=4)
+    dummy = WithDummy(**{f.name: getattr(plain.reward, f.name) for f in dataclasses.fields(Reward)})
+    extra = _batched(fitted, n_envs=4, reward=dummy)
+    a = np.full((4, 5), 0.5, dtype=np.float32)
+    for env in (plain, extra):
+        env.reset(np.random.default_rng(5))
+    for _ in range(3):
+        o0, r0, *_, i0 = plain.step(a)
+        o1, r1, *_, i1 = extra.step(a)
+        np.testing.assert_array_equal(o0, o1)
+        np.testing.assert_allclose(r1 - r0, -0.01 * i0["final_obs"][:, 0], rtol=1e-5)

@@ -24,14 +24,15 @@ import gymnasium as gym
 import numpy as np
 import numpy.typing as npt
 
+from wetwell.alarm import above_alarm, in_band
 from wetwell.config import Station
 from wetwell.control.base import Observation
 from wetwell.control.ppo.policy import PolicyController, load_policy
 from wetwell.control.ppo.protocol import EvalStats, PolicyFn
 from wetwell.emulator.episodes import EpisodeBank, load_bank, obs_names
 from wetwell.emulator.model import Emulator, load_emulator
-from wetwell.emulator.reward import in_band, reward
 from wetwell.errors import ConfigError
+from wetwell.reward import Reward, RewardWeights, StepOutcome
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -46,8 +47,8 @@ _FLOW_BOUND_M3H = 1.0e6
 class EnvConfig:
     """What the environment does beyond the data and the emulator.
 
-    ``r_plus``, ``r_minus``, ``c1``, ``c2``: the reward (DIGEST §6); ``start_cost`` (ours, 0 in
-    the paper) is subtracted for every pump that starts, i.e. draws power after a step without.
+    ``reward``: the reward's weights (:class:`wetwell.reward.RewardWeights`; the environment
+    binds them to the station as a :class:`wetwell.reward.Reward` unless given one).
     ``terminate_on_alarm``:
     end a training episode when the level leaves the band. ``initial_level``: ``"random"``
     (uniform in ``initial_level_range_m``, default band_low_m + 1 m … alarm_m − 0.5 m) or
@@ -56,15 +57,27 @@ class EnvConfig:
     (None: whole episodes from their start, as in the paper).
     """
 
-    r_plus: float = 3.0
-    r_minus: float = -600.0
-    c1: float = 1.0
-    c2: float = 0.4
-    start_cost: float = 0.0
+    reward: RewardWeights = RewardWeights()
     terminate_on_alarm: bool = True
     initial_level: Literal["random", "recorded"] = "random"
     initial_level_range_m: tuple[float, float] | None = None
     max_episode_steps: int | None = None
+
+    @classmethod
+    def from_options(cls, **options: Any) -> EnvConfig:
+        """An EnvConfig from flat keyword options: reward weights (``c2=4``) and EnvConfig fields alike."""
+        weights = set(RewardWeights.model_fields)
+        given = options.pop("reward", None)
+        base = given.model_dump() if isinstance(given, RewardWeights) else dict(given or {})
+        reward = {**base, **{k: options.pop(k) for k in list(options) if k in weights}}
+        try:
+            return cls(reward=RewardWeights.model_validate(reward), **options)
+        except TypeError as err:
+            raise ConfigError(
+                f"unknown environment option ({err}); see EnvConfig in wetwell.emulator.env"
+            ) from None
+        except ValueError as err:
+            raise ConfigError(f"invalid reward weights {reward}: {err}") from None
 
     def level_range(self, station: Station) -> tuple[float, float]:
         lv = station.levels
@@ -86,11 +99,15 @@ class EmulatorCore:
     and the next level, the reward is that of the level reached.
     """
 
-    def __init__(self, emulator: Emulator, bank: EpisodeBank, config: EnvConfig, n: int) -> None:
+    def __init__(
+        self, emulator: Emulator, bank: EpisodeBank, config: EnvConfig, n: int, reward: Reward | None = None
+    ) -> None:
         if n < 1:
             raise ConfigError(f"n_envs must be at least 1, got {n}")
         self.emulator, self.bank, self.config = emulator, bank, config
         self.station = emulator.station
+        self.reward = reward if reward is not None else Reward.for_station(self.station, config.reward)
+        self._counts_starts = bool(self.reward.weights.start_cost)
         self.n_envs = n
         self.act_dim = self.station.n_pumps
         self.obs_names = obs_names(self.station, bank.variant, bank.horizon)
@@ -151,22 +168,21 @@ class EmulatorCore:
         self, action: npt.ArrayLike
     ) -> tuple[FloatArray, BoolArray, BoolArray, FloatArray, FloatArray]:
         """Step every slot: (reward, left the band, data ran out, energy [kWh], outflow [m³/h])."""
-        b, cfg, st = self.bank, self.config, self.station
+        b, st = self.bank, self.station
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (self.n_envs, self.act_dim):
             raise ValueError(f"action must have shape ({self.n_envs}, {self.act_dim}), got {a.shape}")
         online = b.online[self.pos]
         power_kw = self.emulator.power.from_setpoint(a, online, self.level_m)
         q_out, h_next = self.emulator.advance(power_kw, self.level_m, b.inflow_m3h[self.pos])
-        total_kw = power_kw.sum(axis=1)
-        r = reward(h_next, total_kw, st, cfg.r_plus, cfg.r_minus, cfg.c1, cfg.c2)
-        if cfg.start_cost:
-            r = r - cfg.start_cost * ((power_kw > 0) & (self.setpoint <= 0)).sum(axis=1)
-        left_band = ~in_band(h_next, st)
+        energy_kwh = power_kw.sum(axis=1) * self._dt_h
+        started = ((power_kw > 0) & (self.setpoint <= 0)).sum(axis=1) if self._counts_starts else None
+        r = self.reward(StepOutcome(h_next, power_kw, started, energy_kwh))
+        left_band = ~in_band(h_next, st.levels)
         self.level_m = h_next
         self.setpoint = power_kw / self._rated_kw
         self.pos = self.pos + 1
-        return r, left_band, self.pos >= self.last, total_kw * self._dt_h, q_out
+        return r, left_band, self.pos >= self.last, energy_kwh, q_out
 
     def state(self) -> dict[str, Any]:
         return {k: getattr(self, k).copy() for k in ("pos", "last", "episode", "level_m", "setpoint")}
@@ -185,9 +201,18 @@ class BatchedWetWellEnv:
     any auto-reset), ``energy_kwh`` (n_envs,) [kWh] and ``outflow_m3h`` (n_envs,) [m³/h].
     """
 
-    def __init__(self, emulator: Emulator, bank: EpisodeBank, config: EnvConfig, n_envs: int, seed: int = 0):
-        self.core = EmulatorCore(emulator, bank, config, n_envs)
+    def __init__(
+        self,
+        emulator: Emulator,
+        bank: EpisodeBank,
+        config: EnvConfig,
+        n_envs: int,
+        seed: int = 0,
+        reward: Reward | None = None,
+    ):
+        self.core = EmulatorCore(emulator, bank, config, n_envs, reward)
         self.station = emulator.station
+        self.reward = self.core.reward
         self.n_envs, self.obs_dim, self.act_dim = n_envs, self.core.obs_dim, self.core.act_dim
         self.obs_names = self.core.obs_names
         self.seed = seed
@@ -243,26 +268,29 @@ class EvalWetWellEnv:
     of :meth:`evaluate_detail` counts entries into alarm. Energy [kWh] is the power drawn × step.
     """
 
-    def __init__(self, emulator: Emulator, bank: EpisodeBank, config: EnvConfig):
+    def __init__(
+        self, emulator: Emulator, bank: EpisodeBank, config: EnvConfig, reward: Reward | None = None
+    ):
         self.emulator, self.bank = emulator, bank
         self.config = replace(config, terminate_on_alarm=False, initial_level="recorded")
         self.station = emulator.station
+        self.reward = reward if reward is not None else Reward.for_station(self.station, config.reward)
         self.obs_names = obs_names(self.station, bank.variant, bank.horizon)
         self.obs_dim, self.act_dim = len(self.obs_names), self.station.n_pumps
 
     def evaluate_detail(self, policy: PolicyFn) -> dict[str, Any]:
         """Per-episode figures and totals of one deterministic pass (see :meth:`evaluate`)."""
         n = self.bank.n_episodes
-        core = EmulatorCore(self.emulator, self.bank, self.config, n)
+        core = EmulatorCore(self.emulator, self.bank, self.config, n, self.reward)
         core.start(np.ones(n, dtype=bool), None, episode=np.arange(n))
-        alarm_m = self.station.levels.alarm_m
+        levels = self.station.levels
         alive = core.pos < core.last
         reward_sum, energy, alarms, events, steps = (np.zeros(n) for _ in range(5))
         level_sum, level_sq = np.zeros(n), np.zeros(n)
-        was_above = core.level_m > alarm_m
+        was_above = above_alarm(core.level_m, levels)
         while alive.any():
             r, _, ran_out, e, _ = core.advance(np.asarray(policy(core.obs()), dtype=np.float64))
-            above = core.level_m > alarm_m
+            above = above_alarm(core.level_m, levels)
             w = alive.astype(float)
             reward_sum += w * r
             energy += w * e
@@ -327,8 +355,10 @@ class WetWellEnv(gym.Env[ObsArray, ObsArray]):
     fixed-speed pump runs (at rated speed) when its set-point is ≥ 0.5; a running VFD draws the
     set-point clipped to the power range of its speed range at the current level.
 
-    Reward: ``c1·r_level + c2·r_power`` with r_level = R+ inside the band
-    [``levels.band_low_m``, ``levels.band_high_m``] else R−, r_power = −ΣP/``installed_power_kw``.
+    Reward: :class:`wetwell.reward.Reward` of the level reached and the power drawn —
+    ``c1·r_level + c2·r_power`` with r_level = R+ inside the band [``levels.band_low_m``,
+    ``levels.band_high_m``] else R−, r_power = −ΣP/``installed_power_kw``, less ``start_cost``
+    per pump start (weights as keyword options, or ``reward=`` a ``Reward``).
 
     ``terminated``: the level left the band (when ``terminate_on_alarm``, the default in
     training). ``truncated``: the episode's data ran out. Initial level: random in training
@@ -349,6 +379,7 @@ class WetWellEnv(gym.Env[ObsArray, ObsArray]):
         emulator: Emulator | None = None,
         bank: EpisodeBank | None = None,
         horizon: int | None = None,
+        reward: Reward | None = None,
         **config: Any,
     ) -> None:
         if emulator is None:
@@ -361,7 +392,7 @@ class WetWellEnv(gym.Env[ObsArray, ObsArray]):
             if data_dir is None:
                 raise ConfigError("WetWellEnv needs data_dir (an ingest folder) or bank=")
             bank = load_bank(data_dir, emulator.station, forecasts, horizon)
-        self.core = EmulatorCore(emulator, bank.select(split), EnvConfig(**config), 1)
+        self.core = EmulatorCore(emulator, bank.select(split), EnvConfig.from_options(**config), 1, reward)
         self.station = emulator.station
         self.obs_names = self.core.obs_names
         n_p = self.station.n_pumps
@@ -430,15 +461,6 @@ def observation_encoder(
     return encode
 
 
-def _env_config(r_plus: float, r_minus: float, c1: float, c2: float, options: dict[str, Any]) -> EnvConfig:
-    try:
-        return EnvConfig(r_plus=r_plus, r_minus=r_minus, c1=c1, c2=c2, **options)
-    except TypeError as err:
-        raise ConfigError(
-            f"unknown environment option ({err}); see EnvConfig in wetwell.emulator.env"
-        ) from None
-
-
 def make_batched_env(
     *,
     data_dir: str | Path,
@@ -446,18 +468,19 @@ def make_batched_env(
     forecasts: str,
     n_envs: int,
     seed: int = 0,
-    r_plus: float = 3.0,
-    r_minus: float = -600.0,
-    c1: float = 1.0,
-    c2: float = 0.4,
     station: Station | None = None,
     horizon: int | None = None,
+    reward: Reward | None = None,
     **options: Any,
 ) -> BatchedWetWellEnv:
-    """The training environment over the train episodes of ``data_dir`` (``options``: :class:`EnvConfig`)."""
+    """The training environment over the train episodes of ``data_dir``.
+
+    ``options``: :class:`EnvConfig` fields and reward weights (``c2=4``, ``start_cost=0.5``);
+    ``reward``: a :class:`~wetwell.reward.Reward` to use instead of the weights'.
+    """
     emulator = load_emulator(emulator_dir, station)
     bank = load_bank(data_dir, emulator.station, forecasts, horizon).select("train")
-    return BatchedWetWellEnv(emulator, bank, _env_config(r_plus, r_minus, c1, c2, options), n_envs, seed)
+    return BatchedWetWellEnv(emulator, bank, EnvConfig.from_options(**options), n_envs, seed, reward)
 
 
 def make_eval_env(
@@ -465,18 +488,15 @@ def make_eval_env(
     data_dir: str | Path,
     emulator_dir: str | Path,
     forecasts: str,
-    r_plus: float = 3.0,
-    r_minus: float = -600.0,
-    c1: float = 1.0,
-    c2: float = 0.4,
     station: Station | None = None,
     horizon: int | None = None,
+    reward: Reward | None = None,
     **options: Any,
 ) -> EvalWetWellEnv:
-    """The evaluation environment over the test episodes of ``data_dir``."""
+    """The evaluation environment over the test episodes of ``data_dir`` (options as :func:`make_batched_env`)."""
     emulator = load_emulator(emulator_dir, station)
     bank = load_bank(data_dir, emulator.station, forecasts, horizon).select("test")
-    return EvalWetWellEnv(emulator, bank, _env_config(r_plus, r_minus, c1, c2, options))
+    return EvalWetWellEnv(emulator, bank, EnvConfig.from_options(**options), reward)
 
 
 if ENV_ID not in gym.registry:

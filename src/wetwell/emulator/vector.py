@@ -44,7 +44,7 @@ class WetWellVectorEnv(VectorEnv[ObsArray, ObsArray, ObsArray]):
         emu = emulator if emulator is not None else load_emulator(emulator_dir)  # type: ignore[arg-type]
         b = bank if bank is not None else load_bank(data_dir, emu.station, forecasts, horizon)  # type: ignore[arg-type]
         single = WetWellEnv(emulator=emu, bank=b, **config)
-        self.batched = BatchedWetWellEnv(emu, b.select("train"), EnvConfig(**config), num_envs)
+        self.batched = BatchedWetWellEnv(emu, b.select("train"), EnvConfig.from_options(**config), num_envs)
         self.num_envs = num_envs
         self.single_observation_space = single.observation_space
         self.single_action_space = single.action_space

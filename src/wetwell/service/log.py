@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from wetwell.config import Station
-from wetwell.emulator.reward import reward
+from wetwell.reward import Reward, StepOutcome
 
 SCHEMA_VERSION = 1
 
@@ -79,19 +79,28 @@ CREATE VIEW IF NOT EXISTS sars AS
 """
 
 
-def reward_terms(level_m: float, power_kw: np.ndarray, station: Station) -> tuple[float, float, float]:
-    """(r_level, r_power, reward) of one state with the paper's constants (DIGEST §6).
+def reward_terms(
+    level_m: float,
+    power_kw: np.ndarray,
+    station: Station,
+    reward: Reward | None = None,
+    started: int = 0,
+) -> tuple[float, float, float]:
+    """(r_level, r_power, reward) of one state (DIGEST §6).
 
-    Computed by :func:`wetwell.emulator.reward.reward`, the same function training uses;
-    NaN where the level is NaN.
+    ``reward``: the :class:`wetwell.reward.Reward` the running policy was trained with
+    (:func:`wetwell.reward.load_reward`), by default the paper's; ``started``: pumps started
+    on this step (its start price). ``r_level`` is R+ or R−, ``r_power`` = −ΣP / P_installed,
+    both unweighted; ``reward`` is the weighted sum. NaN where the level is NaN.
     """
+    rw = reward if reward is not None else Reward.for_station(station)
     total_kw = float(np.sum(power_kw))
-    r_power = -total_kw / station.installed_power_kw
+    r_power = -total_kw / rw.installed_power_kw
     if not math.isfinite(level_m):
         return float("nan"), r_power, float("nan")
-    # With c1 = 1 and c2 = 0 the reward is the level term alone.
-    r_level = float(reward(level_m, 0.0, station, c1=1.0, c2=0.0))
-    return r_level, r_power, float(reward(level_m, total_kw, station))
+    r_level = rw.weights.r_plus if bool(rw.in_band(level_m)) else rw.weights.r_minus
+    step = StepOutcome(np.array([level_m]), np.asarray(power_kw, dtype=float)[None, :], np.array([started]))
+    return float(r_level), r_power, float(rw(step)[0])
 
 
 def utc_iso(t_s: float | None = None) -> str:

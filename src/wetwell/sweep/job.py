@@ -81,33 +81,25 @@ def build_envs(
 ) -> tuple[Any, Any]:
     """The training and evaluation environments of ``job``, as ``wetwell train`` builds them.
 
-    ``toy``: :class:`~wetwell.control.ppo.toy.ToyTankEnv` / ``ToyTankEval`` on the job's station.
-    ``emulator`` / ``pipeline``: ``make_batched_env`` / ``make_eval_env`` of
-    ``wetwell.emulator.env`` over ``data_dir`` and ``emulator_dir`` (the job's own folders
-    unless a preparation gave them).
+    :func:`wetwell.stages.build_envs`: ``toy`` on the job's station; ``emulator`` / ``pipeline``
+    over ``data_dir`` and ``emulator_dir`` (the job's own folders unless a preparation gave them).
     """
-    cfg, reward = job.ppo, job.ppo.reward.model_dump()
+    from wetwell.stages import build_envs as build
+
     if job.source == "toy":
-        from wetwell.control.ppo.toy import ToyTankEnv, ToyTankEval
-
-        toy = ToyTankEnv(job.station, cfg.n_envs, horizon=cfg.gae_horizon, **reward)
-        return toy, ToyTankEval(job.station, horizon=cfg.gae_horizon, **reward)
-    from wetwell.emulator.env import make_batched_env, make_eval_env
-
+        return build(job.ppo, toy=True, station=job.station)
     data = data_dir or job.config.get("data")
     model = emulator_dir or job.config.get("emulator")
     if data is None or model is None:
         raise ConfigError(f"job {job.label!r}: no data/emulator folders (source {job.source!r})")
-    common: dict[str, Any] = dict(
+    return build(
+        job.ppo,
+        station=job.station,
         data_dir=data,
         emulator_dir=model,
         forecasts=job.config["forecasts"],
-        station=job.station,
-        **reward,
         **job.config["env_options"],
     )
-    env = make_batched_env(n_envs=cfg.n_envs, seed=cfg.seed, **common)
-    return env, make_eval_env(**common)
 
 
 def rules_point(data_dir: str | Path, emulator_dir: str | Path, station: Station) -> dict[str, float]:

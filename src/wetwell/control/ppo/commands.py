@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib
 import json
 from enum import StrEnum
 from pathlib import Path
@@ -11,7 +10,7 @@ from typing import Any
 import typer
 import yaml
 
-from wetwell.errors import ConfigError, ModelError, WetwellError
+from wetwell.errors import ConfigError, WetwellError
 
 
 class Forecasts(StrEnum):
@@ -31,19 +30,6 @@ def _parse_sets(sets: list[str]) -> dict[str, Any]:
         key, raw = item.split("=", 1)
         out[key.strip()] = yaml.safe_load(raw)  # "4" → 4, "null" → None, "[64, 64]" → list
     return out
-
-
-def _emulator_env_factories() -> tuple[Any, Any]:
-    """``make_batched_env`` and ``make_eval_env`` of the learned emulator (issue 5), imported lazily."""
-    try:
-        mod = importlib.import_module("wetwell.emulator.env")
-        return mod.make_batched_env, mod.make_eval_env
-    except (ImportError, AttributeError) as err:
-        raise ModelError(
-            "the learned-emulator environment is not available yet: `wetwell train` needs "
-            "wetwell.emulator.env.make_batched_env and make_eval_env (issue 5) "
-            f"[{type(err).__name__}: {err}]. Until then, `wetwell train --toy --out DIR` trains on the toy tank"
-        ) from None
 
 
 def register(app: typer.Typer) -> None:
@@ -69,6 +55,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Train the PPO controller (DIGEST §6) on the learned emulator; writes RUN_DIR."""
         from wetwell.control.ppo.train import PPOConfig, train
+        from wetwell.stages import build_envs
 
         try:
             overrides = _parse_sets(sets)
@@ -86,25 +73,9 @@ def register(app: typer.Typer) -> None:
             )
             for variant in variants:
                 run_dir = out / variant if len(variants) > 1 else out
-                if toy:
-                    from wetwell.config import default_station_path, load_station
-                    from wetwell.control.ppo.toy import ToyTankEnv, ToyTankEval
-
-                    station = load_station(default_station_path())
-                    rw = cfg.reward.model_dump()
-                    env: Any = ToyTankEnv(station, cfg.n_envs, horizon=cfg.gae_horizon, **rw)
-                    eval_env: Any = ToyTankEval(station, horizon=cfg.gae_horizon, **rw)
-                else:
-                    if data is None or emulator is None:
-                        raise ConfigError(
-                            "give --data DIR and --emulator MODEL_DIR (or --toy for the toy tank)"
-                        )
-                    make_env, make_eval = _emulator_env_factories()
-                    common = dict(
-                        data_dir=data, emulator_dir=emulator, forecasts=variant, **cfg.reward.model_dump()
-                    )
-                    env = make_env(n_envs=cfg.n_envs, seed=cfg.seed, **common)
-                    eval_env = make_eval(**common)
+                env, eval_env = build_envs(
+                    cfg, toy=toy, data_dir=data, emulator_dir=emulator, forecasts=variant
+                )
                 result = train(env, eval_env, cfg, run_dir, progress=progress, resume=resume)
                 fe = result.final_eval
                 summary = {

@@ -20,7 +20,7 @@ call                         shapes / dtype                 meaning
                                                             episode just ended, the first obs of
                                                             its new episode (auto-reset)
  → ``reward``                (n_envs,) f64                  raw reward in the paper's units,
-                                                            c1·r_level + c2·r_power (DIGEST §6);
+                                                            the env's ``Reward`` (DIGEST §6);
                                                             the trainer divides by reward_scale
  → ``terminated``            (n_envs,) bool                 a real end: alarm (level outside
                                                             the band) — no bootstrap
@@ -36,7 +36,8 @@ call                         shapes / dtype                 meaning
 ============================ ============================== ====================================
 
 Attributes: ``n_envs``, ``obs_dim``, ``act_dim`` (= station.n_pumps), ``obs_names`` (a name per
-observation column, the layout a saved policy is checked against) and ``station``.
+observation column, the layout a saved policy is checked against) and ``station``; optionally
+``reward`` (a :class:`wetwell.reward.Reward`: training saves it beside the policy).
 
 Evaluation environment — :class:`EvalEnv`
 =========================================

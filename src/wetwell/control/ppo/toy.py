@@ -27,8 +27,10 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from wetwell.alarm import in_band
 from wetwell.config import Station
 from wetwell.control.ppo.protocol import EvalStats, PolicyFn
+from wetwell.reward import Reward, StepOutcome, started_pumps
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -47,10 +49,10 @@ def toy_obs_names(station: Station, horizon: int) -> tuple[str, ...]:
 class ToyTankEnv:
     """``n_envs`` toy wet wells with auto-reset; see the module docstring.
 
-    Reward (DIGEST §6): c1·(R+ if band_low ≤ h ≤ band_high else R−) − c2·ΣP/P_installed, minus
-    ``start_cost`` per pump whose set-point leaves 0 (ours; 0 by default) [paper
-    units]. An episode terminates when the level leaves the band and is truncated after its
-    length (drawn in [min_len, max_len] steps).
+    Reward: :class:`wetwell.reward.Reward` (``reward``, or built from the weights given as
+    keywords, e.g. ``c2=0.4``), charged with ``start_cost`` per pump whose set-point leaves 0.
+    An episode terminates when the level leaves the band and is truncated after its length
+    (drawn in [min_len, max_len] steps).
     """
 
     def __init__(
@@ -58,14 +60,11 @@ class ToyTankEnv:
         station: Station,
         n_envs: int,
         horizon: int = 20,
-        c1: float = 1.0,
-        c2: float = 0.4,
-        r_plus: float = 3.0,
-        r_minus: float = -600.0,
-        start_cost: float = 0.0,
         min_len: int = 200,
         max_len: int = 1000,
         mean_inflow_m3h: float = 7000.0,
+        reward: Reward | None = None,
+        **weights: float,
     ):
         if station.tank.plan_area_m2 is None:
             raise ValueError("the toy env needs a prismatic tank (tank.plan_area_m2)")
@@ -74,8 +73,7 @@ class ToyTankEnv:
         self.act_dim = station.n_pumps
         self.obs_names = toy_obs_names(station, horizon)
         self.obs_dim = len(self.obs_names)
-        self.c1, self.c2, self.r_plus, self.r_minus = c1, c2, r_plus, r_minus
-        self.start_cost = start_cost
+        self.reward = reward if reward is not None else Reward.for_station(station, weights)
         self.min_len, self.max_len = min_len, max_len
         self.mean_inflow_m3h = mean_inflow_m3h
         self._rated_kw = np.array([p.rated_power_kw for p in station.pumps])
@@ -105,16 +103,11 @@ class ToyTankEnv:
         assert self._rng is not None
         self._inflow = self._intake(self._t) * (1.0 + 0.05 * self._rng.standard_normal(self.n_envs))
         self._level = self._level + (self._inflow - outflow) * st.step_s / 3600.0 / st.tank.plan_area_m2
-        starts = ((a > 0) & (self._setpoint <= 0)).sum(axis=1)
+        pump_kw = a * self._rated_kw
+        energy_kwh = pump_kw.sum(axis=1) * st.step_s / 3600.0
+        reward = self.reward(StepOutcome(self._level, pump_kw, started_pumps(a, self._setpoint), energy_kwh))
         self._setpoint = a
-        power_kw = (a * self._rated_kw).sum(axis=1)
-        in_band = (self._level >= st.levels.band_low_m) & (self._level <= st.levels.band_high_m)
-        reward = (
-            self.c1 * np.where(in_band, self.r_plus, self.r_minus)
-            - self.c2 * power_kw / st.installed_power_kw
-            - self.start_cost * starts
-        )
-        terminated = ~in_band
+        terminated = ~in_band(self._level, st.levels)
         truncated = (self._t >= self._len) & ~terminated
         final_obs = self._obs()
         done = terminated | truncated
@@ -123,7 +116,7 @@ class ToyTankEnv:
             obs = self._obs()
         else:
             obs = final_obs
-        info = {"final_obs": final_obs, "energy_kwh": power_kw * st.step_s / 3600.0}
+        info = {"final_obs": final_obs, "energy_kwh": energy_kwh}
         return obs, reward, terminated, truncated, info
 
     def get_state(self) -> dict[str, Any]:
@@ -176,6 +169,7 @@ class ToyTankEval:
         self, station: Station, n_episodes: int = 8, length: int = 300, seed: int = 12345, **kwargs: Any
     ):
         self._env = ToyTankEnv(station, n_episodes, min_len=length, max_len=length, **kwargs)
+        self.reward = self._env.reward
         self._seed, self._length = seed, length
         self.obs_dim, self.act_dim, self.obs_names = self._env.obs_dim, self._env.act_dim, self._env.obs_names
 

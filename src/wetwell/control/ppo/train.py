@@ -13,8 +13,9 @@ Each iteration
      test episodes: average reward, alarms, energy.
 
 Outputs in ``out_dir``: ``curves.csv`` and ``curves.png`` (training curves), ``checkpoint.pkl``
-(the latest; also ``checkpoints/iter_NNNNNN.pkl``), ``policy/`` (the artifact of ``policy.py``)
-and ``train.json`` (the run summary). A run resumed from a checkpoint continues bit-identically:
+(the latest; also ``checkpoints/iter_NNNNNN.pkl``), ``policy/`` (the artifact of ``policy.py``,
+with ``reward.json``: the :class:`wetwell.reward.Reward` the environment paid, which the
+service logs) and ``train.json`` (the run summary, the reward too). A run resumed from a checkpoint continues bit-identically:
 the checkpoint holds parameters, Adam state, observation statistics, every RNG state and the
 environment's own state; the learning rate is a function of the iteration number.
 """
@@ -51,22 +52,10 @@ from wetwell.control.ppo.network import ForwardCache, NetLayout, forward, normal
 from wetwell.control.ppo.policy import PolicyMeta, load_policy, save_policy
 from wetwell.control.ppo.protocol import BatchedEnv, EvalEnv, EvalStats
 from wetwell.errors import ConfigError
+from wetwell.reward import REWARD_JSON, RewardWeights, save_reward
 
 CHECKPOINT_FORMAT = 1
 Array = npt.NDArray[np.floating]
-
-
-class RewardConfig(BaseModel):
-    """Reward r = c1·r_level + c2·r_power (DIGEST §6, Appendix B); applied by the environment."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-    r_plus: float = Field(3.0, description="R+: level reward inside the band [-]")
-    r_minus: float = Field(-600.0, description="R−: level reward outside the band [-]")
-    c1: float = Field(1.0, ge=0, description="weight of the level term")
-    c2: float = Field(0.4, ge=0, description="weight of the power term")
-    start_cost: float = Field(
-        0.0, ge=0, description="*ours*: subtracted per pump start (a pump drawing power that drew none) [-]"
-    )
 
 
 class PPOConfig(BaseModel):
@@ -86,7 +75,7 @@ class PPOConfig(BaseModel):
     gamma: float = Field(0.99, gt=0, le=1, description="discount γ")
     lam: float = Field(0.95, ge=0, le=1, description="GAE λ (the paper's δ)")
     reward_scale: float = Field(600.0, gt=0, description="raw reward is divided by this")
-    reward: RewardConfig = RewardConfig()
+    reward: RewardWeights = RewardWeights()
     hidden: tuple[int, ...] = Field((64, 64), min_length=1, description="hidden sizes of both nets")
     vf_coef: float = Field(1.0, ge=0, description="*ours*: value-loss weight (baselines PPO1: 1)")
     max_grad_norm: float | None = Field(
@@ -444,6 +433,9 @@ def train(
     )
     weights = {k: np.array(v, dtype=np.float64) for k, v in layout.policy_weights(params).items()}
     policy_dir = save_policy(out / "policy", weights, mean.astype(np.float64), std.astype(np.float64), meta)
+    env_reward = getattr(env, "reward", None)  # the BatchedEnv contract leaves it optional
+    if env_reward is not None:
+        save_reward(policy_dir, env_reward)
     curves = write_curves(out / "curves.csv", history)
     plot_curves(out / "curves.png", history)
     done_iters = len(history)
@@ -462,6 +454,8 @@ def train(
     )
     summary = {k: str(v) if isinstance(v, Path) else v for k, v in asdict(result).items()}
     summary["steps_per_s_this_call"] = (done_iters - start_iter) * len(keep_idx) / max(t_roll + t_upd, 1e-9)
+    summary["reward"] = None if env_reward is None else env_reward.to_dict()
+    summary["reward_file"] = None if env_reward is None else str(policy_dir / REWARD_JSON)
     (out / "train.json").write_text(json.dumps(summary, indent=2, default=str))
     return result
 

@@ -36,6 +36,7 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
+from wetwell.alarm import above_alarm, dry_running
 from wetwell.config import Station
 from wetwell.control.base import Observation, PumpCommand
 
@@ -154,8 +155,9 @@ class PerfectInformationOptimum:
         return self._tables[key]
 
     def _out_of_band(self, level: FloatArray) -> FloatArray:
+        # wetwell.alarm's alarm (with the discretisation margin) and dry running.
         lv = self.station.levels
-        return ((level > lv.alarm_m - self.alarm_margin_m) | (level < lv.band_low_m)).astype(float)
+        return (above_alarm(level, lv, self.alarm_margin_m) | dry_running(level, lv)).astype(float)
 
     def _backward(self, q_in: FloatArray, avail: BoolArray) -> FloatArray:
         n = q_in.size

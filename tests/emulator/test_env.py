@@ -217,3 +217,37 @@ def test_a_new_reward_term_touches_only_the_reward(fitted):
         o1, r1, *_, i1 = extra.step(a)
         np.testing.assert_array_equal(o0, o1)
         np.testing.assert_allclose(r1 - r0, -0.01 * i0["final_obs"][:, 0], rtol=1e-5)
+
+
+def test_a_new_observation_feature_touches_only_the_layout(fitted):
+    """A dummy feature added to the ObsLayout reaches the batched env, the Gym space and the encoder."""
+    from wetwell.control.base import Observation
+    from wetwell.observation import Feature, ObsLayout
+
+    st = fitted.station
+    base = ObsLayout.standard(st, "perfect", 20)
+    level_cm = Feature("level_cm", ("level_cm",), 0.0, 1000.0, lambda s: 100.0 * s.level_m[:, None])
+    layout = base.with_feature(level_cm)
+    env = _batched(fitted, forecasts="perfect", n_envs=3, layout=layout)
+    obs = env.reset(np.random.default_rng(0))
+    assert env.obs_names == (*base.names, "level_cm") and obs.shape == (3, base.obs_dim + 1)
+    np.testing.assert_allclose(obs[:, -1], 100.0 * obs[:, 0], rtol=1e-6)
+    obs, *_ = env.step(np.full((3, 5), 0.5, dtype=np.float32))
+    gym_env = WetWellEnv(fitted.data_dir, fitted.model_dir, forecasts="perfect", layout=layout)
+    assert gym_env.observation_space.shape == (base.obs_dim + 1,)
+    assert gym_env.observation_space.high[-1] == 1000.0 and gym_env.obs_names[-1] == "level_cm"
+    # A controller's Observation of the same state encodes to the batched env's row.
+    core, p = env.core, int(env.core.pos[0])
+    o = Observation(
+        step=0,
+        level_m=float(core.level_m[0]),
+        inflow_m3h=float(core.bank.inflow_m3h[p]),
+        online=core.bank.online[p],
+        power_kw=core.setpoint[0] * np.array([pump.rated_power_kw for pump in st.pumps]),
+        freq_hz=np.zeros(5),
+        forecast_m3h=core.bank.forecast[p].reshape(1, -1),
+    )
+    np.testing.assert_allclose(layout.encode(o), obs[0], rtol=1e-5)
+    # A layout for another forecast variant than the bank's is refused.
+    with pytest.raises(ConfigError, match="observation layout"):
+        _batched(fitted, forecasts="none", n_envs=3, layout=layout)

@@ -29,9 +29,10 @@ from wetwell.config import Station
 from wetwell.control.base import Observation
 from wetwell.control.ppo.policy import PolicyController, load_policy
 from wetwell.control.ppo.protocol import EvalStats, PolicyFn
-from wetwell.emulator.episodes import EpisodeBank, load_bank, obs_names
+from wetwell.emulator.episodes import EpisodeBank, load_bank
 from wetwell.emulator.model import Emulator, load_emulator
 from wetwell.errors import ConfigError
+from wetwell.observation import ObsLayout, ObsSource, variant_of
 from wetwell.reward import Reward, RewardWeights, StepOutcome
 
 FloatArray = npt.NDArray[np.float64]
@@ -39,8 +40,6 @@ BoolArray = npt.NDArray[np.bool_]
 ObsArray = npt.NDArray[np.float32]
 
 ENV_ID = "wetwell/WetWell-v0"
-#: Upper bound of the flow columns in the observation space [m³/h]: finite, far above any station.
-_FLOW_BOUND_M3H = 1.0e6
 
 
 @dataclass(frozen=True)
@@ -100,7 +99,13 @@ class EmulatorCore:
     """
 
     def __init__(
-        self, emulator: Emulator, bank: EpisodeBank, config: EnvConfig, n: int, reward: Reward | None = None
+        self,
+        emulator: Emulator,
+        bank: EpisodeBank,
+        config: EnvConfig,
+        n: int,
+        reward: Reward | None = None,
+        layout: ObsLayout | None = None,
     ) -> None:
         if n < 1:
             raise ConfigError(f"n_envs must be at least 1, got {n}")
@@ -108,10 +113,11 @@ class EmulatorCore:
         self.station = emulator.station
         self.reward = reward if reward is not None else Reward.for_station(self.station, config.reward)
         self._counts_starts = bool(self.reward.weights.start_cost)
+        self.layout = bank_layout(self.station, bank, layout)
         self.n_envs = n
         self.act_dim = self.station.n_pumps
-        self.obs_names = obs_names(self.station, bank.variant, bank.horizon)
-        self.obs_dim = len(self.obs_names)
+        self.obs_names = self.layout.names
+        self.obs_dim = self.layout.obs_dim
         self._rated_kw = emulator.rated_kw
         self._dt_h = self.station.step_s / 3600.0
         self.level_range_m = config.level_range(self.station)
@@ -155,13 +161,9 @@ class EmulatorCore:
 
     def obs(self) -> ObsArray:
         b, p = self.bank, self.pos
+        source = ObsSource(self.level_m, b.online[p], b.inflow_m3h[p], self.setpoint, b.forecast[p])
         out = np.empty((self.n_envs, self.obs_dim), dtype=np.float32)
-        n_p = self.act_dim
-        out[:, 0] = self.level_m
-        out[:, 1 : 1 + n_p] = b.online[p]
-        out[:, 1 + n_p] = b.inflow_m3h[p]
-        out[:, 2 + n_p : 2 + 2 * n_p] = self.setpoint
-        out[:, 2 + 2 * n_p :] = b.forecast[p]
+        self.layout.fill(out, source)
         return out
 
     def advance(
@@ -209,10 +211,11 @@ class BatchedWetWellEnv:
         n_envs: int,
         seed: int = 0,
         reward: Reward | None = None,
+        layout: ObsLayout | None = None,
     ):
-        self.core = EmulatorCore(emulator, bank, config, n_envs, reward)
+        self.core = EmulatorCore(emulator, bank, config, n_envs, reward, layout)
         self.station = emulator.station
-        self.reward = self.core.reward
+        self.reward, self.layout = self.core.reward, self.core.layout
         self.n_envs, self.obs_dim, self.act_dim = n_envs, self.core.obs_dim, self.core.act_dim
         self.obs_names = self.core.obs_names
         self.seed = seed
@@ -269,19 +272,25 @@ class EvalWetWellEnv:
     """
 
     def __init__(
-        self, emulator: Emulator, bank: EpisodeBank, config: EnvConfig, reward: Reward | None = None
+        self,
+        emulator: Emulator,
+        bank: EpisodeBank,
+        config: EnvConfig,
+        reward: Reward | None = None,
+        layout: ObsLayout | None = None,
     ):
         self.emulator, self.bank = emulator, bank
         self.config = replace(config, terminate_on_alarm=False, initial_level="recorded")
         self.station = emulator.station
         self.reward = reward if reward is not None else Reward.for_station(self.station, config.reward)
-        self.obs_names = obs_names(self.station, bank.variant, bank.horizon)
-        self.obs_dim, self.act_dim = len(self.obs_names), self.station.n_pumps
+        self.layout = bank_layout(self.station, bank, layout)
+        self.obs_names = self.layout.names
+        self.obs_dim, self.act_dim = self.layout.obs_dim, self.station.n_pumps
 
     def evaluate_detail(self, policy: PolicyFn) -> dict[str, Any]:
         """Per-episode figures and totals of one deterministic pass (see :meth:`evaluate`)."""
         n = self.bank.n_episodes
-        core = EmulatorCore(self.emulator, self.bank, self.config, n, self.reward)
+        core = EmulatorCore(self.emulator, self.bank, self.config, n, self.reward, self.layout)
         core.start(np.ones(n, dtype=bool), None, episode=np.arange(n))
         levels = self.station.levels
         alive = core.pos < core.last
@@ -348,7 +357,9 @@ class WetWellEnv(gym.Env[ObsArray, ObsArray]):
     ``fc_true_kK``      [m³/h]       ``forecasts="perfect"``: the recorded intake K steps ahead
     ================== ============ ==========================================================
 
-    ``forecasts="none"`` has no forecast columns.
+    ``forecasts="none"`` has no forecast columns. This is
+    :meth:`wetwell.observation.ObsLayout.standard`; ``layout=`` gives another (names, bounds
+    and columns all follow it).
 
     Action (``Box(0, 1, (n,))``, float32): a power set-point per pump as a fraction of rated
     power. Offline pumps are forced to 0; below ``control.power_stop_frac`` a pump stops; a
@@ -380,6 +391,7 @@ class WetWellEnv(gym.Env[ObsArray, ObsArray]):
         bank: EpisodeBank | None = None,
         horizon: int | None = None,
         reward: Reward | None = None,
+        layout: ObsLayout | None = None,
         **config: Any,
     ) -> None:
         if emulator is None:
@@ -392,15 +404,13 @@ class WetWellEnv(gym.Env[ObsArray, ObsArray]):
             if data_dir is None:
                 raise ConfigError("WetWellEnv needs data_dir (an ingest folder) or bank=")
             bank = load_bank(data_dir, emulator.station, forecasts, horizon)
-        self.core = EmulatorCore(emulator, bank.select(split), EnvConfig.from_options(**config), 1, reward)
+        self.core = EmulatorCore(
+            emulator, bank.select(split), EnvConfig.from_options(**config), 1, reward, layout
+        )
         self.station = emulator.station
         self.obs_names = self.core.obs_names
         n_p = self.station.n_pumps
-        low = np.zeros(self.core.obs_dim, dtype=np.float32)
-        high = np.full(self.core.obs_dim, _FLOW_BOUND_M3H, dtype=np.float32)  # flows
-        high[0] = self.station.levels.overflow_m
-        high[1 : 1 + n_p] = 1.0
-        high[2 + n_p : 2 + 2 * n_p] = 1.0
+        low, high = self.core.layout.bounds
         self.observation_space = gym.spaces.Box(low, high, dtype=np.float32)
         self.action_space = gym.spaces.Box(0.0, 1.0, (n_p,), dtype=np.float32)
 
@@ -434,31 +444,22 @@ class WetWellEnv(gym.Env[ObsArray, ObsArray]):
 def observation_encoder(
     station: Station, forecasts: str, horizon: int
 ) -> Callable[[Observation], FloatArray]:
-    """Turn a controller's :class:`Observation` into this environment's observation vector.
+    """A controller's :class:`Observation` → this environment's observation vector.
 
-    ``Observation.forecast_m3h`` must be (3, H) for ``"probabilistic"`` (rows q25, q50, q75)
-    and (1, H) for ``"perfect"``; ``power_kw`` / rated gives the set-point columns.
+    :meth:`wetwell.observation.ObsLayout.encode` of the standard layout (the service calls this).
     """
-    rated = np.array([p.rated_power_kw for p in station.pumps])
-    rows = {"none": 0, "probabilistic": 3, "perfect": 1}[forecasts]
+    return ObsLayout.standard(station, forecasts, horizon).encode
 
-    def encode(obs: Observation) -> FloatArray:
-        parts = [
-            [obs.level_m],
-            np.asarray(obs.online, dtype=float),
-            [obs.inflow_m3h],
-            np.asarray(obs.power_kw) / rated,
-        ]
-        if rows:
-            fc = obs.forecast_m3h
-            if fc is None or np.shape(fc) != (rows, horizon):
-                raise ConfigError(
-                    f"the policy needs forecasts of shape ({rows}, {horizon}), got {None if fc is None else np.shape(fc)}"
-                )
-            parts.append(np.asarray(fc, dtype=float).ravel())
-        return np.concatenate([np.asarray(p, dtype=float) for p in parts])
 
-    return encode
+def bank_layout(station: Station, bank: EpisodeBank, layout: ObsLayout | None = None) -> ObsLayout:
+    """``layout`` (default: the standard one of the bank's variant), checked against the bank's forecasts."""
+    out = layout if layout is not None else ObsLayout.standard(station, bank.variant, bank.horizon)
+    if out.variant != bank.variant or (out.variant != "none" and out.horizon != bank.horizon):
+        raise ConfigError(
+            f"observation layout for forecasts={out.variant!r}, H={out.horizon} over an episode bank "
+            f"of forecasts={bank.variant!r}, H={bank.horizon}; build both with the same variant"
+        )
+    return out
 
 
 def make_batched_env(
@@ -471,16 +472,19 @@ def make_batched_env(
     station: Station | None = None,
     horizon: int | None = None,
     reward: Reward | None = None,
+    layout: ObsLayout | None = None,
     **options: Any,
 ) -> BatchedWetWellEnv:
     """The training environment over the train episodes of ``data_dir``.
 
     ``options``: :class:`EnvConfig` fields and reward weights (``c2=4``, ``start_cost=0.5``);
-    ``reward``: a :class:`~wetwell.reward.Reward` to use instead of the weights'.
+    ``reward``: a :class:`~wetwell.reward.Reward` to use instead of the weights'; ``layout``:
+    an :class:`~wetwell.observation.ObsLayout` instead of the standard one.
     """
     emulator = load_emulator(emulator_dir, station)
     bank = load_bank(data_dir, emulator.station, forecasts, horizon).select("train")
-    return BatchedWetWellEnv(emulator, bank, EnvConfig.from_options(**options), n_envs, seed, reward)
+    config = EnvConfig.from_options(**options)
+    return BatchedWetWellEnv(emulator, bank, config, n_envs, seed, reward, layout)
 
 
 def make_eval_env(
@@ -491,12 +495,13 @@ def make_eval_env(
     station: Station | None = None,
     horizon: int | None = None,
     reward: Reward | None = None,
+    layout: ObsLayout | None = None,
     **options: Any,
 ) -> EvalWetWellEnv:
     """The evaluation environment over the test episodes of ``data_dir`` (options as :func:`make_batched_env`)."""
     emulator = load_emulator(emulator_dir, station)
     bank = load_bank(data_dir, emulator.station, forecasts, horizon).select("test")
-    return EvalWetWellEnv(emulator, bank, EnvConfig.from_options(**options), reward)
+    return EvalWetWellEnv(emulator, bank, EnvConfig.from_options(**options), reward, layout)
 
 
 if ENV_ID not in gym.registry:
@@ -509,12 +514,7 @@ if ENV_ID not in gym.registry:
 
 def policy_variant(obs_names: Sequence[str]) -> tuple[str, int]:
     """The observation variant (``none``/``probabilistic``/``perfect``) and horizon of a layout."""
-    names = list(obs_names)
-    if any(n.startswith("fc_q") for n in names):
-        return "probabilistic", sum(1 for n in names if n.startswith("fc_q50_"))
-    if any(n.startswith("fc_true") for n in names):
-        return "perfect", sum(1 for n in names if n.startswith("fc_true"))
-    return "none", 0
+    return variant_of(obs_names)
 
 
 def load_policy_controller(path: str | Path, station: Station) -> PolicyController:
@@ -528,5 +528,5 @@ def load_policy_controller(path: str | Path, station: Station) -> PolicyControll
     if (p / "policy").is_dir():
         p = p / "policy"
     policy = load_policy(p, station=station)
-    variant, horizon = policy_variant(policy.meta.obs_names)
-    return PolicyController(policy, observation_encoder(station, variant, horizon), policy.meta.obs_names)
+    layout = ObsLayout.for_names(station, policy.meta.obs_names)
+    return PolicyController(policy, layout.encode, layout.names)

@@ -1,4 +1,4 @@
-"""Episodes as flat numpy arrays, and the observation layout built from them.
+"""Episodes as flat numpy arrays, with the forecast columns each observation variant needs.
 
 All episodes of an ingest folder are loaded once into flat arrays (intake, pumps online,
 recorded level and power, forecasts) with an offset and a length per episode, so a step of
@@ -27,36 +27,21 @@ import pandas as pd
 from wetwell.config import Station
 from wetwell.data.episodes import load_episodes
 from wetwell.errors import ConfigError, DataError
+from wetwell.observation import QUANTILES, ObsLayout, forecast_names
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
 ForecastVariant = Literal["none", "probabilistic", "perfect"]
-VARIANTS: Final = ("none", "probabilistic", "perfect")
-QUANTILES: Final = (25, 50, 75)
 #: The paper's forecast horizon: 20 steps (DIGEST §3, §6).
 DEFAULT_HORIZON: Final = 20
 FORECASTS_FILE: Final = "forecasts.parquet"
 _FC_COLUMN: Final = re.compile(r"^fc_q(\d+)_k(\d+)$")
 
 
-def forecast_names(variant: str, horizon: int) -> list[str]:
-    """Names of the forecast columns of an observation variant, in order."""
-    if variant == "none":
-        return []
-    if variant == "probabilistic":
-        return [f"fc_q{q}_k{k}" for q in QUANTILES for k in range(1, horizon + 1)]
-    if variant == "perfect":
-        return [f"fc_true_k{k}" for k in range(1, horizon + 1)]
-    raise ConfigError(f"forecasts={variant!r}: expected one of {', '.join(VARIANTS)}")
-
-
 def obs_names(station: Station, variant: str, horizon: int) -> tuple[str, ...]:
-    """The observation layout (DIGEST §6): level, pumps online, intake, set-points, forecasts."""
-    n = station.n_pumps
-    names = ["level_m", *(f"online{i + 1}" for i in range(n)), "inflow_m3h"]
-    names += [f"setpoint{i + 1}" for i in range(n)]
-    return (*names, *forecast_names(variant, horizon))
+    """The standard observation layout's names (:meth:`wetwell.observation.ObsLayout.standard`)."""
+    return ObsLayout.standard(station, variant, horizon).names
 
 
 @dataclass(frozen=True)

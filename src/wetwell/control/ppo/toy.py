@@ -1,23 +1,14 @@
 """A toy wet well that speaks the batched-environment contract (``protocol.py``).
 
-Not a model of the station — the learned emulator is (issue 5). It exists so the trainer
-can be tested, benchmarked and smoke-run before the emulator exists, with the real shapes:
-the observation layout of DIGEST §6 (level, pumps online, intake, set-points, 3×H intake
-forecasts: 72 numbers for 5 pumps and H = 20) and one [0, 1] set-point per pump. The
+Not a model of the station — the learned emulator is. It exists so the trainer can be
+tested, benchmarked and smoke-run without data, with the real shapes: the standard
+observation layout (:meth:`wetwell.observation.ObsLayout.standard`, probabilistic forecasts:
+72 numbers for 5 pumps and H = 20) and one [0, 1] set-point per pump. The
 physics is a mass balance with outflow linear in each pump's set-point and a little higher
 at a higher level (so, as in the paper, a fuller tank lifts more per kWh); the intake is a
 daily sinusoid with noise; forecasts are the noise-free sinusoid ± a spread.
 Numbers below the station (area, levels, pump ratings, step) come from the ``Station``.
 
-Observation columns (``obs_names``):
-
-================ ======== ==========================================
-``level_m``       [m]      tank level
-``onlineN``       [0/1]    pump N available
-``inflow_m3h``    [m³/h]   intake over the last step
-``setpointN``     [-]      pump N power set-point of the last step
-``fc_qQQ_kK``     [m³/h]   intake forecast, quantile QQ, K steps ahead
-================ ======== ==========================================
 """
 
 from __future__ import annotations
@@ -30,20 +21,12 @@ import numpy.typing as npt
 from wetwell.alarm import in_band
 from wetwell.config import Station
 from wetwell.control.ppo.protocol import EvalStats, PolicyFn
+from wetwell.observation import QUANTILES, ObsLayout, ObsSource
 from wetwell.reward import Reward, StepOutcome, started_pumps
 
 FloatArray = npt.NDArray[np.float64]
 
-_QUANTILES = (25, 50, 75)
 _SPREAD = {25: 0.93, 50: 1.0, 75: 1.07}  # forecast quantile / median
-
-
-def toy_obs_names(station: Station, horizon: int) -> tuple[str, ...]:
-    n = station.n_pumps
-    names = ["level_m", *(f"online{i + 1}" for i in range(n)), "inflow_m3h"]
-    names += [f"setpoint{i + 1}" for i in range(n)]
-    names += [f"fc_q{q}_k{k}" for q in _QUANTILES for k in range(1, horizon + 1)]
-    return tuple(names)
 
 
 class ToyTankEnv:
@@ -64,6 +47,7 @@ class ToyTankEnv:
         max_len: int = 1000,
         mean_inflow_m3h: float = 7000.0,
         reward: Reward | None = None,
+        layout: ObsLayout | None = None,
         **weights: float,
     ):
         if station.tank.plan_area_m2 is None:
@@ -71,8 +55,9 @@ class ToyTankEnv:
         self.station = station
         self.n_envs, self.horizon = n_envs, horizon
         self.act_dim = station.n_pumps
-        self.obs_names = toy_obs_names(station, horizon)
-        self.obs_dim = len(self.obs_names)
+        self.layout = layout if layout is not None else ObsLayout.standard(station, "probabilistic", horizon)
+        self.obs_names = self.layout.names
+        self.obs_dim = self.layout.obs_dim
         self.reward = reward if reward is not None else Reward.for_station(station, weights)
         self.min_len, self.max_len = min_len, max_len
         self.mean_inflow_m3h = mean_inflow_m3h
@@ -157,9 +142,9 @@ class ToyTankEnv:
 
     def _obs(self) -> npt.NDArray[np.float32]:
         fut = self._intake(self._t[:, None] + self._k_steps[None, :], self._phase[:, None])
-        fc = [fut * _SPREAD[q] for q in _QUANTILES]
-        parts = [self._level[:, None], self._online, self._inflow[:, None], self._setpoint, *fc]
-        return np.concatenate(parts, axis=1).astype(np.float32)
+        fc = np.concatenate([fut * _SPREAD[q] for q in QUANTILES], axis=1)
+        source = ObsSource(self._level, self._online, self._inflow, self._setpoint, fc)
+        return self.layout.fill(np.empty((self.n_envs, self.obs_dim), dtype=np.float32), source)
 
 
 class ToyTankEval:

@@ -1,0 +1,206 @@
+"""The observation layout, defined once: names, column slices, bounds, and the encoder.
+
+A policy's input is a row of numbers; :class:`ObsLayout` says which (DIGEST §6). It is a
+sequence of :class:`Feature` blocks, each a name per column, bounds, and one function that
+takes the block's columns from an :class:`ObsSource` — the facts of ``n`` slots at once
+(level, pumps online, intake, last set-points, forecasts). The batched emulator env, the
+Gymnasium env (its ``Box`` from :attr:`ObsLayout.bounds`), the toy tank, the saved policy's
+check (:meth:`ObsLayout.for_names`) and the service (:meth:`ObsLayout.encode` of a
+controller's :class:`~wetwell.control.base.Observation`) all read the same object, so a new
+feature is one :class:`Feature` here plus the field it reads.
+
+The standard layout (:meth:`ObsLayout.standard`), for n pumps and forecast horizon H:
+
+================== ============ ==========================================================
+column              unit         meaning
+================== ============ ==========================================================
+``level_m``         [m]          tank level at the start of the step
+``online1…n``       [0/1]        pump available (not in maintenance) this step
+``inflow_m3h``      [m³/h]       intake of this step
+``setpoint1…n``     [-]          power each pump drew last step / its rated power
+``fc_qQ_kK``        [m³/h]       ``"probabilistic"``: intake forecast, quantile Q ∈ {25, 50,
+                                 75}, K = 1…H steps ahead (3·H columns)
+``fc_true_kK``      [m³/h]       ``"perfect"``: the actual intake K steps ahead
+================== ============ ==========================================================
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Final, NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+
+from wetwell.config import Station
+from wetwell.errors import ConfigError, ModelError
+
+if TYPE_CHECKING:  # the encoder reads its attributes only; no import of control/ at run time
+    from wetwell.control.base import Observation
+
+FloatArray = npt.NDArray[np.float64]
+
+VARIANTS: Final = ("none", "probabilistic", "perfect")
+QUANTILES: Final = (25, 50, 75)
+#: Forecast rows per variant in ``Observation.forecast_m3h`` (q25, q50, q75; or the actual intake).
+FORECAST_ROWS: Final = {"none": 0, "probabilistic": len(QUANTILES), "perfect": 1}
+#: Upper bound of the flow columns [m³/h]: finite, far above any station.
+FLOW_BOUND_M3H: Final = 1.0e6
+
+
+def forecast_names(variant: str, horizon: int) -> list[str]:
+    """Names of the forecast columns of an observation variant, in order."""
+    if variant == "none":
+        return []
+    if variant == "probabilistic":
+        return [f"fc_q{q}_k{k}" for q in QUANTILES for k in range(1, horizon + 1)]
+    if variant == "perfect":
+        return [f"fc_true_k{k}" for k in range(1, horizon + 1)]
+    raise ConfigError(f"forecasts={variant!r}: expected one of {', '.join(VARIANTS)}")
+
+
+def variant_of(names: Sequence[str]) -> tuple[str, int]:
+    """The forecast variant (``none``/``probabilistic``/``perfect``) and horizon of a list of names."""
+    names = list(names)
+    if any(n.startswith("fc_q") for n in names):
+        return "probabilistic", sum(1 for n in names if n.startswith("fc_q50_"))
+    if any(n.startswith("fc_true") for n in names):
+        return "perfect", sum(1 for n in names if n.startswith("fc_true"))
+    return "none", 0
+
+
+class ObsSource(NamedTuple):
+    """What observations are made of, for ``n`` slots (a NamedTuple: built every env step).
+
+    ``level_m`` (n,) [m]; ``online`` (n, n_pumps) [0/1]; ``inflow_m3h`` (n,) [m³/h];
+    ``setpoint`` (n, n_pumps) power drawn last step / rated [-]; ``forecast_m3h`` (n, F)
+    [m³/h], the forecast rows flattened in the order of :func:`forecast_names`.
+    """
+
+    level_m: npt.NDArray[np.floating]
+    online: npt.NDArray[np.generic]
+    inflow_m3h: npt.NDArray[np.floating]
+    setpoint: npt.NDArray[np.floating]
+    forecast_m3h: npt.NDArray[np.floating]
+
+
+@dataclass(frozen=True)
+class Feature:
+    """A block of observation columns: ``names``, bounds ``[low, high]`` and ``take(source)`` → (n, width)."""
+
+    key: str
+    names: tuple[str, ...]
+    low: float
+    high: float
+    take: Callable[[ObsSource], npt.NDArray[np.generic]]
+
+    @property
+    def width(self) -> int:
+        return len(self.names)
+
+
+@dataclass(frozen=True)
+class ObsLayout:
+    """The observation of a station: features in order; see the module docstring."""
+
+    features: tuple[Feature, ...]
+    variant: str
+    horizon: int
+    rated_kw: tuple[float, ...]
+
+    # ------------------------------------------------------------------ build
+    @classmethod
+    def standard(cls, station: Station, variant: str, horizon: int) -> ObsLayout:
+        """DIGEST §6: level, pumps online, intake, set-points, forecasts of ``variant``."""
+        n = station.n_pumps
+        fc = tuple(forecast_names(variant, horizon))
+        feats = [
+            Feature("level", ("level_m",), 0.0, station.levels.overflow_m, lambda s: s.level_m[:, None]),
+            Feature("online", tuple(f"online{i + 1}" for i in range(n)), 0.0, 1.0, lambda s: s.online),
+            Feature("inflow", ("inflow_m3h",), 0.0, FLOW_BOUND_M3H, lambda s: s.inflow_m3h[:, None]),
+            Feature("setpoint", tuple(f"setpoint{i + 1}" for i in range(n)), 0.0, 1.0, lambda s: s.setpoint),
+        ]
+        if fc:
+            feats.append(Feature("forecast", fc, 0.0, FLOW_BOUND_M3H, lambda s: s.forecast_m3h))
+        rated = tuple(float(p.rated_power_kw) for p in station.pumps)
+        return cls(tuple(feats), variant, horizon if fc else 0, rated)
+
+    @classmethod
+    def for_names(cls, station: Station, names: Sequence[str]) -> ObsLayout:
+        """The standard layout a saved policy's ``obs_names`` describe; refuses any other."""
+        layout = cls.standard(station, *variant_of(names))
+        if layout.names != tuple(names):
+            raise ModelError(
+                f"the policy's observation layout ({len(names)} columns, starting {list(names)[:3]}) is not "
+                f"the standard layout of station {station.name!r} ({layout.obs_dim} columns); "
+                "retrain it with `wetwell train` for this station"
+            )
+        return layout
+
+    def with_feature(self, feature: Feature) -> ObsLayout:
+        """This layout with ``feature`` appended."""
+        if feature.key in self.slices:
+            raise ConfigError(f"the observation already has a feature {feature.key!r}")
+        return replace(self, features=(*self.features, feature))
+
+    # ------------------------------------------------------------------ read
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(n for f in self.features for n in f.names)
+
+    @property
+    def obs_dim(self) -> int:
+        return sum(f.width for f in self.features)
+
+    @property
+    def slices(self) -> dict[str, slice]:
+        """Columns of each feature, by key (``level``, ``online``, ``inflow``, ``setpoint``, ``forecast``)."""
+        out, a = {}, 0
+        for f in self.features:
+            out[f.key] = slice(a, a + f.width)
+            a += f.width
+        return out
+
+    @property
+    def bounds(self) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
+        """(low, high) per column, float32, for a Gymnasium ``Box``."""
+        low = np.concatenate([np.full(f.width, f.low, dtype=np.float32) for f in self.features])
+        high = np.concatenate([np.full(f.width, f.high, dtype=np.float32) for f in self.features])
+        return low, high
+
+    # ------------------------------------------------------------------ encode
+    def fill(self, out: npt.NDArray[np.floating], source: ObsSource) -> npt.NDArray[np.floating]:
+        """Write the observation of every slot of ``source`` into ``out`` (n, obs_dim); returns ``out``."""
+        a = 0
+        for f in self.features:
+            b = a + f.width
+            out[:, a:b] = f.take(source)
+            a = b
+        return out
+
+    def encode(self, obs: Observation) -> FloatArray:
+        """A controller's :class:`Observation` as this layout's vector (obs_dim,) [float64].
+
+        ``obs.forecast_m3h`` must be (3, H) for ``"probabilistic"`` (rows q25, q50, q75) and
+        (1, H) for ``"perfect"``; ``power_kw`` / rated gives the set-point columns.
+        """
+        rows = FORECAST_ROWS[self.variant]
+        if rows:
+            fc = obs.forecast_m3h
+            if fc is None or np.shape(fc) != (rows, self.horizon):
+                raise ConfigError(
+                    f"the policy needs forecasts of shape ({rows}, {self.horizon}), "
+                    f"got {None if fc is None else np.shape(fc)}"
+                )
+            forecast = np.asarray(fc, dtype=float).reshape(1, -1)
+        else:
+            forecast = np.zeros((1, 0))
+        source = ObsSource(
+            level_m=np.array([obs.level_m], dtype=float),
+            online=np.asarray(obs.online, dtype=float)[None, :],
+            inflow_m3h=np.array([obs.inflow_m3h], dtype=float),
+            setpoint=(np.asarray(obs.power_kw, dtype=float) / np.asarray(self.rated_kw))[None, :],
+            forecast_m3h=forecast,
+        )
+        return self.fill(np.empty((1, self.obs_dim)), source)[0]

@@ -26,9 +26,13 @@ def test_reward_terms_by_hand(station):
     rw = Reward.for_station(station, {"c2": 0.4, "start_cost": 0.5, "c_price": 2.0})
     p = np.zeros((3, station.n_pumps))
     p[1, :] = station.installed_power_kw / station.n_pumps  # every pump at its share: ΣP = installed
-    step = StepOutcome(np.array([6.0, 6.0, 2.9]), p, np.array([0, 2, 0]), np.array([0.0, 1.0, 0.0]))
+    step = StepOutcome(
+        np.array([6.0, 6.0, 2.9]), p.sum(axis=1), np.array([0, 2, 0]), np.array([0.0, 1.0, 0.0])
+    )
     np.testing.assert_allclose(rw(step), [3.0, 3.0 - 0.4 - 1.0, -600.0])  # no price given: no price term
-    priced = StepOutcome(step.level_m, p, step.started, np.array([0.0, 10.0, 0.0]), np.array([0.1, 0.1, 0.1]))
+    priced = StepOutcome(
+        step.level_m, step.total_power_kw, step.started, np.array([0.0, 10.0, 0.0]), np.array([0.1, 0.1, 0.1])
+    )
     assert rw.terms(priced)["price"].tolist() == pytest.approx([0.0, -2.0, 0.0])
     assert started_pumps([[1, 0, 2]], [[0, 0, 1]]).tolist() == [1]
     assert Reward.from_dict(rw.to_dict()) == rw

@@ -21,7 +21,7 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -53,18 +53,17 @@ class RewardWeights(BaseModel):
     )
 
 
-@dataclass(frozen=True)
-class StepOutcome:
-    """What one step did, for ``n`` slots at once.
+class StepOutcome(NamedTuple):
+    """What one step did, for ``n`` slots at once (a NamedTuple: built every env step).
 
-    ``level_m`` (n,) the level reached [m]; ``power_kw`` (n, n_pumps) the power drawn over the
-    step [kW]; ``started`` (n,) pumps that started this step [count] (None: not counted);
-    ``energy_kwh`` (n,) [kWh] and ``price_per_kwh`` (n,) the price of that energy (None: no
-    price, the price term is 0).
+    ``level_m`` (n,) the level reached [m]; ``total_power_kw`` (n,) the power all pumps drew
+    over the step [kW]; ``started`` (n,) pumps that started this step [count] (None: not
+    counted); ``energy_kwh`` (n,) [kWh] and ``price_per_kwh`` (n,) the price of that energy
+    (None: no price, the price term is 0).
     """
 
     level_m: FloatArray
-    power_kw: FloatArray
+    total_power_kw: FloatArray
     started: npt.NDArray[np.integer] | None = None
     energy_kwh: FloatArray | None = None
     price_per_kwh: FloatArray | None = None
@@ -89,11 +88,9 @@ class Reward:
     def terms(self, step: StepOutcome) -> dict[str, FloatArray]:
         """Each weighted term of the reward, (n,) each; the reward is their sum."""
         w = self.weights
-        inside = in_band(step.level_m, self)
-        total_kw = np.asarray(step.power_kw, dtype=float).sum(axis=-1)
         out = {
-            "level": w.c1 * np.where(inside, w.r_plus, w.r_minus),
-            "power": w.c2 * (-total_kw / self.installed_power_kw),
+            "level": w.c1 * np.where(in_band(step.level_m, self), w.r_plus, w.r_minus),
+            "power": w.c2 * (-np.asarray(step.total_power_kw) / self.installed_power_kw),
         }
         if w.start_cost and step.started is not None:
             out["start"] = -w.start_cost * np.asarray(step.started, dtype=float)
@@ -103,10 +100,10 @@ class Reward:
 
     def __call__(self, step: StepOutcome) -> FloatArray:
         terms = iter(self.terms(step).values())
-        total = np.array(next(terms), dtype=np.float64)
+        total = next(terms) + next(terms)  # level + power: a new array, safe to add into
         for t in terms:
             total += t
-        return total
+        return np.asarray(total, dtype=np.float64)
 
     def in_band(self, level_m: npt.ArrayLike) -> npt.NDArray[np.bool_]:
         """Where the level [m] earns R+ (the band this reward was built with)."""

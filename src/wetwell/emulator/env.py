@@ -177,9 +177,10 @@ class EmulatorCore:
         online = b.online[self.pos]
         power_kw = self.emulator.power.from_setpoint(a, online, self.level_m)
         q_out, h_next = self.emulator.advance(power_kw, self.level_m, b.inflow_m3h[self.pos])
-        energy_kwh = power_kw.sum(axis=1) * self._dt_h
+        total_kw = power_kw.sum(axis=1)
+        energy_kwh = total_kw * self._dt_h
         started = ((power_kw > 0) & (self.setpoint <= 0)).sum(axis=1) if self._counts_starts else None
-        r = self.reward(StepOutcome(h_next, power_kw, started, energy_kwh))
+        r = self.reward(StepOutcome(h_next, total_kw, started, energy_kwh))
         left_band = ~in_band(h_next, st.levels)
         self.level_m = h_next
         self.setpoint = power_kw / self._rated_kw

@@ -26,5 +26,5 @@ def reward(
 ) -> FloatArray:
     """Reward [paper units] of reaching ``level_m`` [m] while drawing ``total_power_kw`` [kW] in total."""
     weights = RewardWeights(r_plus=r_plus, r_minus=r_minus, c1=c1, c2=c2)
-    power = np.asarray(total_power_kw, dtype=float)[..., None]
+    power = np.asarray(total_power_kw, dtype=float)
     return Reward.for_station(station, weights)(StepOutcome(np.asarray(level_m, dtype=float), power))

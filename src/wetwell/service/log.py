@@ -99,7 +99,7 @@ def reward_terms(
     if not math.isfinite(level_m):
         return float("nan"), r_power, float("nan")
     r_level = rw.weights.r_plus if bool(rw.in_band(level_m)) else rw.weights.r_minus
-    step = StepOutcome(np.array([level_m]), np.asarray(power_kw, dtype=float)[None, :], np.array([started]))
+    step = StepOutcome(np.array([level_m]), np.array([total_kw]), np.array([started]))
     return float(r_level), r_power, float(rw(step)[0])
 
 

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from functools import cached_property
 from typing import TYPE_CHECKING, Final, NamedTuple
 
 import numpy as np
@@ -170,13 +171,16 @@ class ObsLayout:
         return low, high
 
     # ------------------------------------------------------------------ encode
+    @cached_property
+    def _plan(self) -> tuple[tuple[slice, Callable[[ObsSource], npt.NDArray[np.generic]]], ...]:
+        # (columns, take) per feature, computed once: fill runs every env step.
+        cols = self.slices
+        return tuple((cols[f.key], f.take) for f in self.features)
+
     def fill(self, out: npt.NDArray[np.floating], source: ObsSource) -> npt.NDArray[np.floating]:
         """Write the observation of every slot of ``source`` into ``out`` (n, obs_dim); returns ``out``."""
-        a = 0
-        for f in self.features:
-            b = a + f.width
-            out[:, a:b] = f.take(source)
-            a = b
+        for cols, take in self._plan:
+            out[:, cols] = take(source)
         return out
 
     def encode(self, obs: Observation) -> FloatArray:

@@ -88,9 +88,9 @@ class ToyTankEnv:
         assert self._rng is not None
         self._inflow = self._intake(self._t) * (1.0 + 0.05 * self._rng.standard_normal(self.n_envs))
         self._level = self._level + (self._inflow - outflow) * st.step_s / 3600.0 / st.tank.plan_area_m2
-        pump_kw = a * self._rated_kw
-        energy_kwh = pump_kw.sum(axis=1) * st.step_s / 3600.0
-        reward = self.reward(StepOutcome(self._level, pump_kw, started_pumps(a, self._setpoint), energy_kwh))
+        power_kw = (a * self._rated_kw).sum(axis=1)
+        energy_kwh = power_kw * st.step_s / 3600.0
+        reward = self.reward(StepOutcome(self._level, power_kw, started_pumps(a, self._setpoint), energy_kwh))
         self._setpoint = a
         terminated = ~in_band(self._level, st.levels)
         truncated = (self._t >= self._len) & ~terminated

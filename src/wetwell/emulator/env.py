@@ -24,30 +24,30 @@ import gymnasium as gym
 import numpy as np
 import numpy.typing as npt
 
+from wetwell.alarm import above_alarm, in_band
 from wetwell.config import Station
 from wetwell.control.base import Observation
 from wetwell.control.ppo.policy import PolicyController, load_policy
 from wetwell.control.ppo.protocol import EvalStats, PolicyFn
-from wetwell.emulator.episodes import EpisodeBank, load_bank, obs_names
+from wetwell.emulator.episodes import EpisodeBank, load_bank
 from wetwell.emulator.model import Emulator, load_emulator
-from wetwell.emulator.reward import in_band, reward
 from wetwell.errors import ConfigError
+from wetwell.observation import ObsLayout, ObsSource, variant_of
+from wetwell.reward import Reward, RewardWeights, StepOutcome
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 ObsArray = npt.NDArray[np.float32]
 
 ENV_ID = "wetwell/WetWell-v0"
-#: Upper bound of the flow columns in the observation space [m³/h]: finite, far above any station.
-_FLOW_BOUND_M3H = 1.0e6
 
 
 @dataclass(frozen=True)
 class EnvConfig:
     """What the environment does beyond the data and the emulator.
 
-    ``r_plus``, ``r_minus``, ``c1``, ``c2``: the reward (DIGEST §6); ``start_cost`` (ours, 0 in
-    the paper) is subtracted for every pump that starts, i.e. draws power after a step without.
+    ``reward``: the reward's weights (:class:`wetwell.reward.RewardWeights`; the environment
+    binds them to the station as a :class:`wetwell.reward.Reward` unless given one).
     ``terminate_on_alarm``:
     end a training episode when the level leaves the band. ``initial_level``: ``"random"``
     (uniform in ``initial_level_range_m``, default band_low_m + 1 m … alarm_m − 0.5 m) or
@@ -56,15 +56,27 @@ class EnvConfig:
     (None: whole episodes from their start, as in the paper).
     """
 
-    r_plus: float = 3.0
-    r_minus: float = -600.0
-    c1: float = 1.0
-    c2: float = 0.4
-    start_cost: float = 0.0
+    reward: RewardWeights = RewardWeights()
     terminate_on_alarm: bool = True
     initial_level: Literal["random", "recorded"] = "random"
     initial_level_range_m: tuple[float, float] | None = None
     max_episode_steps: int | None = None
+
+    @classmethod
+    def from_options(cls, **options: Any) -> EnvConfig:
+        """An EnvConfig from flat keyword options: reward weights (``c2=4``) and EnvConfig fields alike."""
+        weights = set(RewardWeights.model_fields)
+        given = options.pop("reward", None)
+        base = given.model_dump() if isinstance(given, RewardWeights) else dict(given or {})
+        reward = {**base, **{k: options.pop(k) for k in list(options) if k in weights}}
+        try:
+            return cls(reward=RewardWeights.model_validate(reward), **options)
+        except TypeError as err:
+            raise ConfigError(
+                f"unknown environment option ({err}); see EnvConfig in wetwell.emulator.env"
+            ) from None
+        except ValueError as err:
+            raise ConfigError(f"invalid reward weights {reward}: {err}") from None
 
     def level_range(self, station: Station) -> tuple[float, float]:
         lv = station.levels
@@ -86,15 +98,26 @@ class EmulatorCore:
     and the next level, the reward is that of the level reached.
     """
 
-    def __init__(self, emulator: Emulator, bank: EpisodeBank, config: EnvConfig, n: int) -> None:
+    def __init__(
+        self,
+        emulator: Emulator,
+        bank: EpisodeBank,
+        config: EnvConfig,
+        n: int,
+        reward: Reward | None = None,
+        layout: ObsLayout | None = None,
+    ) -> None:
         if n < 1:
             raise ConfigError(f"n_envs must be at least 1, got {n}")
         self.emulator, self.bank, self.config = emulator, bank, config
         self.station = emulator.station
+        self.reward = reward if reward is not None else Reward.for_station(self.station, config.reward)
+        self._counts_starts = bool(self.reward.weights.start_cost)
+        self.layout = bank_layout(self.station, bank, layout)
         self.n_envs = n
         self.act_dim = self.station.n_pumps
-        self.obs_names = obs_names(self.station, bank.variant, bank.horizon)
-        self.obs_dim = len(self.obs_names)
+        self.obs_names = self.layout.names
+        self.obs_dim = self.layout.obs_dim
         self._rated_kw = emulator.rated_kw
         self._dt_h = self.station.step_s / 3600.0
         self.level_range_m = config.level_range(self.station)
@@ -138,20 +161,16 @@ class EmulatorCore:
 
     def obs(self) -> ObsArray:
         b, p = self.bank, self.pos
+        source = ObsSource(self.level_m, b.online[p], b.inflow_m3h[p], self.setpoint, b.forecast[p])
         out = np.empty((self.n_envs, self.obs_dim), dtype=np.float32)
-        n_p = self.act_dim
-        out[:, 0] = self.level_m
-        out[:, 1 : 1 + n_p] = b.online[p]
-        out[:, 1 + n_p] = b.inflow_m3h[p]
-        out[:, 2 + n_p : 2 + 2 * n_p] = self.setpoint
-        out[:, 2 + 2 * n_p :] = b.forecast[p]
+        self.layout.fill(out, source)
         return out
 
     def advance(
         self, action: npt.ArrayLike
     ) -> tuple[FloatArray, BoolArray, BoolArray, FloatArray, FloatArray]:
         """Step every slot: (reward, left the band, data ran out, energy [kWh], outflow [m³/h])."""
-        b, cfg, st = self.bank, self.config, self.station
+        b, st = self.bank, self.station
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (self.n_envs, self.act_dim):
             raise ValueError(f"action must have shape ({self.n_envs}, {self.act_dim}), got {a.shape}")
@@ -159,14 +178,14 @@ class EmulatorCore:
         power_kw = self.emulator.power.from_setpoint(a, online, self.level_m)
         q_out, h_next = self.emulator.advance(power_kw, self.level_m, b.inflow_m3h[self.pos])
         total_kw = power_kw.sum(axis=1)
-        r = reward(h_next, total_kw, st, cfg.r_plus, cfg.r_minus, cfg.c1, cfg.c2)
-        if cfg.start_cost:
-            r = r - cfg.start_cost * ((power_kw > 0) & (self.setpoint <= 0)).sum(axis=1)
-        left_band = ~in_band(h_next, st)
+        energy_kwh = total_kw * self._dt_h
+        started = ((power_kw > 0) & (self.setpoint <= 0)).sum(axis=1) if self._counts_starts else None
+        r = self.reward(StepOutcome(h_next, total_kw, started, energy_kwh))
+        left_band = ~in_band(h_next, st.levels)
         self.level_m = h_next
         self.setpoint = power_kw / self._rated_kw
         self.pos = self.pos + 1
-        return r, left_band, self.pos >= self.last, total_kw * self._dt_h, q_out
+        return r, left_band, self.pos >= self.last, energy_kwh, q_out
 
     def state(self) -> dict[str, Any]:
         return {k: getattr(self, k).copy() for k in ("pos", "last", "episode", "level_m", "setpoint")}
@@ -185,9 +204,19 @@ class BatchedWetWellEnv:
     any auto-reset), ``energy_kwh`` (n_envs,) [kWh] and ``outflow_m3h`` (n_envs,) [m³/h].
     """
 
-    def __init__(self, emulator: Emulator, bank: EpisodeBank, config: EnvConfig, n_envs: int, seed: int = 0):
-        self.core = EmulatorCore(emulator, bank, config, n_envs)
+    def __init__(
+        self,
+        emulator: Emulator,
+        bank: EpisodeBank,
+        config: EnvConfig,
+        n_envs: int,
+        seed: int = 0,
+        reward: Reward | None = None,
+        layout: ObsLayout | None = None,
+    ):
+        self.core = EmulatorCore(emulator, bank, config, n_envs, reward, layout)
         self.station = emulator.station
+        self.reward, self.layout = self.core.reward, self.core.layout
         self.n_envs, self.obs_dim, self.act_dim = n_envs, self.core.obs_dim, self.core.act_dim
         self.obs_names = self.core.obs_names
         self.seed = seed
@@ -243,26 +272,35 @@ class EvalWetWellEnv:
     of :meth:`evaluate_detail` counts entries into alarm. Energy [kWh] is the power drawn × step.
     """
 
-    def __init__(self, emulator: Emulator, bank: EpisodeBank, config: EnvConfig):
+    def __init__(
+        self,
+        emulator: Emulator,
+        bank: EpisodeBank,
+        config: EnvConfig,
+        reward: Reward | None = None,
+        layout: ObsLayout | None = None,
+    ):
         self.emulator, self.bank = emulator, bank
         self.config = replace(config, terminate_on_alarm=False, initial_level="recorded")
         self.station = emulator.station
-        self.obs_names = obs_names(self.station, bank.variant, bank.horizon)
-        self.obs_dim, self.act_dim = len(self.obs_names), self.station.n_pumps
+        self.reward = reward if reward is not None else Reward.for_station(self.station, config.reward)
+        self.layout = bank_layout(self.station, bank, layout)
+        self.obs_names = self.layout.names
+        self.obs_dim, self.act_dim = self.layout.obs_dim, self.station.n_pumps
 
     def evaluate_detail(self, policy: PolicyFn) -> dict[str, Any]:
         """Per-episode figures and totals of one deterministic pass (see :meth:`evaluate`)."""
         n = self.bank.n_episodes
-        core = EmulatorCore(self.emulator, self.bank, self.config, n)
+        core = EmulatorCore(self.emulator, self.bank, self.config, n, self.reward, self.layout)
         core.start(np.ones(n, dtype=bool), None, episode=np.arange(n))
-        alarm_m = self.station.levels.alarm_m
+        levels = self.station.levels
         alive = core.pos < core.last
         reward_sum, energy, alarms, events, steps = (np.zeros(n) for _ in range(5))
         level_sum, level_sq = np.zeros(n), np.zeros(n)
-        was_above = core.level_m > alarm_m
+        was_above = above_alarm(core.level_m, levels)
         while alive.any():
             r, _, ran_out, e, _ = core.advance(np.asarray(policy(core.obs()), dtype=np.float64))
-            above = core.level_m > alarm_m
+            above = above_alarm(core.level_m, levels)
             w = alive.astype(float)
             reward_sum += w * r
             energy += w * e
@@ -320,15 +358,19 @@ class WetWellEnv(gym.Env[ObsArray, ObsArray]):
     ``fc_true_kK``      [m³/h]       ``forecasts="perfect"``: the recorded intake K steps ahead
     ================== ============ ==========================================================
 
-    ``forecasts="none"`` has no forecast columns.
+    ``forecasts="none"`` has no forecast columns. This is
+    :meth:`wetwell.observation.ObsLayout.standard`; ``layout=`` gives another (names, bounds
+    and columns all follow it).
 
     Action (``Box(0, 1, (n,))``, float32): a power set-point per pump as a fraction of rated
     power. Offline pumps are forced to 0; below ``control.power_stop_frac`` a pump stops; a
     fixed-speed pump runs (at rated speed) when its set-point is ≥ 0.5; a running VFD draws the
     set-point clipped to the power range of its speed range at the current level.
 
-    Reward: ``c1·r_level + c2·r_power`` with r_level = R+ inside the band
-    [``levels.band_low_m``, ``levels.band_high_m``] else R−, r_power = −ΣP/``installed_power_kw``.
+    Reward: :class:`wetwell.reward.Reward` of the level reached and the power drawn —
+    ``c1·r_level + c2·r_power`` with r_level = R+ inside the band [``levels.band_low_m``,
+    ``levels.band_high_m``] else R−, r_power = −ΣP/``installed_power_kw``, less ``start_cost``
+    per pump start (weights as keyword options, or ``reward=`` a ``Reward``).
 
     ``terminated``: the level left the band (when ``terminate_on_alarm``, the default in
     training). ``truncated``: the episode's data ran out. Initial level: random in training
@@ -349,6 +391,8 @@ class WetWellEnv(gym.Env[ObsArray, ObsArray]):
         emulator: Emulator | None = None,
         bank: EpisodeBank | None = None,
         horizon: int | None = None,
+        reward: Reward | None = None,
+        layout: ObsLayout | None = None,
         **config: Any,
     ) -> None:
         if emulator is None:
@@ -361,15 +405,13 @@ class WetWellEnv(gym.Env[ObsArray, ObsArray]):
             if data_dir is None:
                 raise ConfigError("WetWellEnv needs data_dir (an ingest folder) or bank=")
             bank = load_bank(data_dir, emulator.station, forecasts, horizon)
-        self.core = EmulatorCore(emulator, bank.select(split), EnvConfig(**config), 1)
+        self.core = EmulatorCore(
+            emulator, bank.select(split), EnvConfig.from_options(**config), 1, reward, layout
+        )
         self.station = emulator.station
         self.obs_names = self.core.obs_names
         n_p = self.station.n_pumps
-        low = np.zeros(self.core.obs_dim, dtype=np.float32)
-        high = np.full(self.core.obs_dim, _FLOW_BOUND_M3H, dtype=np.float32)  # flows
-        high[0] = self.station.levels.overflow_m
-        high[1 : 1 + n_p] = 1.0
-        high[2 + n_p : 2 + 2 * n_p] = 1.0
+        low, high = self.core.layout.bounds
         self.observation_space = gym.spaces.Box(low, high, dtype=np.float32)
         self.action_space = gym.spaces.Box(0.0, 1.0, (n_p,), dtype=np.float32)
 
@@ -403,40 +445,22 @@ class WetWellEnv(gym.Env[ObsArray, ObsArray]):
 def observation_encoder(
     station: Station, forecasts: str, horizon: int
 ) -> Callable[[Observation], FloatArray]:
-    """Turn a controller's :class:`Observation` into this environment's observation vector.
+    """A controller's :class:`Observation` → this environment's observation vector.
 
-    ``Observation.forecast_m3h`` must be (3, H) for ``"probabilistic"`` (rows q25, q50, q75)
-    and (1, H) for ``"perfect"``; ``power_kw`` / rated gives the set-point columns.
+    :meth:`wetwell.observation.ObsLayout.encode` of the standard layout (the service calls this).
     """
-    rated = np.array([p.rated_power_kw for p in station.pumps])
-    rows = {"none": 0, "probabilistic": 3, "perfect": 1}[forecasts]
-
-    def encode(obs: Observation) -> FloatArray:
-        parts = [
-            [obs.level_m],
-            np.asarray(obs.online, dtype=float),
-            [obs.inflow_m3h],
-            np.asarray(obs.power_kw) / rated,
-        ]
-        if rows:
-            fc = obs.forecast_m3h
-            if fc is None or np.shape(fc) != (rows, horizon):
-                raise ConfigError(
-                    f"the policy needs forecasts of shape ({rows}, {horizon}), got {None if fc is None else np.shape(fc)}"
-                )
-            parts.append(np.asarray(fc, dtype=float).ravel())
-        return np.concatenate([np.asarray(p, dtype=float) for p in parts])
-
-    return encode
+    return ObsLayout.standard(station, forecasts, horizon).encode
 
 
-def _env_config(r_plus: float, r_minus: float, c1: float, c2: float, options: dict[str, Any]) -> EnvConfig:
-    try:
-        return EnvConfig(r_plus=r_plus, r_minus=r_minus, c1=c1, c2=c2, **options)
-    except TypeError as err:
+def bank_layout(station: Station, bank: EpisodeBank, layout: ObsLayout | None = None) -> ObsLayout:
+    """``layout`` (default: the standard one of the bank's variant), checked against the bank's forecasts."""
+    out = layout if layout is not None else ObsLayout.standard(station, bank.variant, bank.horizon)
+    if out.variant != bank.variant or (out.variant != "none" and out.horizon != bank.horizon):
         raise ConfigError(
-            f"unknown environment option ({err}); see EnvConfig in wetwell.emulator.env"
-        ) from None
+            f"observation layout for forecasts={out.variant!r}, H={out.horizon} over an episode bank "
+            f"of forecasts={bank.variant!r}, H={bank.horizon}; build both with the same variant"
+        )
+    return out
 
 
 def make_batched_env(
@@ -446,18 +470,22 @@ def make_batched_env(
     forecasts: str,
     n_envs: int,
     seed: int = 0,
-    r_plus: float = 3.0,
-    r_minus: float = -600.0,
-    c1: float = 1.0,
-    c2: float = 0.4,
     station: Station | None = None,
     horizon: int | None = None,
+    reward: Reward | None = None,
+    layout: ObsLayout | None = None,
     **options: Any,
 ) -> BatchedWetWellEnv:
-    """The training environment over the train episodes of ``data_dir`` (``options``: :class:`EnvConfig`)."""
+    """The training environment over the train episodes of ``data_dir``.
+
+    ``options``: :class:`EnvConfig` fields and reward weights (``c2=4``, ``start_cost=0.5``);
+    ``reward``: a :class:`~wetwell.reward.Reward` to use instead of the weights'; ``layout``:
+    an :class:`~wetwell.observation.ObsLayout` instead of the standard one.
+    """
     emulator = load_emulator(emulator_dir, station)
     bank = load_bank(data_dir, emulator.station, forecasts, horizon).select("train")
-    return BatchedWetWellEnv(emulator, bank, _env_config(r_plus, r_minus, c1, c2, options), n_envs, seed)
+    config = EnvConfig.from_options(**options)
+    return BatchedWetWellEnv(emulator, bank, config, n_envs, seed, reward, layout)
 
 
 def make_eval_env(
@@ -465,18 +493,16 @@ def make_eval_env(
     data_dir: str | Path,
     emulator_dir: str | Path,
     forecasts: str,
-    r_plus: float = 3.0,
-    r_minus: float = -600.0,
-    c1: float = 1.0,
-    c2: float = 0.4,
     station: Station | None = None,
     horizon: int | None = None,
+    reward: Reward | None = None,
+    layout: ObsLayout | None = None,
     **options: Any,
 ) -> EvalWetWellEnv:
-    """The evaluation environment over the test episodes of ``data_dir``."""
+    """The evaluation environment over the test episodes of ``data_dir`` (options as :func:`make_batched_env`)."""
     emulator = load_emulator(emulator_dir, station)
     bank = load_bank(data_dir, emulator.station, forecasts, horizon).select("test")
-    return EvalWetWellEnv(emulator, bank, _env_config(r_plus, r_minus, c1, c2, options))
+    return EvalWetWellEnv(emulator, bank, EnvConfig.from_options(**options), reward, layout)
 
 
 if ENV_ID not in gym.registry:
@@ -489,12 +515,7 @@ if ENV_ID not in gym.registry:
 
 def policy_variant(obs_names: Sequence[str]) -> tuple[str, int]:
     """The observation variant (``none``/``probabilistic``/``perfect``) and horizon of a layout."""
-    names = list(obs_names)
-    if any(n.startswith("fc_q") for n in names):
-        return "probabilistic", sum(1 for n in names if n.startswith("fc_q50_"))
-    if any(n.startswith("fc_true") for n in names):
-        return "perfect", sum(1 for n in names if n.startswith("fc_true"))
-    return "none", 0
+    return variant_of(obs_names)
 
 
 def load_policy_controller(path: str | Path, station: Station) -> PolicyController:
@@ -508,5 +529,5 @@ def load_policy_controller(path: str | Path, station: Station) -> PolicyControll
     if (p / "policy").is_dir():
         p = p / "policy"
     policy = load_policy(p, station=station)
-    variant, horizon = policy_variant(policy.meta.obs_names)
-    return PolicyController(policy, observation_encoder(station, variant, horizon), policy.meta.obs_names)
+    layout = ObsLayout.for_names(station, policy.meta.obs_names)
+    return PolicyController(policy, layout.encode, layout.names)

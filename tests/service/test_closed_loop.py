@@ -169,7 +169,13 @@ def test_client_certificate_trust_list(station: Station, tagmap: TagMap, pki: Pa
     users = {"operator": hash_password("pw")}
     trusted, client_pki, stranger_pki = tmp_path / "trusted", tmp_path / "client", tmp_path / "stranger"
     trusted.mkdir()
-    sec = ClientSecurity("Basic256Sha256", pki_dir=client_pki, username="operator", password="pw")
+    sec = ClientSecurity(
+        "Basic256Sha256",
+        pki_dir=client_pki,
+        username="operator",
+        password="pw",
+        pin_file=tmp_path / "server-pin.json",
+    )
 
     async def main() -> tuple[str, int]:
         mine = await ensure_certificate(client_pki, "client", CLIENT_URI, server=False)

@@ -17,22 +17,19 @@ import typer
 from rich.console import Console
 
 from wetwell.config import default_station_path, load_station
-from wetwell.errors import ConfigError
 
 console = Console(stderr=True)
 
 _PKI_HELP = "folder of this application's certificate and key (generated on first use)"
 
 
-def _password(user: str | None) -> str | None:
-    if user is None:
-        return None
-    pw = os.environ.get("WETWELL_OPCUA_PASSWORD")
-    if pw is None:
-        raise ConfigError(
-            f"--user {user}: put the password in $WETWELL_OPCUA_PASSWORD (never on the command line)"
-        )
-    return pw
+def _password(user: str | None, password_file: Path | None = None) -> str | None:
+    from wetwell.service.security import read_password
+
+    return read_password(user, password_file)
+
+
+_PASSWORD_FILE_HELP = "file holding the password (mode 0600); default $WETWELL_OPCUA_PASSWORD"
 
 
 def register(app: typer.Typer) -> None:
@@ -51,11 +48,12 @@ def register(app: typer.Typer) -> None:
         speedup: float = typer.Option(1.0, "--speedup", help="station seconds per wall second"),
         pki: Path = typer.Option(Path("pki"), "--pki", help=_PKI_HELP),
         user: str | None = typer.Option(None, "--user", help="a user; password from $WETWELL_OPCUA_PASSWORD"),
+        password_file: Path | None = typer.Option(None, "--password-file", help=_PASSWORD_FILE_HELP),
         users: Path | None = typer.Option(None, "--users", help="users file: name: pbkdf2_sha256$... [YAML]"),
         allow_anonymous: bool = typer.Option(
             False,
             "--allow-anonymous",
-            help="also offer an unencrypted endpoint and anonymous login (tests, demos)",
+            help="also offer an unencrypted endpoint and anonymous login (loopback endpoints only)",
         ),
         trusted_clients: Path | None = typer.Option(
             None,
@@ -78,7 +76,7 @@ def register(app: typer.Typer) -> None:
 
         station = load_station(station_path)
         table = load_users(users) if users is not None else {}
-        pw = _password(user)
+        pw = _password(user, password_file)
         if user is not None and pw is not None:
             table[user] = hash_password(pw)
         security = ServerSecurity(pki, table, allow_anonymous, trusted_clients)
@@ -141,20 +139,35 @@ def register(app: typer.Typer) -> None:
         ),
         pki: Path = typer.Option(Path("pki-client"), "--pki", help=_PKI_HELP),
         user: str | None = typer.Option(None, "--user", help="login; password from $WETWELL_OPCUA_PASSWORD"),
+        password_file: Path | None = typer.Option(None, "--password-file", help=_PASSWORD_FILE_HELP),
+        trusted_servers: Path | None = typer.Option(
+            None,
+            "--trusted-servers",
+            help="folder of station certificates to trust (default: pin the first one, beside the log)",
+        ),
+        connect_timeout_s: float = typer.Option(
+            60.0,
+            "--connect-timeout-s",
+            help="give up (exit status 3) if the first connection takes longer [s]",
+        ),
         watchdog_s: float = typer.Option(10.0, "--watchdog-s", help="a step hanging longer is cancelled [s]"),
         quiet: bool = typer.Option(False, "--quiet", help="no per-step status lines"),
     ) -> None:
         """Run the control service: read, validate, forecast, act, supervise, write, log."""
         from wetwell.service.loop import install_signal_handlers
+        from wetwell.service.opcua_client import StationUnreachable
         from wetwell.service.runner import build_service
-        from wetwell.service.security import ClientSecurity
+        from wetwell.service.security import ClientSecurity, check_endpoint
 
         policy_name, mode = (None, "SignAndEncrypt")
         if security:
             parts = [p.strip() for p in security.split(",")]
             policy_name = parts[0]
             mode = parts[1] if len(parts) > 1 else mode
-        client_sec = ClientSecurity(policy_name, mode, pki, user, _password(user))
+        check_endpoint(endpoint)
+        client_sec = ClientSecurity(
+            policy_name, mode, pki, user, _password(user, password_file), trusted_servers=trusted_servers
+        )
         station = load_station(station_path)
 
         async def main() -> int:
@@ -170,6 +183,7 @@ def register(app: typer.Typer) -> None:
                 speedup=speedup,
                 forecaster=forecaster,
                 watchdog_s=watchdog_s,
+                connect_timeout_s=connect_timeout_s,
             )
             install_signal_handlers(service)
             reporter = None if quiet else asyncio.create_task(_report(service))
@@ -181,7 +195,11 @@ def register(app: typer.Typer) -> None:
                     with contextlib.suppress(asyncio.CancelledError):
                         await reporter
 
-        n = asyncio.run(main())
+        try:
+            n = asyncio.run(main())
+        except StationUnreachable as err:
+            typer.echo(f"error: {err}", err=True)
+            raise typer.Exit(3) from None
         console.print(f"[green]done[/]: {n} steps logged to {log}")
 
     @control_app.command("finetune")

@@ -5,6 +5,12 @@ committed step survives a ``kill -9`` of the service (and a power cut). A restar
 opens the same file and continues the step numbering (:attr:`TransitionLog.next_step`).
 Any SQLite client reads it; the schema is in ``docs/service.md`` and in :data:`SCHEMA`.
 
+One writer: the constructor takes an exclusive lock on ``<log>.lock`` (:mod:`wetwell.service.lock`)
+before it opens the database, so a second service on the same log stops there, naming the
+holder's PID, before it connects to the station. Every write is a ``BEGIN IMMEDIATE``
+transaction, which takes SQLite's write lock at its start: a writer that got past the file
+lock (a log on a network share) fails at its first step instead of interleaving rows.
+
 Row ``t`` holds the state read at step ``t``, the action decided on it, and the reward terms
 of that state (DIGEST §6: ``r_level`` = +3 inside [band_low_m, band_high_m] else −600,
 ``r_power`` = −ΣP / P_installed). The reward of action ``t`` is therefore on row ``t + 1``;
@@ -25,6 +31,7 @@ import numpy as np
 
 from wetwell.config import Station
 from wetwell.emulator.reward import reward
+from wetwell.service.lock import WriterLock, log_lock_path
 
 SCHEMA_VERSION = 1
 
@@ -147,20 +154,33 @@ class TransitionLog:
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        # isolation_level=None: we issue BEGIN/COMMIT ourselves, one transaction per step.
-        self._db = sqlite3.connect(str(self.path), isolation_level=None, timeout=10.0)
-        self._db.execute("PRAGMA journal_mode=WAL")
-        self._db.execute("PRAGMA synchronous=FULL")
-        self._db.execute("PRAGMA foreign_keys=ON")
-        self._db.executescript(SCHEMA)
-        self._db.execute(
-            "INSERT OR IGNORE INTO meta(key, value) VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),)
-        )
-        found = self._db.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()[0]
-        if int(found) != SCHEMA_VERSION:
-            raise RuntimeError(
-                f"{self.path}: log schema version {found}, this service writes {SCHEMA_VERSION}"
+        self._locks = [
+            WriterLock(
+                log_lock_path(self.path),
+                f"transition log {self.path}",
+                "Stop that service first (SIGTERM), or give this one another --log",
+                note=f"writes {self.path}",
             )
+        ]
+        try:
+            # isolation_level=None: we issue BEGIN/COMMIT ourselves, one transaction per step.
+            self._db = sqlite3.connect(str(self.path), isolation_level=None, timeout=10.0)
+            self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute("PRAGMA synchronous=FULL")
+            self._db.execute("PRAGMA foreign_keys=ON")
+            self._db.executescript(SCHEMA)
+            self._db.execute(
+                "INSERT OR IGNORE INTO meta(key, value) VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),)
+            )
+            found = self._db.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()[0]
+            if int(found) != SCHEMA_VERSION:
+                raise RuntimeError(
+                    f"{self.path}: log schema version {found}, this service writes {SCHEMA_VERSION}"
+                )
+        except BaseException:
+            for lock in self._locks:
+                lock.release()
+            raise
         self.run_id: int | None = None
         self.next_step = self.last_step() + 1
 
@@ -169,8 +189,21 @@ class TransitionLog:
         row = self._db.execute("SELECT MAX(step) FROM transitions").fetchone()
         return -1 if row[0] is None else int(row[0])
 
+    def hold(self, lock: WriterLock) -> None:
+        """Keep ``lock`` until :meth:`close` (the station's writer lock)."""
+        self._locks.append(lock)
+
+    def written_count(self, run_id: int | None = None) -> tuple[int, int]:
+        """(steps logged, steps whose set-points were written) in run ``run_id`` (default: this run)."""
+        run = self.run_id if run_id is None else run_id
+        row = self._db.execute(
+            "SELECT COUNT(*), COALESCE(SUM(wrote), 0) FROM transitions WHERE run_id = ?", (run,)
+        ).fetchone()
+        return int(row[0]), int(row[1])
+
     def start_run(self, *, policy: str, shadow: bool, endpoint: str, config: dict[str, Any]) -> int:
         with self._tx():
+            self.next_step = self.last_step() + 1  # read under the write lock
             cur = self._db.execute(
                 "INSERT INTO runs(started_utc, first_step, policy, shadow, endpoint, config_json) "
                 "VALUES (?, ?, ?, ?, ?, ?)",
@@ -222,6 +255,8 @@ class TransitionLog:
 
     def close(self) -> None:
         self._db.close()
+        for lock in self._locks:
+            lock.release()
 
     def _tx(self) -> _Transaction:
         return _Transaction(self._db)

@@ -38,7 +38,7 @@ from wetwell.control.safety import REASON_CONNECTION, Decision, SafetySupervisor
 from wetwell.errors import ConfigError
 from wetwell.service.forecasting import RollingForecast
 from wetwell.service.log import StepRecord, TransitionLog, reward_terms
-from wetwell.service.opcua_client import Backoff, ScadaClient, ScadaUnavailable
+from wetwell.service.opcua_client import Backoff, ScadaClient, ScadaUnavailable, StationUnreachable
 from wetwell.service.tags import TagMap
 from wetwell.service.validate import RawReading, Reading, ReadingValidator
 
@@ -53,6 +53,7 @@ class ServiceConfig:
     watchdog_s: float = 10.0
     backoff_initial_s: float = 0.2
     backoff_max_s: float = 10.0
+    connect_timeout_s: float | None = None  # give up the first connection after this [wall s]
 
 
 def _command_dict(cmd: PumpCommand | None) -> dict[str, Any] | None:
@@ -147,12 +148,26 @@ class ControlService:
 
     async def _connect_first(self) -> None:
         """The first connection: configuration errors stop the service; outages are retried."""
+        limit_s = self.config.connect_timeout_s
+        deadline = None if limit_s is None else asyncio.get_running_loop().time() + limit_s
+        attempts = 0
         while not self._stop.is_set():
             try:
-                await self.client.connect(check_nodes=True)
-            except ScadaUnavailable as err:
+                attempts += 1
+                left_s = None if deadline is None else max(deadline - asyncio.get_running_loop().time(), 0.1)
+                await asyncio.wait_for(self.client.connect(check_nodes=True), timeout=left_s)
+            except (ScadaUnavailable, TimeoutError) as err:
                 delay = self.backoff.failed()
-                self.log.event("connect_failed", f"{err}; retry in {delay:.1f} s")
+                if deadline is not None:
+                    left_s = deadline - asyncio.get_running_loop().time()
+                    if left_s <= 0:
+                        self.log.event("connect_failed", f"attempt {attempts}: {err}; giving up")
+                        raise StationUnreachable(
+                            f"{self.config.endpoint}: no connection after {attempts} attempts in "
+                            f"{limit_s:g} s (--connect-timeout-s); last error: {err}"
+                        ) from None
+                    delay = min(delay, left_s)
+                self.log.event("connect_failed", f"attempt {attempts}: {err}; retry in {delay:.1f} s")
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(self._stop.wait(), timeout=delay)
                 continue
@@ -184,8 +199,12 @@ class ControlService:
     async def _shutdown(self) -> None:
         """Leave the pumps on the rule control's last safe set-points, then close."""
         safe = self.supervisor.last_safe_command
-        detail = "shadow mode: nothing written"
-        if not self.config.shadow and safe is not None:
+        logged, wrote = self.log.written_count()
+        if self.config.shadow:
+            detail = "shadow mode: nothing written"
+        elif safe is None:
+            detail = "no set-point decided, nothing written on stop"
+        else:
             if not self.client.connected:
                 with contextlib.suppress(Exception):
                     await asyncio.wait_for(
@@ -196,7 +215,7 @@ class ControlService:
                 detail = f"rule control's last safe set-points written: {_command_dict(safe)}"
             except Exception as err:
                 detail = f"could not write the last safe set-points ({err!r}); the station's local control takes over"
-        self.log.event("stop", f"{self.steps_done} steps; {detail}")
+        self.log.event("stop", f"{logged} steps logged, set-points written in {wrote} of them; {detail}")
         await self.client.close()
         self.log.close()
 

@@ -13,17 +13,27 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
 
 from asyncua import Client, ua
-from asyncua.crypto import security_policies
+from asyncua.common.utils import ServiceError
+from asyncua.crypto import security_policies, uacrypto
+from cryptography import x509
 
 from wetwell.control.base import PumpCommand
-from wetwell.errors import ConfigError
-from wetwell.service.security import CLIENT_URI, ClientSecurity, ensure_certificate
+from wetwell.errors import ConfigError, WetwellError
+from wetwell.service.security import (
+    CLIENT_URI,
+    ClientSecurity,
+    check_endpoint,
+    ensure_certificate,
+    is_loopback,
+)
 from wetwell.service.tags import TagMap
+from wetwell.service.trust import ServerTrust, UntrustedServer
 from wetwell.service.validate import RawReading
 
 _log = logging.getLogger(__name__)
@@ -42,6 +52,10 @@ _REFUSED = {
 
 class ScadaUnavailable(Exception):
     """The server cannot be reached or the session broke (the service will reconnect)."""
+
+
+class StationUnreachable(WetwellError):
+    """The first connection did not succeed within ``--connect-timeout-s`` (exit status 3)."""
 
 
 @dataclass
@@ -74,12 +88,31 @@ class ScadaClient:
     """A tag-map-driven OPC UA client."""
 
     def __init__(
-        self, endpoint: str, tagmap: TagMap, security: ClientSecurity, timeout_s: float = 2.0
+        self,
+        endpoint: str,
+        tagmap: TagMap,
+        security: ClientSecurity,
+        timeout_s: float = 2.0,
+        on_event: Callable[[str, str], None] | None = None,
     ) -> None:
-        self.endpoint = endpoint
+        self.endpoint = check_endpoint(endpoint)
+        security.check()
+        if security.policy is None and not is_loopback(endpoint):
+            raise ConfigError(
+                f"--endpoint {endpoint}: without --security the service cannot tell the station from an "
+                f"impostor; an unencrypted connection is only allowed on loopback. Add "
+                f"--security Basic256Sha256,SignAndEncrypt"
+            )
+        if security.policy is not None and security.trusted_servers is None and security.pin_file is None:
+            raise ConfigError(
+                "--security needs --trusted-servers DIR, or a log beside which to pin the server"
+            )
         self.tagmap = tagmap
         self.security = security
         self.timeout_s = timeout_s
+        self.on_event = on_event
+        self.trust = ServerTrust(security.trusted_servers, security.pin_file)
+        self.admitted: str | None = None  # why the server's certificate was trusted (last connection)
         self._client: Client | None = None
         self._read_names = list(tagmap.reads)
         self._read_ids = [ua.NodeId.from_string(tagmap.reads[n].node) for n in self._read_names]
@@ -89,15 +122,51 @@ class ScadaClient:
     def connected(self) -> bool:
         return self._client is not None
 
+    def _event(self, kind: str, detail: str) -> None:
+        if self.on_event is not None:
+            self.on_event(kind, detail)
+
+    async def _trusted_server_certificate(self, policy: Any, mode: ua.MessageSecurityMode) -> bytes:
+        """The server's certificate from its endpoint list, once it is trusted (before any login)."""
+        probe = Client(self.endpoint, timeout=self.timeout_s)
+        try:
+            endpoints = await probe.connect_and_get_server_endpoints()
+            ep = Client.find_endpoint(endpoints, mode, policy.URI)
+        except (TimeoutError, OSError) as err:
+            raise ScadaUnavailable(f"{self.endpoint}: cannot fetch the server certificate: {err!r}") from err
+        except ua.UaError as err:
+            if "No matching endpoints" in str(err):
+                raise ConfigError(
+                    f"{self.endpoint}: the server offers no {policy.URI.rsplit('#', 1)[-1]} "
+                    f"{mode.name} endpoint ({err})"
+                ) from None
+            raise ScadaUnavailable(f"{self.endpoint}: cannot fetch the server certificate: {err!r}") from err
+        cert = uacrypto.x509_from_der(ep.ServerCertificate)
+        if cert is None:
+            raise UntrustedServer(
+                f"{self.endpoint}: the server presents no certificate; no credentials were sent"
+            )
+        try:
+            note = await self.trust.check(cert, ep.Server, self.endpoint)
+        except UntrustedServer as err:
+            self._event("server_refused", str(err))
+            raise
+        if note != self.admitted:
+            self._event("server_trusted", note)
+        self.admitted = note
+        return bytes(uacrypto.der_from_x509(cert))
+
     async def connect(self, check_nodes: bool = True) -> None:
-        """Open a session; with ``check_nodes``, verify every mapped node (ConfigError if not)."""
+        """Open a session; with ``check_nodes``, verify every mapped node (ConfigError if not).
+
+        With ``--security`` the server's certificate is checked against the trust folder or the
+        pin first (:class:`~wetwell.service.trust.ServerTrust`); an untrusted server raises
+        :class:`~wetwell.service.trust.UntrustedServer` before any credential leaves.
+        """
         client = Client(self.endpoint, timeout=self.timeout_s)
         client.application_uri = CLIENT_URI
         client.name = client.description = "wetwell control service"
         sec = self.security
-        if sec.username is not None:
-            client.set_user(sec.username)
-            client.set_password(sec.password or "")
         if sec.policy is not None:
             if sec.pki_dir is None:
                 raise ConfigError("--security needs --pki DIR for the client certificate")
@@ -108,12 +177,20 @@ class ScadaClient:
                     f"--security {sec.policy},{sec.mode}: unknown; use Basic256Sha256,SignAndEncrypt"
                 )
             pair = await ensure_certificate(sec.pki_dir, "client", CLIENT_URI, server=False)
-            try:
-                await client.set_security(policy, str(pair.cert_der), str(pair.key_pem), mode=mode)
-            except (TimeoutError, OSError, ua.UaError) as err:
-                raise ScadaUnavailable(
-                    f"{self.endpoint}: cannot fetch the server certificate: {err!r}"
-                ) from err
+            server_der = await self._trusted_server_certificate(policy, mode)
+            await client.set_security(
+                policy, str(pair.cert_der), str(pair.key_pem), pair.passphrase, server_der, mode=mode
+            )
+
+            async def same_certificate(cert: x509.Certificate, _desc: ua.ApplicationDescription) -> None:
+                # The CreateSession answer must carry the certificate checked above.
+                if bytes(uacrypto.der_from_x509(cert)) != server_der:
+                    raise ServiceError(ua.StatusCodes.BadCertificateUntrusted)
+
+            client.certificate_validator = same_certificate
+        if sec.username is not None:
+            client.set_user(sec.username)
+            client.set_password(sec.password or "")
         try:
             await client.connect()
         except ua.uaerrors.UaStatusCodeError as err:

@@ -17,6 +17,12 @@ client writes set-points, and returns to it when no set-point has been written f
 running while the OPC UA endpoint restarts (:meth:`restart_endpoint`), like pumps during a
 SCADA server reboot. :meth:`inject` corrupts what a published signal shows (NaN, stuck,
 stale, bad status, a fixed value) to test the service's fault handling.
+
+Like a PLC's input checks, the server refuses a set-point it could not apply: a value that is
+not a finite number in the set-point's range (power ``[0, 1]``, frequency ``[0, max_freq_hz]``
+of the pump's drive) gets ``BadOutOfRange``, anything but one Double or Float (an array, a
+string, a Boolean) ``BadTypeMismatch``; the last good set-point stays in force, and each
+refusal is logged and kept in :attr:`PlantServer.rejected`.
 """
 
 from __future__ import annotations
@@ -61,6 +67,31 @@ class Fault:
     value: float | None = None
 
 
+class _GuardedWrites:
+    """asyncua's attribute service with a check in front of every write.
+
+    ``check`` returns None to pass a node's write on, or the status that refuses it; the
+    refused ones never reach the address space, the others are written as usual.
+    """
+
+    def __init__(self, inner: Any, check: Any) -> None:
+        self._inner = inner
+        self._check = check
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._inner, name)
+
+    async def write(self, params: ua.WriteParameters, user: Any = None) -> list[ua.StatusCode]:
+        verdicts = [self._check(wv) for wv in params.NodesToWrite]
+        passed = [wv for wv, v in zip(params.NodesToWrite, verdicts, strict=True) if v is None]
+        done: list[ua.StatusCode] = []
+        if passed:
+            sub = ua.WriteParameters(NodesToWrite=passed)
+            done = await (self._inner.write(sub) if user is None else self._inner.write(sub, user=user))
+        it = iter(done)
+        return [next(it) if v is None else v for v in verdicts]
+
+
 def node_id(path: str) -> str:
     """The node id string of ``Station.<path>`` in namespace 2."""
     return f"ns=2;s=Station.{path}" if path else "ns=2;s=Station"
@@ -86,7 +117,7 @@ class PlantServer:
     ) -> None:
         if speedup <= 0:
             raise ValueError(f"speedup must be positive, got {speedup}")
-        security.check()
+        security.check(endpoint)
         self.station = station
         self.plant = plant
         self.endpoint = endpoint
@@ -109,6 +140,8 @@ class PlantServer:
         self._last_write_step: int | None = None
         self.local_control = True
         self.writes: list[tuple[int, str, float]] = []  # (step, node id, value) of every client write
+        self.rejected: list[tuple[int, str, str, str]] = []  # (step, node id, value repr, status name)
+        self.user_manager: PasswordUserManager | None = None
         level0 = initial_level_m
         if level0 is None:
             level0 = station.virtual.initial_level_m or station.levels.setpoint_m
@@ -151,14 +184,16 @@ class PlantServer:
 
     async def start_endpoint(self) -> None:
         sec = self.security
-        server = Server(user_manager=PasswordUserManager(sec.users, sec.allow_anonymous))
+        if self.user_manager is None:  # one manager across endpoint restarts: back-offs persist
+            self.user_manager = PasswordUserManager(sec.users, sec.allow_anonymous)
+        server = Server(user_manager=self.user_manager)
         await server.init()
         server.set_endpoint(self.endpoint)
         server.set_server_name(f"wetwell virtual station {self.station.name}")
         await server.set_application_uri(SERVER_URI)
         pair = await ensure_certificate(sec.pki_dir, "server", SERVER_URI, server=True)
         await server.load_certificate(str(pair.cert_der))
-        await server.load_private_key(str(pair.key_pem))
+        await server.load_private_key(str(pair.key_pem), pair.passphrase)
         policies = [ua.SecurityPolicyType.Basic256Sha256_SignAndEncrypt]
         tokens: list[type] = [ua.UserNameIdentityToken]
         if sec.allow_anonymous:
@@ -173,6 +208,8 @@ class PlantServer:
             raise RuntimeError(f"namespace {NAMESPACE_URI} got index {idx}, expected 2")
         await self._build(server)
         server.subscribe_server_callback(CallbackType.PostWrite, self._on_write)
+        guarded: Any = _GuardedWrites(server.iserver.attribute_service, self._check_setpoint)
+        server.iserver.attribute_service = guarded
         await server.start()
         self._server = server
         await self._publish()
@@ -222,6 +259,44 @@ class PlantServer:
                 await node.set_writable()
             self._setpoint_nodes[sp_frac.nodeid.to_string()] = ("power_frac", i)
             self._setpoint_nodes[sp_hz.nodeid.to_string()] = ("freq_hz", i)
+
+    def _setpoint_limits(self, kind: str, i: int) -> tuple[float, float]:
+        """The range [min, max] a set-point of ``kind`` for pump ``i`` may take."""
+        if kind == "power_frac":
+            return 0.0, 1.0
+        return 0.0, float(self.station.pumps[i].drive.max_freq_hz)
+
+    def _check_setpoint(self, wv: ua.WriteValue) -> ua.StatusCode | None:
+        """None to let a write through, else the status that refuses it (logged)."""
+        key = wv.NodeId.to_string()
+        if key not in self._setpoint_nodes:
+            return None
+        kind, i = self._setpoint_nodes[key]
+        variant = wv.Value.Value if wv.Value is not None else None
+        value = None if variant is None else variant.Value
+        code = None
+        if wv.AttributeId != ua.AttributeIds.Value:
+            code = ua.StatusCodes.BadNotWritable
+        elif (
+            variant is None
+            or variant.VariantType not in (ua.VariantType.Double, ua.VariantType.Float)
+            or variant.is_array
+            or variant.Dimensions
+            or not isinstance(value, float | int)
+            or isinstance(value, bool)
+        ):
+            code = ua.StatusCodes.BadTypeMismatch
+        else:
+            lo, hi = self._setpoint_limits(kind, i)
+            if not (math.isfinite(value) and lo <= value <= hi):
+                code = ua.StatusCodes.BadOutOfRange
+        if code is None:
+            return None
+        status = ua.StatusCode(code)  # type: ignore[arg-type]
+        shown = repr(value)[:80]
+        self.rejected.append((self.step_count, key, shown, status.name))
+        _log.warning("refused set-point %s = %s at step %d: %s", key, shown, self.step_count, status.name)
+        return status
 
     async def _on_write(self, event: Any, _dispatcher: Any) -> None:
         """Record which set-point kind a client wrote last (the plant follows that kind)."""

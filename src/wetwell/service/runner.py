@@ -10,12 +10,13 @@ from wetwell.control.rules import RuleController
 from wetwell.control.safety import SafetySupervisor
 from wetwell.errors import ConfigError
 from wetwell.service.forecasting import Forecaster, RollingForecast
-from wetwell.service.log import TransitionLog
+from wetwell.service.lock import open_writer_log
 from wetwell.service.loop import ControlService, ServiceConfig
 from wetwell.service.opcua_client import ScadaClient
 from wetwell.service.policies import RULES, load_controller, load_forecaster, needs_forecasts
 from wetwell.service.security import ClientSecurity
 from wetwell.service.tags import TagMap, load_tagmap
+from wetwell.service.trust import with_pin
 
 
 def build_service(
@@ -32,6 +33,7 @@ def build_service(
     forecaster: Path | Forecaster | None = None,
     watchdog_s: float = 10.0,
     timeout_s: float = 2.0,
+    connect_timeout_s: float | None = None,
 ) -> ControlService:
     """A ready-to-run service; every configuration error is raised here, before connecting.
 
@@ -59,14 +61,24 @@ def build_service(
             f"--policy {name} uses intake forecasts; give --forecaster MODEL_DIR (the folder `wetwell forecast fit` wrote)"
         )
     supervisor = SafetySupervisor(controller, fallback, tagmap.safety)
-    client = ScadaClient(endpoint, tagmap, security or ClientSecurity(), timeout_s=timeout_s)
-    config = ServiceConfig(endpoint, name, shadow=shadow, steps=steps, speedup=speedup, watchdog_s=watchdog_s)
+    client = ScadaClient(endpoint, tagmap, with_pin(security or ClientSecurity(), log), timeout_s=timeout_s)
+    config = ServiceConfig(
+        endpoint,
+        name,
+        shadow=shadow,
+        steps=steps,
+        speedup=speedup,
+        watchdog_s=watchdog_s,
+        connect_timeout_s=connect_timeout_s,
+    )
+    tlog = open_writer_log(log, endpoint, shadow)  # one writer: a second service stops here
+    client.on_event = tlog.event
     return ControlService(
         station,
         tagmap,
         client,
         supervisor,
-        TransitionLog(log),
+        tlog,
         config,
         forecast=rolling,
         needs_forecasts=needs,

@@ -32,6 +32,7 @@ class WriterLock:
 
     def __init__(self, path: Path, what: str, fix: str, note: str = "") -> None:
         self.path = path
+        self._fd: int | None = None
         fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o600)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -45,7 +46,7 @@ class WriterLock:
             ) from None
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n{note}\n".encode(), 0)
-        self._fd: int | None = fd
+        self._fd = fd
 
     @property
     def held(self) -> bool:

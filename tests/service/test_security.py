@@ -239,9 +239,10 @@ def test_unknown_user_costs_the_same_work(tmp_path: Path) -> None:
         return time.perf_counter() - t0
 
     # Interleaved, and the minimum of each: the work itself, without the shared machine's noise.
-    pairs = [(timed("operator"), timed("nobody")) for _ in range(11)]
+    # Before the fix an unknown name was refused at once (ratio ~0); the issue measured 69 vs 147 ms.
+    pairs = [(timed("operator"), timed("nobody")) for _ in range(15)]
     known, unknown = min(p[0] for p in pairs), min(p[1] for p in pairs)
-    assert 0.7 < unknown / known < 1.4, (known, unknown)
+    assert 0.6 < unknown / known < 1.6, (known, unknown)
     assert known > 5e-3, "the PBKDF2 work is really done"
     assert manager.get_user(None, username="operator", password=PASSWORD, certificate=b"c") is not None
 

@@ -12,7 +12,7 @@ from wetwell.control.rules import RuleController
 from wetwell.control.safety import SafetySupervisor
 from wetwell.errors import ConfigError
 from wetwell.service.forecasting import Forecaster, RollingForecast, forecast_selection
-from wetwell.service.log import TransitionLog
+from wetwell.service.lock import open_writer_log
 from wetwell.service.loop import ControlService, ServiceConfig
 from wetwell.service.opcua_client import ScadaClient
 from wetwell.service.policies import (
@@ -24,6 +24,7 @@ from wetwell.service.policies import (
 )
 from wetwell.service.security import ClientSecurity
 from wetwell.service.tags import TagMap, load_tagmap
+from wetwell.service.trust import with_pin
 
 
 def build_service(
@@ -42,6 +43,7 @@ def build_service(
     timeout_s: float = 2.0,
     history: Path | None = None,
     clock_start: pd.Timestamp | None = None,
+    connect_timeout_s: float | None = None,
 ) -> ControlService:
     """A ready-to-run service; every configuration error is raised here, before connecting.
 
@@ -78,7 +80,7 @@ def build_service(
     )
     rolling = RollingForecast(fc_model, selection) if fc_model is not None else None
     supervisor = SafetySupervisor(controller, fallback, tagmap.safety)
-    client = ScadaClient(endpoint, tagmap, security or ClientSecurity(), timeout_s=timeout_s)
+    client = ScadaClient(endpoint, tagmap, with_pin(security or ClientSecurity(), log), timeout_s=timeout_s)
     config = ServiceConfig(
         endpoint,
         name,
@@ -87,13 +89,16 @@ def build_service(
         speedup=speedup,
         watchdog_s=watchdog_s,
         clock_start=clock_start,
+        connect_timeout_s=connect_timeout_s,
     )
+    tlog = open_writer_log(log, endpoint, shadow)  # one writer: a second service stops here
+    client.on_event = tlog.event
     service = ControlService(
         station,
         tagmap,
         client,
         supervisor,
-        TransitionLog(log),
+        tlog,
         config,
         forecast=rolling,
         needs_forecasts=needs,

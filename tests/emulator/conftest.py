@@ -64,3 +64,11 @@ def fitted(tmp_path_factory: pytest.TempPathFactory) -> Fitted:
     write_forecasts(root / "data", horizon=20)
     fit = fit_emulator(root / "data", st, root / "model", drift_windows=8)
     return Fitted(st, sim, root / "data", root / "model", fit)
+
+
+@pytest.fixture(scope="session")
+def fitted_gbt(fitted: Fitted, tmp_path_factory: pytest.TempPathFactory) -> Fitted:
+    """The paper's pure GBT emulator (``kind="gbt"``) on the same data and split, without the closed-loop checks."""
+    root = tmp_path_factory.mktemp("emulator_gbt")
+    fit = fit_emulator(fitted.data_dir, fitted.station, root / "model", kind="gbt", checks=False)
+    return Fitted(fitted.station, fitted.sim, fitted.data_dir, root / "model", fit)

@@ -25,8 +25,9 @@ def test_out_of_sample_scores_meet_the_paper(fitted):
     assert (fitted.model_dir / "outflow_vs_power.png").stat().st_size > 10_000
 
 
-def test_outflow_is_monotone_on_a_dense_grid(fitted):
-    """Checked with LightGBM's own predict, independently of the fit's numpy check."""
+def test_outflow_is_monotone_on_a_dense_grid(fitted_gbt):
+    """Pure GBT: checked with LightGBM's own predict, independently of the fit's numpy check."""
+    fitted = fitted_gbt
     emu, st = fitted.fit.emulator, fitted.station
     assert fitted.fit.scores["monotonicity_violations"]["power"] == 0
     assert fitted.fit.scores["monotonicity_violations"]["level"] == 0
@@ -45,7 +46,8 @@ def test_outflow_is_monotone_on_a_dense_grid(fitted):
             assert np.all(np.diff(q, axis=1) >= -1e-9), "outflow falls with level"
 
 
-def test_numpy_trees_equal_booster_on_station_inputs(fitted):
+def test_numpy_trees_equal_booster_on_station_inputs(fitted_gbt):
+    fitted = fitted_gbt
     emu = fitted.fit.emulator
     rng = np.random.default_rng(2)
     p = (
@@ -58,13 +60,15 @@ def test_numpy_trees_equal_booster_on_station_inputs(fitted):
     np.testing.assert_allclose(predict_trees(emu.trees, x), emu.booster.predict(x), rtol=1e-12, atol=1e-7)
 
 
-def test_power_model_against_the_station_physics(fitted):
+@pytest.mark.parametrize("kind", ["physics+gbt", "gbt"])
+def test_power_model_against_the_station_physics(kind, fitted, fitted_gbt):
     """Frequency→power vs the virtual station's wire-to-water power at the same operating point.
 
     Operating points as the rule control stages pumps (from three on, all but the last two hold
     50 Hz, DIGEST §2) — the region the record covers; one pump alone is rare in the record at
     this station's intake, so it is held to a looser bound.
     """
+    fitted = fitted if kind == "physics+gbt" else fitted_gbt
     st, model = fitted.station, fitted.fit.emulator.power
     pumps = PumpSet.from_station(st)
     rel = []
@@ -86,12 +90,15 @@ def test_power_model_against_the_station_physics(fitted):
             rel.extend(err)
     assert np.mean(rel) < 0.025
     # Affinity: power rises steeply with speed (P ∝ s³ at similar points: 50/40 Hz → ×1.95).
-    hi = model.power_kw(np.array([[1.0, 1.0, 0, 0, 0]]), np.array([6.0]), np.array([2]))[0, 0]
-    lo = model.power_kw(np.array([[0.8, 0.8, 0, 0, 0]]), np.array([6.0]), np.array([2]))[0, 0]
+    on = np.ones((1, st.n_pumps), bool)
+    hi = model.from_frequency(np.array([[50.0, 50.0, 0, 0, 0]]), on, np.array([6.0]))[0, 0]
+    lo = model.from_frequency(np.array([[40.0, 40.0, 0, 0, 0]]), on, np.array([6.0]))[0, 0]
     assert 1.5 < hi / lo < 2.5
 
 
-def test_power_set_points_follow_the_drive_semantics(fitted):
+@pytest.mark.parametrize("kind", ["physics+gbt", "gbt"])
+def test_power_set_points_follow_the_drive_semantics(kind, fitted, fitted_gbt):
+    fitted = fitted if kind == "physics+gbt" else fitted_gbt
     st, model = fitted.station, fitted.fit.emulator.power
     on = np.ones((1, st.n_pumps), bool)
     h = np.array([6.0])
@@ -126,7 +133,8 @@ def test_level_model_has_the_true_tank(fitted):
     assert s["level_mae_cm_20_steps"] < 0.7 * s["level_mae_cm_20_steps_persistence"]
 
 
-def test_save_load_round_trip_and_station_mismatch(fitted):
+def test_save_load_round_trip_and_station_mismatch(fitted_gbt):
+    fitted = fitted_gbt
     emu = load_emulator(fitted.model_dir, fitted.station)
     x = outflow_features(np.full((4, 5), 60.0), np.full(4, 6.0), emu.rated_kw)
     np.testing.assert_allclose(emu.booster.predict(x), fitted.fit.emulator.booster.predict(x))

@@ -32,8 +32,15 @@ import pandas as pd
 
 from wetwell.config import Station
 from wetwell.data.episodes import load_episodes, load_view
-from wetwell.emulator.checks import open_loop_drift, rules_vs_record
+from wetwell.emulator.checks import Envelope, fitness, open_loop_drift, rules_vs_record
 from wetwell.emulator.episodes import load_bank
+from wetwell.emulator.identify import (
+    RESIDUALS_PNG,
+    identify,
+    physics_outflow_m3h,
+    plot_residuals,
+    write_identified,
+)
 from wetwell.emulator.level import (
     DEFAULT_LEVEL_METHOD,
     LEVEL_TERMS,
@@ -44,14 +51,31 @@ from wetwell.emulator.level import (
     open_loop_level_errors_m,
     transitions,
 )
-from wetwell.emulator.model import SCORES_JSON, Emulator, save_emulator
-from wetwell.emulator.outflow import fit_outflow, monotonicity_violations, outflow_features
-from wetwell.emulator.power import fit_power, power_design, power_inputs, steady_mask
+from wetwell.emulator.model import KINDS, SCORES_JSON, Emulator, save_emulator
+from wetwell.emulator.outflow import (
+    adapted_params,
+    fit_outflow,
+    monotonicity_violations,
+    one_leaf,
+    outflow_features,
+    residual_features,
+)
+from wetwell.emulator.power import (
+    PhysicsPowerModel,
+    PowerModel,
+    fit_power,
+    power_design,
+    power_inputs,
+    steady_mask,
+)
 from wetwell.errors import DataError
 from wetwell.station.tank import TankGeometry
 
 FloatArray = npt.NDArray[np.float64]
 FIGURE = "outflow_vs_power.png"
+#: Falls of the physics+gbt outflow smaller than this share of the flow are numerical (the
+#: drives' power loop is inverted on a 33-point speed table, exact to ~1e-4), not violations.
+PHYSICS_MONOTONE_REL_TOL = 2e-4
 
 
 @dataclass(frozen=True)
@@ -63,7 +87,7 @@ class FitResult:
 
 def _view_arrays(
     view: pd.DataFrame, station: Station
-) -> tuple[FloatArray, FloatArray, FloatArray, pd.Series]:
+) -> tuple[FloatArray, FloatArray, FloatArray, pd.DataFrame]:
     pcols = [station.pump_columns(i)[0] for i in range(station.n_pumps)]
     ok = (
         view["valid"].to_numpy(dtype=bool)
@@ -78,66 +102,147 @@ def _view_arrays(
     )
 
 
+#: Shortest piece of a training episode kept after cutting storms out [steps] (the level
+#: model's windows need ``WINDOW_STEPS`` + padding).
+MIN_PIECE_STEPS = 30
+
+
+def cut_steps(frame: pd.DataFrame, keep: npt.NDArray[np.bool_]) -> pd.DataFrame:
+    """Rows of a grid frame where ``keep``; episodes split where rows were dropped (new ids, steps renumbered).
+
+    Pieces shorter than :data:`MIN_PIECE_STEPS` are dropped. ``frame`` sorted by episode and step.
+    """
+    ep = frame["episode_id"].to_numpy()
+    new_piece = np.ones(len(frame), dtype=bool)
+    new_piece[1:] = (ep[1:] != ep[:-1]) | ~keep[:-1]
+    piece = np.cumsum(new_piece)
+    out = frame.assign(episode_id=piece).loc[keep]
+    size = out.groupby("episode_id")["step"].transform("size")
+    out = out.loc[size >= MIN_PIECE_STEPS].copy()
+    out["step"] = out.groupby("episode_id").cumcount()
+    return out.reset_index(drop=True)
+
+
+def _in_spans(ts: pd.Series, frame: pd.DataFrame, step_s: float) -> npt.NDArray[np.bool_]:
+    """Whether each timestamp lies inside one of ``frame``'s episodes (first step to last step + one step)."""
+    spans = frame.groupby("episode_id")["timestamp"].agg(["min", "max"]).sort_values("min")
+    lo = spans["min"].to_numpy(dtype="datetime64[ns]")
+    hi = (spans["max"] + pd.Timedelta(seconds=step_s)).to_numpy(dtype="datetime64[ns]")
+    t = ts.to_numpy(dtype="datetime64[ns]")
+    i = np.searchsorted(lo, t, side="right") - 1
+    return np.asarray((i >= 0) & (t < hi[np.clip(i, 0, None)]))
+
+
+def _outflow_scores(
+    pred: FloatArray, meas: FloatArray, max_in: float, above: npt.NDArray[np.bool_]
+) -> dict[str, Any]:
+    err = pred - meas
+    out: dict[str, Any] = {
+        "outflow_mae_m3h": float(np.abs(err).mean()),
+        "outflow_rmse_m3h": float(np.sqrt(np.mean(err**2))),
+        "outflow_nmae": float(np.abs(err).mean() / max_in),
+        "outflow_nrmse": float(np.sqrt(np.mean(err**2)) / max_in),
+        "outflow_rows_above_train_max": int(above.sum()),
+    }
+    if above.any():
+        out["outflow_nmae_above_train_max"] = float(np.abs(err[above]).mean() / max_in)
+        out["outflow_bias_above_train_max_m3h"] = float(err[above].mean())
+    return out
+
+
 def fit_emulator(
     data_dir: str | Path,
     station: Station,
     out_dir: str | Path | None = None,
     *,
+    kind: str = "physics+gbt",
+    compare: bool = False,
     checks: bool = True,
     drift: bool = True,
     drift_windows: int = 40,
     level_method: LevelMethod = DEFAULT_LEVEL_METHOD,
+    train_max_inflow_m3h: float | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> FitResult:
-    """Fit outflow, level and power models on ``data_dir`` (an ingest folder); score; save to ``out_dir``.
+    """Fit the emulator on the training episodes of ``data_dir`` (an ingest folder); score on its test episodes.
 
+    ``kind``: ``"physics+gbt"`` (identified physics + monotone GBT residual, physics power) or
+    ``"gbt"`` (the paper's pure GBT and the frequency→power regression). ``compare``: also fit
+    the other kind on the same split and put its outflow scores and rules check under
+    ``scores["compare"]``. ``train_max_inflow_m3h``: leave the training steps with a higher
+    intake out (storms cut from the training part, to test extrapolation).
     ``level_method``: how the level model is fitted (:func:`wetwell.emulator.level.fit_level`).
     """
+    if kind not in KINDS:
+        raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
     say = progress or (lambda _msg: None)
     root = Path(data_dir)
     say("reading the 4-min view and the episodes")
     view = load_view(root, station)
     episodes = load_episodes(root, station).sort_values(["episode_id", "step"]).reset_index(drop=True)
-    test_ep = episodes["split"] == "test"
+    test_ep = (episodes["split"] == "test").to_numpy()
     if not test_ep.any() or test_ep.all():
         raise DataError(
             f"{root}: the episodes need both a train and a test split to score the emulator; re-run the ingest"
         )
-    cutoff = episodes.loc[test_ep, "timestamp"].min()
-    rated = np.array([p.rated_power_kw for p in station.pumps])
+    train_frame = episodes.loc[~test_ep].reset_index(drop=True)
+    test_frame = episodes.loc[test_ep].reset_index(drop=True)
+    if train_max_inflow_m3h is not None:
+        keep = train_frame["inflow_m3h"].to_numpy(dtype=float) <= train_max_inflow_m3h
+        train_frame = cut_steps(train_frame, keep)
+    source = str(root / "episodes.parquet")
 
-    say("fitting the outflow model (monotone GBT)")
     power_kw, level_m, outflow, v = _view_arrays(view, station)
-    held = (v["timestamp"] >= cutoff).to_numpy()
-    if held.sum() < 10 or (~held).sum() < 100:
+    train_rows = _in_spans(v["timestamp"], train_frame, station.step_s)
+    if train_max_inflow_m3h is not None:
+        train_rows &= v["inflow_m3h"].to_numpy(dtype=float) <= train_max_inflow_m3h
+    held = _in_spans(v["timestamp"], test_frame, station.step_s)
+    if held.sum() < 10 or train_rows.sum() < 100:
         raise DataError(
-            f"{root / 'view4min.parquet'}: {int((~held).sum())} usable rows before the test period starts "
-            f"({cutoff}) and {int(held.sum())} after; need at least 100 and 10"
+            f"{root / 'view4min.parquet'}: {int(train_rows.sum())} usable rows inside the training episodes and "
+            f"{int(held.sum())} inside the test episodes; need at least 100 and 10"
         )
-    x = outflow_features(power_kw, level_m, rated)
-    booster = fit_outflow(x[~held], outflow[~held])
-
-    say("fitting the level and power models")
-    train_ep = episodes.loc[~test_ep]
-    level = fit_level(train_ep, station, str(root / "episodes.parquet"), method=level_method)
-    power, _ = fit_power(train_ep, station, str(root / "episodes.parquet"))
-    emulator = Emulator.build(station, booster, level, power)
-
-    say("scoring on the held-out period")
-    err = emulator.outflow_m3h(power_kw[held], level_m[held]) - outflow[held]
     max_in = float(v["inflow_m3h"].to_numpy()[held].max())
+    above = outflow[held] > outflow[train_rows].max()
+
+    say("fitting the level model")
+    level = fit_level(train_frame, station, source, method=level_method)
+    built: dict[str, Emulator] = {}
+    for k in (kind, *(o for o in KINDS if o != kind)) if compare else (kind,):
+        say(f"fitting the outflow and power models ({k})")
+        built[k] = _fit_kind(
+            k,
+            station,
+            train_frame,
+            power_kw[train_rows],
+            level_m[train_rows],
+            outflow[train_rows],
+            level,
+            source,
+        )
+    emulator = built[kind]
+
+    say("scoring on the test episodes")
     scores: dict[str, Any] = {
         "station": station.name,
-        "held_out_from": cutoff.isoformat(),
-        "outflow_rows_train": int((~held).sum()),
+        "kind": kind,
+        "held_out_from": test_frame["timestamp"].min().isoformat(),
+        "split": "test episodes of the ingest's split",
+        "train_max_inflow_m3h": train_max_inflow_m3h,
+        "outflow_rows_train": int(train_rows.sum()),
         "outflow_rows_test": int(held.sum()),
-        "outflow_mae_m3h": float(np.abs(err).mean()),
-        "outflow_rmse_m3h": float(np.sqrt(np.mean(err**2))),
-        "outflow_nmae": float(np.abs(err).mean() / max_in),
-        "outflow_nrmse": float(np.sqrt(np.mean(err**2)) / max_in),
+        "outflow_train_max_m3h": float(outflow[train_rows].max()),
         "max_intake_m3h": max_in,
+        **_outflow_scores(emulator.outflow_m3h(power_kw[held], level_m[held]), outflow[held], max_in, above),
+        "outflow_booster_trees": emulator.booster.num_trees(),
+        "outflow_booster_one_leaf": one_leaf(emulator.booster),
+        "outflow_tree_params": adapted_params(int(train_rows.sum())),
     }
-    test_frame = episodes.loc[test_ep]
+    if emulator.identified is not None:
+        scores["identified"] = emulator.identified.to_json()
+        scores["physics_only"] = _outflow_scores(
+            emulator.physics_outflow_m3h(power_kw[held], level_m[held]), outflow[held], max_in, above
+        )
     xt, yt, below = transitions(test_frame, station)
     lerr = level.next_level_m(xt[below, 1], xt[below, 2], xt[below, 3]) - yt[below]
     scores.update(
@@ -146,22 +251,33 @@ def fit_emulator(
         level_transitions_test=int(below.sum()),
     )
     scores.update(_level_scores(level, test_frame, station, level_method))
-    s, pw, h, m = power_inputs(test_frame, station)
-    for i in range(station.n_pumps):
-        sel = steady_mask(test_frame, station, i)
-        if sel.any():
-            pred = power_design(s[sel, i], h[sel], m[sel]) @ power.coef[i]
-            scores[f"pump{i + 1}_power_mae_kw"] = float(np.abs(pred - pw[sel, i]).mean())
-    scores["monotonicity_violations"] = check_monotone(emulator, power_kw[~held])
+    scores.update(_power_scores(emulator, test_frame, station))
+    scores["min_freq_hz"] = _min_freq(emulator, station)
+    scores["monotonicity_violations"] = check_monotone(emulator, power_kw[train_rows])
     scores["level_coef"] = dict(zip(LEVEL_TERMS, level.coef.tolist(), strict=True))
+    envelope = Envelope.of(train_frame, station)
+    scores["envelope"] = envelope.to_json()
+    scores["outside_envelope"] = envelope.outside(test_frame, station)
 
-    if checks:
+    bank = load_bank(root, station, "none").select("test") if checks else None
+    if bank is not None:
         say("rule control on the emulator vs the record (test episodes)")
-        bank = load_bank(root, station, "none").select("test")
         scores["rules_vs_record"] = rules_vs_record(emulator, bank)
         if drift:
             say("open-loop drift against the virtual station")
             scores["open_loop_drift"] = open_loop_drift(emulator, bank, max_windows=drift_windows)
+    if compare:
+        scores["compare"] = {}
+        for k, other in built.items():
+            row = _outflow_scores(
+                other.outflow_m3h(power_kw[held], level_m[held]), outflow[held], max_in, above
+            )
+            if bank is not None:
+                row["rules_vs_record"] = (
+                    scores["rules_vs_record"] if k == kind else rules_vs_record(other, bank)
+                )
+            scores["compare"][k] = row
+    scores["fitness"] = fitness(scores)
 
     model_dir = None
     if out_dir is not None:
@@ -169,7 +285,67 @@ def fit_emulator(
         model_dir = save_emulator(emulator, out_dir)
         (model_dir / SCORES_JSON).write_text(json.dumps(scores, indent=2) + "\n")
         plot_outflow_vs_power(emulator, power_kw[held], level_m[held], outflow[held], model_dir / FIGURE)
+        if emulator.identified is not None:
+            write_identified(emulator.identified, station, model_dir, source)
+            plot_residuals(emulator.identified, station, train_frame, model_dir / RESIDUALS_PNG)
     return FitResult(emulator=emulator, scores=scores, model_dir=model_dir)
+
+
+def _fit_kind(
+    kind: str,
+    station: Station,
+    train_frame: pd.DataFrame,
+    power_kw: FloatArray,
+    level_m: FloatArray,
+    outflow_m3h: FloatArray,
+    level: LevelModel,
+    source: str,
+) -> Emulator:
+    """One kind of emulator on the training part: its outflow and power models, the shared level model."""
+    if kind == "gbt":
+        rated = np.array([p.rated_power_kw for p in station.pumps])
+        booster = fit_outflow(outflow_features(power_kw, level_m, rated), outflow_m3h)
+        power, _ = fit_power(train_frame, station, source)
+        return Emulator.build(station, booster, level, power)
+    ident = identify(train_frame, station, source=source)
+    drive_min = np.array([p.drive.min_freq_hz for p in station.pumps])
+    rated_hz = np.array([p.drive.rated_freq_hz for p in station.pumps])
+    agent_min = np.fmin(drive_min, ident.min_freq_data_hz)  # NaN (never ran) → the drive's
+    physics_power = PhysicsPowerModel.build(ident.station(station), agent_min / rated_hz)
+    q_phys, _ = physics_outflow_m3h(physics_power.pumps, physics_power.drives, power_kw, level_m)
+    booster = fit_outflow(residual_features(q_phys, level_m), outflow_m3h - q_phys)
+    return Emulator.build(station, booster, level, physics_power, ident)
+
+
+def _power_scores(emulator: Emulator, test: pd.DataFrame, station: Station) -> dict[str, float]:
+    """Per-pump power MAE [kW] on the test episodes' steady-speed steps."""
+    s, pw, h, m = power_inputs(test, station)
+    out = {}
+    for i in range(station.n_pumps):
+        sel = steady_mask(test, station, i)
+        if not sel.any():
+            continue
+        if isinstance(emulator.power, PowerModel):
+            pred = power_design(s[sel, i], h[sel], m[sel]) @ emulator.power.coef[i]
+        else:
+            pred = emulator.power.power_at_speed(np.where(s[sel] > 0, s[sel], 0.0), h[sel])[:, i]
+        out[f"pump{i + 1}_power_mae_kw"] = float(np.abs(pred - pw[sel, i]).mean())
+    return out
+
+
+def _min_freq(emulator: Emulator, station: Station) -> dict[str, list[float | None]]:
+    """Per pump: the drive's minimum frequency, the lowest steady one in the data, and the agent's [Hz]."""
+    rated_hz = np.array([p.drive.rated_freq_hz for p in station.pumps])
+    data = (
+        [None if not np.isfinite(x) else float(x) for x in emulator.identified.min_freq_data_hz]
+        if emulator.identified is not None
+        else [None] * station.n_pumps
+    )
+    return {
+        "drive": [float(p.drive.min_freq_hz) for p in station.pumps],
+        "data": data,
+        "agent": (np.asarray(emulator.power.min_speed) * rated_hz).tolist(),
+    }
 
 
 def _level_scores(level: LevelModel, test: pd.DataFrame, station: Station, method: str) -> dict[str, Any]:
@@ -207,7 +383,8 @@ def check_monotone(emulator: Emulator, power_kw: FloatArray, n_backgrounds: int 
     )
     backgrounds = np.vstack([np.zeros((1, st.n_pumps)), power_kw[idx]])
     levels = np.linspace(st.levels.bottom_m, st.levels.overflow_m, 31)
-    return monotonicity_violations(emulator.outflow_m3h, st, backgrounds, levels)
+    rel = PHYSICS_MONOTONE_REL_TOL if emulator.identified is not None else 0.0
+    return monotonicity_violations(emulator.outflow_m3h, st, backgrounds, levels, rel_tol=rel)
 
 
 def plot_outflow_vs_power(

@@ -52,7 +52,7 @@ BoolArray = npt.NDArray[np.bool_]
 GroupBy = Literal["size", "pump"]
 
 #: A pump's speed counts as steady when its grid frequency moves less than this over three steps [Hz].
-STEADY_TOL_HZ: Final = 0.3
+STEADY_TOL_HZ: Final = 1.0
 #: Most steady steps used by the hydraulic fit (evenly thinned beyond: the fit's cost is linear in rows).
 MAX_ROWS: Final = 20_000
 #: Fewest steady steps with a pump running before its type can be identified.
@@ -333,7 +333,9 @@ def identify(
     # Efficiency per type from each running pump's electrical power at the identified operating point.
     qbep = np.zeros(n_types)
     eta = np.zeros(n_types)
-    se["bep_flow_m3s"], se["bep_efficiency"] = [], []
+    se_q: list[float] = []
+    se_eta: list[float] = []
+    se["bep_flow_m3s"], se["bep_efficiency"] = se_q, se_eta
     power_mae = np.full(station.n_pumps, np.nan)
     for t in range(n_types):
         cols = np.flatnonzero(ptype == t)
@@ -360,8 +362,8 @@ def identify(
         eff = least_squares(resid_p, np.log([q_typ, 0.7]), loss="soft_l1", f_scale=2.0, max_nfev=200)
         qbep[t], eta[t] = np.exp(eff.x)
         se_e = _se(eff)
-        se["bep_flow_m3s"].append(float(qbep[t] * se_e[0]))
-        se["bep_efficiency"].append(float(eta[t] * se_e[1]))
+        se_q.append(float(qbep[t] * se_e[0]))
+        se_eta.append(float(eta[t] * se_e[1]))
     fitted = PumpSet(
         shutoff_head_m=pumps.shutoff_head_m,
         k_s2_m5=pumps.k_s2_m5,
@@ -447,6 +449,9 @@ def physics_outflow_m3h(
 
     p = np.asarray(power_kw, dtype=float)
     h = np.asarray(level_m, dtype=float)
+    if p.ndim == 2 and p.shape[0] == 1 and h.size == 1:  # one station (a plant's step): the scalar solver
+        q1, s1 = physics_outflow_m3h(pumps, drives, p[0], h.reshape(()), rounds)
+        return np.atleast_1d(q1), s1[None, :]
     active = p > ACTIVE_FRAC * pumps.rated_power_kw
     # Fixed-speed pumps run at rated speed whatever they draw; VFDs never stop on a small draw.
     frac = np.where(active, np.where(drives.is_vfd, np.maximum(p / pumps.rated_power_kw, 1e-9), 1.0), 0.0)
@@ -457,7 +462,7 @@ def physics_outflow_m3h(
         speed = speed_from_power(np.minimum(frac, 1.0), active, head, loop, pumps)
         head, _ = operating_point(speed, h, pumps, head)
     _, flows = operating_point(speed, h, pumps, head)
-    return flows.sum(axis=-1) * 3600.0, speed
+    return np.asarray(flows.sum(axis=-1) * 3600.0), speed
 
 
 def write_identified(ident: Identified, station: Station, out_dir: str | Path, source: str) -> Path:
@@ -495,7 +500,7 @@ def plot_residuals(ident: Identified, station: Station, episodes: pd.DataFrame, 
     axes[1].set_xlabel("frequency [Hz]")
     axes[1].set_ylabel("identified − metered power [kW]")
     axes[1].set_title("power per pump")
-    axes[1].legend(markerscale=4, fontsize=7)
+    axes[1].legend(markerscale=4, fontsize=7, loc="upper right")
     fig.suptitle(f"{station.name}: identified physics on the training episodes' steady steps")
     fig.tight_layout()
     fig.savefig(path, dpi=110)

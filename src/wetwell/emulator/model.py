@@ -1,7 +1,11 @@
 """The learned emulator: outflow, level and power models chained into one step, saved and loaded.
 
 One control step (DIGEST §4): power set-points [kW] and level → outflow model → level
-model → next level. :meth:`Emulator.advance` is that step for a batch of states; the
+model → next level. Two outflow models (``kind``): ``"physics+gbt"`` (default) — the
+station's physics identified from its history (``wetwell.emulator.identify``) plus a
+monotone GBT residual on (physics outflow, level), with pump power from the identified
+curves (:class:`~wetwell.emulator.power.PhysicsPowerModel`); ``"gbt"`` — the paper's pure
+GBT on per-pump power and the frequency→power regression. :meth:`Emulator.advance` is that step for a batch of states; the
 batched environment, the single Gymnasium environment and :class:`EmulatorPlant` all call it,
 so they cannot disagree.
 
@@ -23,15 +27,25 @@ import numpy as np
 import numpy.typing as npt
 
 from wetwell.config import Station, station_from_dict
+from wetwell.emulator.identify import Identified, physics_outflow_m3h
 from wetwell.emulator.level import LEVEL_TERMS, LevelModel
-from wetwell.emulator.outflow import ACTIVE_FRAC, outflow_feature_names, outflow_features
-from wetwell.emulator.power import POWER_TERMS, PowerModel
+from wetwell.emulator.outflow import (
+    ACTIVE_FRAC,
+    RESIDUAL_FEATURES,
+    outflow_feature_names,
+    outflow_features,
+    residual_features,
+)
+from wetwell.emulator.power import POWER_TERMS, PhysicsPowerModel, PowerModel
 from wetwell.emulator.trees import TreeArrays, predict_trees, tree_arrays
 from wetwell.errors import ModelError
 
 FloatArray = npt.NDArray[np.float64]
 
-FORMAT: Final = 1
+FORMAT: Final = 2
+#: Formats this version reads (1: pure GBT only, before identification).
+READS: Final = (1, 2)
+KINDS: Final = ("physics+gbt", "gbt")
 OUTFLOW_FILE: Final = "outflow.lgb.txt"
 MODEL_JSON: Final = "model.json"
 STATION_JSON: Final = "station.json"
@@ -46,17 +60,44 @@ class Emulator:
     booster: lgb.Booster
     trees: TreeArrays
     level: LevelModel
-    power: PowerModel
+    power: PowerModel | PhysicsPowerModel
+    identified: Identified | None = None
+
+    @property
+    def kind(self) -> str:
+        return "gbt" if self.identified is None else "physics+gbt"
 
     @classmethod
-    def build(cls, station: Station, booster: lgb.Booster, level: LevelModel, power: PowerModel) -> Emulator:
-        n_feat = len(outflow_feature_names(station.n_pumps))
+    def build(
+        cls,
+        station: Station,
+        booster: lgb.Booster,
+        level: LevelModel,
+        power: PowerModel | PhysicsPowerModel,
+        identified: Identified | None = None,
+    ) -> Emulator:
+        n_feat = len(outflow_feature_names(station.n_pumps)) if identified is None else len(RESIDUAL_FEATURES)
         if booster.num_feature() != n_feat:
             raise ModelError(
                 f"outflow model takes {booster.num_feature()} inputs, station {station.name!r} needs {n_feat} "
                 f"({station.n_pumps} pumps); refit with `wetwell emulator fit`"
             )
-        return cls(station, booster, tree_arrays(booster), level, power)
+        if (identified is None) != isinstance(power, PowerModel):
+            raise ModelError(
+                "a physics+gbt emulator needs the physics power model, a pure GBT the regression"
+            )
+        return cls(station, booster, tree_arrays(booster), level, power, identified)
+
+    def physics_outflow_m3h(self, power_kw: npt.ArrayLike, level_m: npt.ArrayLike) -> FloatArray:
+        """The identified physics' outflow [m³/h] (n,) alone; only for ``kind == "physics+gbt"``."""
+        assert isinstance(self.power, PhysicsPowerModel)
+        p = np.asarray(power_kw, dtype=float)
+        h = np.asarray(level_m, dtype=float)
+        known = self.power.known_flow(p, h)
+        if known is not None and known.shape == p.shape[:-1]:
+            return known
+        q, _ = physics_outflow_m3h(self.power.pumps, self.power.drives, p, h)
+        return q
 
     @property
     def rated_kw(self) -> FloatArray:
@@ -65,7 +106,11 @@ class Emulator:
     def outflow_m3h(self, power_kw: npt.ArrayLike, level_m: npt.ArrayLike) -> FloatArray:
         """Outflow [m³/h] (n,) of power (n, n_pumps) [kW] at level (n,) [m]; 0 with every pump stopped."""
         p = np.asarray(power_kw, dtype=float)
-        q = predict_trees(self.trees, outflow_features(p, level_m, self.rated_kw))
+        if self.identified is None:
+            q = predict_trees(self.trees, outflow_features(p, level_m, self.rated_kw))
+        else:
+            q_phys = self.physics_outflow_m3h(p, level_m)
+            q = q_phys + predict_trees(self.trees, residual_features(q_phys, level_m))
         return np.where(p.sum(axis=1) > 0, np.maximum(q, 0.0), 0.0)
 
     def advance(
@@ -111,18 +156,25 @@ def save_emulator(emulator: Emulator, model_dir: str | Path) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     st = emulator.station
     emulator.booster.save_model(str(out / OUTFLOW_FILE))
-    meta = {
+    meta: dict[str, Any] = {
         "format": FORMAT,
+        "kind": emulator.kind,
         "station": st.name,
         "n_pumps": st.n_pumps,
         "step_s": st.step_s,
-        "outflow_features": outflow_feature_names(st.n_pumps),
+        "outflow_features": outflow_feature_names(st.n_pumps)
+        if emulator.identified is None
+        else list(RESIDUAL_FEATURES),
         "outflow_active_frac": ACTIVE_FRAC,
         "level_terms": list(LEVEL_TERMS),
         "level_coef": emulator.level.coef.tolist(),
         "power_terms": list(POWER_TERMS),
-        "power_coef": emulator.power.coef.tolist(),
     }
+    if isinstance(emulator.power, PowerModel):
+        meta["power_coef"] = emulator.power.coef.tolist()
+    else:
+        meta["identified"] = emulator.identified.to_json() if emulator.identified else None
+        meta["min_speed_ratio"] = emulator.power.min_speed.tolist()
     (out / MODEL_JSON).write_text(json.dumps(meta, indent=2) + "\n")
     (out / STATION_JSON).write_text(json.dumps(st.model_dump(mode="json"), indent=2) + "\n")
     return out
@@ -144,14 +196,17 @@ def load_emulator(model_dir: str | Path, station: Station | None = None) -> Emul
         meta = json.loads(meta_path.read_text())
     except json.JSONDecodeError as err:
         raise ModelError(f"{meta_path}: not valid JSON ({err}); refit the emulator") from None
-    if meta.get("format") != FORMAT:
+    if meta.get("format") not in READS:
         raise ModelError(
-            f"{meta_path}: format {meta.get('format')!r}, this version reads {FORMAT}; refit the emulator"
+            f"{meta_path}: format {meta.get('format')!r}, this version reads {list(READS)}; refit the emulator"
         )
+    kind = meta.get("kind", "gbt")
+    if kind not in KINDS:
+        raise ModelError(f"{meta_path}: kind {kind!r}, expected one of {list(KINDS)}; refit the emulator")
     saved = station_from_dict(json.loads((root / STATION_JSON).read_text()), str(root / STATION_JSON))
     st = station if station is not None else saved
     check_station(st, meta, str(meta_path))
-    names = outflow_feature_names(st.n_pumps)
+    names = outflow_feature_names(st.n_pumps) if kind == "gbt" else list(RESIDUAL_FEATURES)
     if meta.get("outflow_features") != names or meta.get("outflow_active_frac") != ACTIVE_FRAC:
         raise ModelError(
             f"{meta_path}: outflow inputs {meta.get('outflow_features')} differ from {names}; refit"
@@ -160,5 +215,8 @@ def load_emulator(model_dir: str | Path, station: Station | None = None) -> Emul
         raise ModelError(f"{meta_path}: level/power terms differ from this version's; refit the emulator")
     booster = lgb.Booster(model_file=str(root / OUTFLOW_FILE))
     level = LevelModel(coef=np.asarray(meta["level_coef"], dtype=float))
-    power = PowerModel.from_coef(st, meta["power_coef"])
-    return Emulator.build(st, booster, level, power)
+    if kind == "gbt":
+        return Emulator.build(st, booster, level, PowerModel.from_coef(st, meta["power_coef"]))
+    identified = Identified.from_json(meta["identified"])
+    power = PhysicsPowerModel.build(identified.station(st), meta["min_speed_ratio"])
+    return Emulator.build(st, booster, level, power, identified)

@@ -68,16 +68,56 @@ def outflow_features(power_kw: npt.ArrayLike, level_m: npt.ArrayLike, rated_kw: 
     return np.concatenate([p, active, n_act, total, h], axis=1)
 
 
+#: The residual model's inputs (``kind = "physics+gbt"``): the identified physics' outflow and the level.
+RESIDUAL_FEATURES: Final = ("physics_outflow_m3h", "level_m")
+
+
+def residual_features(physics_outflow_m3h: npt.ArrayLike, level_m: npt.ArrayLike) -> FloatArray:
+    """Inputs (n, 2) of the residual GBT: physics outflow [m³/h] and level [m].
+
+    Both monotone inputs: physics + a residual non-decreasing in the physics' own outflow and
+    the level is non-decreasing in every pump's power. The residual sees no pump identity, so
+    a combination that never ran together gets the physics' answer plus the residual learned
+    at the same flow; above the largest training flow the trees hold their last value, a
+    constant offset on a curve that keeps rising with the physics.
+    """
+    q = np.asarray(physics_outflow_m3h, dtype=np.float64).reshape(-1, 1)
+    h = np.asarray(level_m, dtype=np.float64).reshape(-1, 1)
+    return np.concatenate([q, h], axis=1)
+
+
+def adapted_params(n_rows: int) -> dict[str, Any]:
+    """Tree sizes for ``n_rows`` training rows: leaves of at least ~1 % of the rows (5–40), ≤ 8 leaves.
+
+    On 800 rows that is 8 rows a leaf (not 40, let alone the 500 a default would ask), so a
+    small history still gets trees that split; on tens of thousands the defaults stand.
+    """
+    min_leaf = int(np.clip(n_rows // 100, 5, DEFAULT_PARAMS["min_data_in_leaf"]))
+    leaves = int(np.clip(n_rows // (4 * min_leaf), 2, DEFAULT_PARAMS["num_leaves"]))
+    return {"min_data_in_leaf": min_leaf, "num_leaves": leaves, "min_data_in_bin": min(3, min_leaf)}
+
+
+def one_leaf(booster: lgb.Booster) -> bool:
+    """True when every tree of ``booster`` is a single leaf: the model is a constant."""
+    trees = booster.dump_model()["tree_info"]
+    return all(t["num_leaves"] <= 1 for t in trees)
+
+
 def fit_outflow(
     x: FloatArray,
     outflow_m3h: FloatArray,
     params: dict[str, Any] | None = None,
     rounds: int = DEFAULT_ROUNDS,
 ) -> lgb.Booster:
-    """Fit the monotone GBT on inputs ``x`` (:func:`outflow_features`) and outflow [m³/h]."""
-    p = {**DEFAULT_PARAMS, **(params or {})}
+    """Fit the monotone GBT on inputs ``x`` and target [m³/h]; tree sizes adapted to the rows (:func:`adapted_params`)."""
+    p = {**DEFAULT_PARAMS, **adapted_params(len(x)), **(params or {})}
     p["monotone_constraints"] = [1] * x.shape[1]
-    data = lgb.Dataset(x, label=outflow_m3h, params={"verbose": -1}, free_raw_data=True)
+    data = lgb.Dataset(
+        x,
+        label=outflow_m3h,
+        params={"verbose": -1, "min_data_in_bin": p["min_data_in_bin"]},
+        free_raw_data=True,
+    )
     return lgb.train(p, data, num_boost_round=rounds)
 
 
@@ -88,6 +128,7 @@ def monotonicity_violations(
     level_grid_m: FloatArray,
     n_power: int = 41,
     tol_m3h: float = 1e-9,
+    rel_tol: float = 0.0,
 ) -> dict[str, int]:
     """Count falls of predicted outflow on a dense grid of power × level.
 
@@ -95,7 +136,9 @@ def monotonicity_violations(
     every pump, the pump's power sweeps 0 … rated in ``n_power`` steps at every level of
     ``level_grid_m``; ``predict`` maps (power_kw, level_m) to outflow [m³/h]. Returns the
     number of neighbouring grid points where outflow falls by more than ``tol_m3h`` as power
-    rises (``"power"``) and as level rises (``"level"``), and the points checked.
+    rises (``"power"``) and as level rises (``"level"``), and the points checked. ``rel_tol``
+    adds a tolerance relative to the outflow (the physics' inverted power loop is exact to
+    ~1e-4 of the speed).
     """
     rated = np.array([p.rated_power_kw for p in station.pumps])
     sweep = np.linspace(0.0, 1.0, n_power)
@@ -110,7 +153,8 @@ def monotonicity_violations(
         p[..., i] = (sweep * rated[i])[None, :, None]
         h = np.broadcast_to(levels[None, None, :], p.shape[:3])
         q = np.asarray(predict(p.reshape(-1, len(rated)), h.ravel())).reshape(p.shape[:3])
-        bad_power += int(np.count_nonzero(np.diff(q, axis=1) < -tol_m3h))
-        bad_level += int(np.count_nonzero(np.diff(q, axis=2) < -tol_m3h))
+        tol = tol_m3h + rel_tol * np.abs(q)
+        bad_power += int(np.count_nonzero(np.diff(q, axis=1) < -tol[:, 1:]))
+        bad_level += int(np.count_nonzero(np.diff(q, axis=2) < -tol[:, :, 1:]))
         checked += q.size
     return {"power": bad_power, "level": bad_level, "points": checked}

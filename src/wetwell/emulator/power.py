@@ -23,7 +23,7 @@ dry-run protection trips every pump.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Final
 
 import numpy as np
@@ -32,7 +32,8 @@ import pandas as pd
 
 from wetwell.config import Station
 from wetwell.errors import DataError
-from wetwell.station.drives import DriveSet, speed_from_frequency
+from wetwell.station.drives import DriveSet, speed_from_frequency, speed_from_power
+from wetwell.station.hydraulics import PumpSet, electrical_power_kw, operating_point
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -187,14 +188,19 @@ def fit_power(
 
 
 def speed_for_power(
-    model: PowerModel, power_kw: npt.ArrayLike, level_m: npt.ArrayLike, n_iter: int = 20
+    model: PowerModel | PhysicsPowerModel, power_kw: npt.ArrayLike, level_m: npt.ArrayLike, n_iter: int = 20
 ) -> FloatArray:
     """Speed ratio [-] (n, n_pumps) at which each running pump draws ``power_kw`` (n, n_pumps); 0 where stopped.
 
     Bisection within each drive's speed range on the (monotone) power regression, written as
     the cubic in speed it is at a given level and pump count, so each round is a few array
-    operations (it runs every emulated step).
+    operations (it runs every emulated step). For the physics model: the drives' power loop
+    inverted on the identified curves (:func:`wetwell.emulator.identify.physics_outflow_m3h`).
     """
+    if isinstance(model, PhysicsPowerModel):
+        from wetwell.emulator.identify import physics_outflow_m3h
+
+        return physics_outflow_m3h(model.pumps, model.drives, power_kw, level_m)[1]
     p = np.asarray(power_kw, dtype=float)
     h = np.asarray(level_m, dtype=float)[..., None]
     m = (p > 0).sum(axis=-1)[..., None]
@@ -210,3 +216,105 @@ def speed_for_power(
         hi = np.where(too_much, mid, hi)
         lo = np.where(too_much, lo, mid)
     return np.where(p > 0, 0.5 * (lo + hi), 0.0)
+
+
+#: The physics power model never reports more than this multiple of a pump's rated power [-]
+#: (a motor's service factor is 1.1–1.25; beyond 1.5 the identified curve is outside its data).
+POWER_CAP_FRAC: Final = 1.5
+
+
+@dataclass(frozen=True)
+class PhysicsPowerModel:
+    """Pump power from the identified hydraulics (``wetwell.emulator.identify``), same methods as :class:`PowerModel`.
+
+    Electrical power of each pump at the parallel operating point of the identified curves
+    (affinity laws for speed, the efficiency parabola), bounded to [0, ``POWER_CAP_FRAC`` ×
+    rated] — so it is finite and monotone in speed at any speed the drive can run, also where
+    the history never ran it. ``drives`` carries the minimum speed the agent may use (the
+    lower of the drive's minimum and the lowest steady speed in the data).
+    """
+
+    pumps: PumpSet
+    drives: DriveSet
+    rated_kw: FloatArray
+    min_speed: FloatArray
+    max_speed: FloatArray
+    stop_frac: float
+    bottom_m: float
+    _memo: dict[tuple[bytes, bytes], tuple[FloatArray, FloatArray]] = field(
+        default_factory=dict, compare=False, repr=False
+    )
+
+    @classmethod
+    def build(cls, identified_station: Station, min_speed: npt.ArrayLike) -> PhysicsPowerModel:
+        """From a station whose curves are the identified ones, with the agent's minimum speed ratios."""
+        d = DriveSet.from_station(identified_station)
+        lo = np.where(d.is_vfd, np.asarray(min_speed, dtype=float), 1.0)
+        drives = DriveSet(d.rated_freq_hz, lo, d.max_speed_ratio, d.is_vfd, d.power_stop_frac)
+        return cls(
+            pumps=PumpSet.from_station(identified_station),
+            drives=drives,
+            rated_kw=np.array([p.rated_power_kw for p in identified_station.pumps]),
+            min_speed=lo,
+            max_speed=np.where(d.is_vfd, d.max_speed_ratio, 1.0),
+            stop_frac=identified_station.control.power_stop_frac,
+            bottom_m=identified_station.levels.bottom_m,
+        )
+
+    def power_at_speed(
+        self, speed_ratio: npt.ArrayLike, level_m: npt.ArrayLike, head_guess_m: npt.ArrayLike | None = None
+    ) -> FloatArray:
+        """Power [kW] (n, P) of pumps at speed ratios (n, P) [-] (0 = stopped) at level (n,) [m].
+
+        Remembers the speeds and the total flow of this call (:meth:`known_flow`).
+        """
+        s = np.asarray(speed_ratio, dtype=float)
+        h = np.asarray(level_m, dtype=float)
+        one = s.ndim == 2 and s.shape[0] == 1 and h.size == 1  # one station: the scalar solver
+        s1, h1 = (s[0], h.reshape(())) if one else (s, h)
+        head, flows = operating_point(s1, h1, self.pumps, head_guess_m)
+        p = electrical_power_kw(flows, np.asarray(head)[..., None], s1, self.pumps)
+        out = np.where(s1 > 0, np.clip(p, 0.0, POWER_CAP_FRAC * self.rated_kw), 0.0)
+        q = np.asarray(flows).sum(axis=-1) * 3600.0
+        if one:
+            out, q = out[None, :], np.atleast_1d(q)
+        self._memo.clear()
+        self._memo[(out.tobytes(), h.tobytes())] = (s, q)
+        return out
+
+    def known_flow(self, power_kw: FloatArray, level_m: FloatArray) -> FloatArray | None:
+        """Total flow [m³/h] of the last :meth:`power_at_speed` call if it drew exactly ``power_kw`` at ``level_m``.
+
+        A step computes power from speeds and then outflow from power; this spares the outflow
+        the inversion of the power loop (which would find the same speeds to ~1e-4).
+        """
+        hit = self._memo.get(
+            (np.asarray(power_kw, dtype=float).tobytes(), np.asarray(level_m, dtype=float).tobytes())
+        )
+        return None if hit is None else hit[1]
+
+    def from_frequency(
+        self, freq_hz: npt.ArrayLike, online: npt.ArrayLike, level_m: npt.ArrayLike
+    ) -> FloatArray:
+        """Power [kW] drawn under frequency set-points (n, P) [Hz] at level (n,) [m]."""
+        s = speed_from_frequency(freq_hz, online, self.drives)
+        h = np.asarray(level_m, dtype=float)
+        s = np.where((h > self.bottom_m)[..., None], s, 0.0)
+        return self.power_at_speed(s, h)
+
+    def from_setpoint(
+        self, power_frac: npt.ArrayLike, online: npt.ArrayLike, level_m: npt.ArrayLike
+    ) -> FloatArray:
+        """Power [kW] (n, P) drawn under power set-points (n, P) [-]: the drives' power loop on the identified curves."""
+        frac = np.clip(np.asarray(power_frac, dtype=float), 0.0, 1.0)
+        h = np.asarray(level_m, dtype=float)
+        on = np.asarray(online, dtype=bool) & (h > self.bottom_m)[..., None]
+        one = frac.ndim == 2 and frac.shape[0] == 1 and h.size == 1  # one station: the scalar solver
+        f1, on1, h1 = (frac[0], on[0], h.reshape(())) if one else (frac, on, h)
+        head = np.asarray(self.pumps.discharge_elevation_m - h1, dtype=float)
+        # As the virtual station's drives: meet the set-point at the static head, then at the
+        # head those speeds produce; the power drawn is at the second speeds' operating point.
+        speed = speed_from_power(f1, on1, head, self.drives, self.pumps)
+        head, _ = operating_point(speed, h1, self.pumps, head)
+        speed = speed_from_power(f1, on1, head, self.drives, self.pumps)
+        return self.power_at_speed(speed[None, :] if one else speed, h, head)

@@ -66,6 +66,9 @@ def register(app: typer.Typer) -> None:
         resume: bool = typer.Option(False, "--resume", help="continue from RUN_DIR/checkpoint.pkl"),
         toy: bool = typer.Option(False, "--toy", help="train on the built-in toy tank (no data needed)"),
         progress: bool = typer.Option(True, "--progress/--no-progress"),
+        accept_unfit: bool = typer.Option(
+            False, "--accept-unfit", help="train even on an emulator its fitness checks call unfit"
+        ),
     ) -> None:
         """Train the PPO controller (DIGEST §6) on the learned emulator; writes RUN_DIR."""
         from wetwell.control.ppo.train import PPOConfig, train
@@ -99,6 +102,9 @@ def register(app: typer.Typer) -> None:
                         raise ConfigError(
                             "give --data DIR and --emulator MODEL_DIR (or --toy for the toy tank)"
                         )
+                    from wetwell.emulator.checks import require_fit
+
+                    require_fit(emulator, accept_unfit)  # emulator.json → fitness (issue 15)
                     make_env, make_eval = _emulator_env_factories()
                     common = dict(
                         data_dir=data, emulator_dir=emulator, forecasts=variant, **cfg.reward.model_dump()

@@ -1,0 +1,163 @@
+"""System identification against the virtual station's true parameters, and the physics+gbt emulator beyond its data."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+
+from wetwell.config import load_station
+from wetwell.data.episodes import load_episodes
+from wetwell.data.ingest import ingest
+from wetwell.emulator.fit import cut_steps, fit_emulator
+from wetwell.emulator.identify import identify, pump_types, station_section_yaml
+from wetwell.emulator.outflow import adapted_params, fit_outflow, one_leaf
+from wetwell.emulator.power import POWER_CAP_FRAC
+from wetwell.errors import DataError
+from wetwell.station.plant import PhysicsStepModel
+from wetwell.station.simulate import simulate_history, write_history
+
+TWO_SIZES = Path(__file__).parent / "stations" / "two_sizes.yaml"
+
+
+def _truth(station, t_pumps):
+    """True parameters of the pumps of each type (the first pump of the type) and of the main."""
+    p = station.pumps[t_pumps]
+    h0, k = p.curve.coefficients
+    return {
+        "shutoff_head_m": h0,
+        "k_s2_m5": k,
+        "bep_flow_m3s": p.efficiency.bep_flow_m3s,
+        "bep_efficiency": p.efficiency.bep_efficiency,
+    }
+
+
+def _assert_recovered(ident, station, rel):
+    names, ptype = pump_types(station)
+    assert ident.type_names == names
+    assert ident.discharge_elevation_m == pytest.approx(station.rising_main.discharge_elevation_m, rel=rel)
+    assert ident.friction_s2_m5 == pytest.approx(station.rising_main.friction_s2_m5, rel=2 * rel)
+    for t in range(len(names)):
+        truth = _truth(station, int(np.flatnonzero(ptype == t)[0]))
+        for key, value in truth.items():
+            got = float(getattr(ident, key)[t])
+            assert got == pytest.approx(value, rel=rel), (
+                f"type {names[t]}: {key} {got:.4g} vs true {value:.4g}"
+            )
+
+
+def test_identification_recovers_the_virtual_station(fitted):
+    """From 40 noisy, irregularly sampled days (training episodes only): every parameter within 5 % (friction 10 %)."""
+    ident = fitted.fit.emulator.identified
+    assert ident is not None and ident.steady_steps > 1000
+    _assert_recovered(ident, fitted.station, rel=0.05)
+    # The physics alone explains the metered flow to about the meter's noise (1.5 % of ~8,000 m³/h).
+    assert ident.outflow_mae_m3h < 200.0
+    assert np.all(ident.power_mae_kw < 2.0)
+
+
+def test_station_section_is_a_valid_station_file_part(fitted, tmp_path):
+    ident, st = fitted.fit.emulator.identified, fitted.station
+    text = (fitted.model_dir / "identified.yaml").read_text()
+    assert text == station_section_yaml(ident, st, str(fitted.data_dir / "episodes.parquet"))
+    section = yaml.safe_load(text)
+    assert section["rising_main"]["discharge_elevation_m"] == pytest.approx(
+        ident.discharge_elevation_m, rel=1e-3
+    )
+    assert [p["name"] for p in section["pumps"]] == [p.name for p in st.pumps]
+    # Pasted into the station file it validates, and the physics built from it is the identified one.
+    data = yaml.safe_load(Path("stations/default.yaml").read_text())
+    data = {k: v for k, v in data.items() if not str(k).startswith("_")}
+    data["rising_main"] = section["rising_main"]
+    for pump, new in zip(data["pumps"], section["pumps"], strict=True):
+        pump["curve"], pump["efficiency"] = new["curve"], new["efficiency"]
+    path = tmp_path / "identified_station.yaml"
+    path.write_text(yaml.safe_dump(data))
+    st2 = load_station(path)
+    assert st2.pumps[0].curve.coefficients[0] == pytest.approx(ident.shutoff_head_m[0], rel=1e-3)
+    assert (fitted.model_dir / "identify_residuals.png").stat().st_size > 10_000
+
+
+def test_outflow_follows_the_physics_beyond_the_data(fitted, fitted_gbt):
+    """All pumps at full power (far above the record's largest flow, a combination rarely or never run):
+    physics+gbt within 3 % of the true physics; the pure GBT saturates at its training range."""
+    st = fitted.station
+    truth_model = PhysicsStepModel(st)
+    on = np.ones(st.n_pumps, bool)
+    levels = np.array([4.0, 6.0, 7.0])
+    q_true, p_true = truth_model.outflow_power(levels, np.ones((1, st.n_pumps)), on)
+    emu, gbt = fitted.fit.emulator, fitted_gbt.fit.emulator
+    p_kw = emu.power.from_setpoint(np.ones((3, st.n_pumps)), np.ones((3, st.n_pumps), bool), levels)
+    np.testing.assert_allclose(p_kw.sum(axis=1), p_true[:, 0], rtol=0.03)
+    q_hyb = emu.outflow_m3h(p_kw, levels)
+    np.testing.assert_allclose(q_hyb, q_true[:, 0], rtol=0.03)
+    assert q_true[:, 0].min() > 1.1 * fitted.fit.scores["outflow_train_max_m3h"]
+    q_gbt = gbt.outflow_m3h(p_kw, levels)
+    assert np.all(q_gbt < 0.97 * q_true[:, 0])  # trees cannot extrapolate
+
+
+def test_physics_power_is_bounded_and_monotone_in_speed(fitted):
+    power = fitted.fit.emulator.power
+    st = fitted.station
+    speeds = np.linspace(0.3, 1.0, 36)  # also below every drive's minimum: the physics still answers
+    for n_run in range(1, st.n_pumps + 1):
+        s = np.zeros((speeds.size, st.n_pumps))
+        s[:, :n_run] = speeds[:, None]
+        p = power.power_at_speed(s, np.full(speeds.size, 6.0))
+        assert np.all(p >= 0.0) and np.all(p <= POWER_CAP_FRAC * power.rated_kw + 1e-9)
+        assert np.all(np.diff(p[:, :n_run], axis=0) >= -1e-9), f"power falls with speed, {n_run} pumps"
+    mf = fitted.fit.scores["min_freq_hz"]
+    assert mf["agent"] == [min(a, b) for a, b in zip(mf["drive"], mf["data"], strict=True)]
+
+
+def test_cut_steps_splits_episodes_where_rows_are_dropped():
+    frame = pd.DataFrame({"episode_id": [0] * 100 + [1] * 40, "step": list(range(100)) + list(range(40))})
+    keep = np.ones(140, bool)
+    keep[50:55] = False  # episode 0 → two pieces of 50 and 45
+    keep[100:115] = False  # episode 1 → one piece of 25 (< 30, dropped)
+    out = cut_steps(frame, keep)
+    sizes = out.groupby("episode_id").size().tolist()
+    assert sizes == [50, 45]
+    assert out.groupby("episode_id")["step"].apply(lambda s: list(s) == list(range(len(s)))).all()
+
+
+def test_tree_sizes_adapt_to_rows_and_a_one_leaf_booster_is_seen():
+    assert adapted_params(800) == {"min_data_in_leaf": 8, "num_leaves": 8, "min_data_in_bin": 3}
+    assert adapted_params(100_000)["min_data_in_leaf"] == 40
+    assert adapted_params(60)["num_leaves"] >= 2
+    rng = np.random.default_rng(0)
+    x = rng.uniform(0, 1, (300, 2))
+    assert one_leaf(fit_outflow(x, np.full(300, 5.0)))
+    assert not one_leaf(fit_outflow(x, 100 * x[:, 0] + x[:, 1]))
+
+
+def test_too_little_steady_running_is_a_clear_error(fitted):
+    ep = load_episodes(fitted.data_dir, fitted.station)
+    with pytest.raises(DataError, match="steady speed in"):
+        identify(ep.iloc[:40], fitted.station, source="few.parquet")
+
+
+@pytest.fixture(scope="module")
+def two_sizes(tmp_path_factory):
+    """Our own station: pumps of two sizes (110 and 75 kW, one fixed-speed), a 15-min step; 60 simulated days."""
+    st = load_station(TWO_SIZES)
+    root = tmp_path_factory.mktemp("two_sizes")
+    write_history(simulate_history(st, days=60, seed=1), root / "history.parquet")
+    ingest(root / "history.parquet", st, root / "data", min_steps=50)
+    return st, root
+
+
+def test_two_pump_sizes_and_a_15_min_step(two_sizes):
+    st, root = two_sizes
+    assert st.step_s == 900 and len({p.rated_power_kw for p in st.pumps}) == 2
+    ep = load_episodes(root / "data", st)
+    ident = identify(ep.loc[ep["split"] == "train"], st)
+    _assert_recovered(ident, st, rel=0.05)
+    fit = fit_emulator(root / "data", st, root / "model", drift_windows=4)
+    s = fit.scores
+    assert s["outflow_nmae"] < 0.03
+    assert abs(s["rules_vs_record"]["energy_gap_frac"]) < 0.05
+    assert s["fitness"]["checks"]

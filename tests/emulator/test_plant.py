@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from wetwell.control.base import PumpCommand
@@ -65,13 +67,7 @@ def test_open_loop_drift_is_finite_and_reasonable(fitted):
     bank = load_bank(fitted.data_dir, fitted.station, "none").select("test")
     frozen = fitted.fit.emulator
     worse = open_loop_drift(
-        type(frozen)(
-            frozen.station,
-            frozen.booster,
-            frozen.trees,
-            type(frozen.level)(coef=np.array([0.0, 1.0, 0.0, 0.0, 0.0])),
-            frozen.power,
-        ),
+        dataclasses.replace(frozen, level=type(frozen.level)(coef=np.array([0.0, 1.0, 0.0, 0.0, 0.0]))),
         bank,
         max_windows=4,
     )

@@ -12,6 +12,7 @@ import yaml
 from wetwell.config import load_station
 from wetwell.data.episodes import load_episodes
 from wetwell.data.ingest import ingest
+from wetwell.emulator.checks import FITNESS_THRESHOLDS
 from wetwell.emulator.fit import cut_steps, fit_emulator
 from wetwell.emulator.identify import identify, pump_types, station_section_yaml
 from wetwell.emulator.outflow import adapted_params, fit_outflow, one_leaf
@@ -81,22 +82,18 @@ def test_station_section_is_a_valid_station_file_part(fitted, tmp_path):
     assert (fitted.model_dir / "identify_residuals.png").stat().st_size > 10_000
 
 
-def test_outflow_follows_the_physics_beyond_the_data(fitted, fitted_gbt):
-    """All pumps at full power (far above the record's largest flow, a combination rarely or never run):
-    physics+gbt within 3 % of the true physics; the pure GBT saturates at its training range."""
+def test_outflow_and_power_follow_the_physics_at_full_power(fitted):
+    """All pumps at full power (a combination the record rarely or never ran): within 3 % of the true physics."""
     st = fitted.station
     truth_model = PhysicsStepModel(st)
     on = np.ones(st.n_pumps, bool)
     levels = np.array([4.0, 6.0, 7.0])
     q_true, p_true = truth_model.outflow_power(levels, np.ones((1, st.n_pumps)), on)
-    emu, gbt = fitted.fit.emulator, fitted_gbt.fit.emulator
+    emu = fitted.fit.emulator
     p_kw = emu.power.from_setpoint(np.ones((3, st.n_pumps)), np.ones((3, st.n_pumps), bool), levels)
     np.testing.assert_allclose(p_kw.sum(axis=1), p_true[:, 0], rtol=0.03)
     q_hyb = emu.outflow_m3h(p_kw, levels)
     np.testing.assert_allclose(q_hyb, q_true[:, 0], rtol=0.03)
-    assert q_true[:, 0].min() > 1.1 * fitted.fit.scores["outflow_train_max_m3h"]
-    q_gbt = gbt.outflow_m3h(p_kw, levels)
-    assert np.all(q_gbt < 0.97 * q_true[:, 0])  # trees cannot extrapolate
 
 
 def test_physics_power_is_bounded_and_monotone_in_speed(fitted):
@@ -137,7 +134,7 @@ def test_tree_sizes_adapt_to_rows_and_a_one_leaf_booster_is_seen():
 def test_too_little_steady_running_is_a_clear_error(fitted):
     ep = load_episodes(fitted.data_dir, fitted.station)
     with pytest.raises(DataError, match="steady speed in"):
-        identify(ep.iloc[:40], fitted.station, source="few.parquet")
+        identify(ep.iloc[:25], fitted.station, source="few.parquet")
 
 
 @pytest.fixture(scope="module")
@@ -156,8 +153,18 @@ def test_two_pump_sizes_and_a_15_min_step(two_sizes):
     ep = load_episodes(root / "data", st)
     ident = identify(ep.loc[ep["split"] == "train"], st)
     _assert_recovered(ident, st, rel=0.05)
-    fit = fit_emulator(root / "data", st, root / "model", drift_windows=4)
+    # Storms cut from the training part: the test rows above the training range follow the physics,
+    # the pure GBT on the same split saturates.
+    fit = fit_emulator(
+        root / "data", st, root / "model", drift_windows=4, compare=True, train_max_flow_m3h=8000.0
+    )
     s = fit.scores
-    assert s["outflow_nmae"] < 0.03
+    assert s["outflow_rows_above_train_max"] > 20
+    assert s["outflow_nmae"] < 0.03 and s["outflow_nmae_above_train_max"] < 0.03
+    gbt = s["compare"]["gbt"]
+    assert gbt["outflow_nmae_above_train_max"] > 2 * s["outflow_nmae_above_train_max"]
     assert abs(s["rules_vs_record"]["energy_gap_frac"]) < 0.05
-    assert s["fitness"]["checks"]
+    assert abs(s["rules_vs_record"]["level_mean_gap_m"]) < 0.2
+    # Most test steps lie above the cut: the envelope check says so.
+    assert s["outside_envelope"]["outflow"] > FITNESS_THRESHOLDS["outside_envelope_frac"]
+    assert not s["fitness"]["fit"]

@@ -107,7 +107,7 @@ def test_power_set_points_follow_the_drive_semantics(kind, fitted, fitted_gbt):
     assert p[0] == 0.0  # below the stop fraction
     pmin = model.from_frequency(np.array([[0.0, 35.0, 45.0, 50.0, 0.0]]), on, h)[0, 1]  # same 3 running
     assert p[1] == pytest.approx(pmin, rel=0.05)  # a small set-point costs minimum speed
-    assert p[2] == pytest.approx(0.6 * 110.0)
+    assert p[2] == pytest.approx(0.6 * 110.0, rel=1e-3)  # physics: the drive's 33-point speed table
     assert p[3] < 110.0 and p[3] > p[2]  # 100 % is what maximum speed draws
     assert p[4] == 0.0  # fixed-speed pump below 0.5
     fixed_on = model.from_setpoint(np.array([[0, 0, 0, 0, 0.5]]), on, h)[0, 4]

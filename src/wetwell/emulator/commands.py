@@ -57,6 +57,9 @@ def scores_table(scores: dict[str, Any]) -> Table:
     if env:
         table.add_row("test steps outside the training envelope", f"{env['any']:.1%}", "-", "")
     for kind, row in (scores.get("compare") or {}).items():
+        if "error" in row:
+            table.add_row(f"compare {kind}: not fitted", row["error"][:60], "", "")
+            continue
         rv_k = row.get("rules_vs_record") or {}
         gap = f", rules energy {rv_k['energy_gap_frac']:+.1%}" if "energy_gap_frac" in rv_k else ""
         above = row.get("outflow_nmae_above_train_max")
@@ -125,10 +128,10 @@ def register(app: typer.Typer) -> None:
             help="physics+gbt (identified physics + GBT residual) or gbt (the paper's)",
         ),
         compare: bool = typer.Option(False, "--compare", help="also fit the other kind and score it beside"),
-        train_max_inflow: float | None = typer.Option(
+        train_max_flow: float | None = typer.Option(
             None,
-            "--train-max-inflow",
-            help="leave training steps with a higher intake out [m³/h] (cut storms)",
+            "--train-max-flow",
+            help="leave training steps whose intake or outflow is higher out [m³/h] (cut storms)",
         ),
     ) -> None:
         """Fit the outflow model, the level regression and the power model on the training episodes; score; save."""
@@ -150,7 +153,7 @@ def register(app: typer.Typer) -> None:
                     compare=compare,
                     checks=checks,
                     drift=drift,
-                    train_max_inflow_m3h=train_max_inflow,
+                    train_max_flow_m3h=train_max_flow,
                     progress=lambda m: status.update(f"emulator: {m}"),
                 )
         except WetwellError as exc:

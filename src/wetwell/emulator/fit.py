@@ -161,7 +161,7 @@ def fit_emulator(
     drift: bool = True,
     drift_windows: int = 40,
     level_method: LevelMethod = DEFAULT_LEVEL_METHOD,
-    train_max_inflow_m3h: float | None = None,
+    train_max_flow_m3h: float | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> FitResult:
     """Fit the emulator on the training episodes of ``data_dir`` (an ingest folder); score on its test episodes.
@@ -169,8 +169,9 @@ def fit_emulator(
     ``kind``: ``"physics+gbt"`` (identified physics + monotone GBT residual, physics power) or
     ``"gbt"`` (the paper's pure GBT and the frequency→power regression). ``compare``: also fit
     the other kind on the same split and put its outflow scores and rules check under
-    ``scores["compare"]``. ``train_max_inflow_m3h``: leave the training steps with a higher
-    intake out (storms cut from the training part, to test extrapolation).
+    ``scores["compare"]``. ``train_max_flow_m3h``: leave the training steps whose intake or
+    outflow is higher out (storms, and the pumping-down after them, cut from the training
+    part, to test extrapolation).
     ``level_method``: how the level model is fitted (:func:`wetwell.emulator.level.fit_level`).
     """
     if kind not in KINDS:
@@ -187,15 +188,19 @@ def fit_emulator(
         )
     train_frame = episodes.loc[~test_ep].reset_index(drop=True)
     test_frame = episodes.loc[test_ep].reset_index(drop=True)
-    if train_max_inflow_m3h is not None:
-        keep = train_frame["inflow_m3h"].to_numpy(dtype=float) <= train_max_inflow_m3h
+    if train_max_flow_m3h is not None:
+        keep = (train_frame["inflow_m3h"].to_numpy(dtype=float) <= train_max_flow_m3h) & (
+            train_frame["outflow_m3h"].to_numpy(dtype=float) <= train_max_flow_m3h
+        )
         train_frame = cut_steps(train_frame, keep)
     source = str(root / "episodes.parquet")
 
     power_kw, level_m, outflow, v = _view_arrays(view, station)
     train_rows = _in_spans(v["timestamp"], train_frame, station.step_s)
-    if train_max_inflow_m3h is not None:
-        train_rows &= v["inflow_m3h"].to_numpy(dtype=float) <= train_max_inflow_m3h
+    if train_max_flow_m3h is not None:
+        train_rows &= (v["inflow_m3h"].to_numpy(dtype=float) <= train_max_flow_m3h) & (
+            outflow <= train_max_flow_m3h
+        )
     held = _in_spans(v["timestamp"], test_frame, station.step_s)
     if held.sum() < 10 or train_rows.sum() < 100:
         raise DataError(
@@ -208,18 +213,24 @@ def fit_emulator(
     say("fitting the level model")
     level = fit_level(train_frame, station, source, method=level_method)
     built: dict[str, Emulator] = {}
+    failed: dict[str, str] = {}
     for k in (kind, *(o for o in KINDS if o != kind)) if compare else (kind,):
         say(f"fitting the outflow and power models ({k})")
-        built[k] = _fit_kind(
-            k,
-            station,
-            train_frame,
-            power_kw[train_rows],
-            level_m[train_rows],
-            outflow[train_rows],
-            level,
-            source,
-        )
+        try:
+            built[k] = _fit_kind(
+                k,
+                station,
+                train_frame,
+                power_kw[train_rows],
+                level_m[train_rows],
+                outflow[train_rows],
+                level,
+                source,
+            )
+        except DataError as err:
+            if k == kind:
+                raise
+            failed[k] = str(err)  # the comparison kind cannot be fitted on this data: say so
     emulator = built[kind]
 
     say("scoring on the test episodes")
@@ -228,7 +239,7 @@ def fit_emulator(
         "kind": kind,
         "held_out_from": test_frame["timestamp"].min().isoformat(),
         "split": "test episodes of the ingest's split",
-        "train_max_inflow_m3h": train_max_inflow_m3h,
+        "train_max_flow_m3h": train_max_flow_m3h,
         "outflow_rows_train": int(train_rows.sum()),
         "outflow_rows_test": int(held.sum()),
         "outflow_train_max_m3h": float(outflow[train_rows].max()),
@@ -267,7 +278,7 @@ def fit_emulator(
             say("open-loop drift against the virtual station")
             scores["open_loop_drift"] = open_loop_drift(emulator, bank, max_windows=drift_windows)
     if compare:
-        scores["compare"] = {}
+        scores["compare"] = {k: {"error": msg} for k, msg in failed.items()}
         for k, other in built.items():
             row = _outflow_scores(
                 other.outflow_m3h(power_kw[held], level_m[held]), outflow[held], max_in, above

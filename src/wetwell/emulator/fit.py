@@ -1,10 +1,11 @@
 """Fitting the emulator from an ingest folder, scoring it out of sample, writing ``MODEL_DIR``.
 
-Held-out part: chronological. Everything from the first test episode's start on (the
-ingest's split, chronological by default) is held out — the outflow model is fitted on the
-4-min view before that time, the level and power models on the train episodes; all scores
-are on the test period. The saved emulator is the one fitted on the training period, so the
-test episodes the controller is evaluated on stay unseen by it too.
+Held-out part: the ingest's split, whatever its method. Every model — the identified
+physics, the outflow GBT (residual or pure), the power and level models — is fitted on the
+training episodes (the 4-min view rows inside them), and every score is on the test
+episodes (the view rows inside those). The saved emulator is the one fitted on the training
+part, so the test episodes the controller is evaluated on stay unseen by it too. With
+``train_max_flow_m3h`` the training steps above that intake or outflow are left out too.
 
 Scores (``MODEL_DIR/emulator.json``): ``outflow_mae_m3h``, ``outflow_rmse_m3h``,
 ``outflow_nmae`` (MAE / max intake of the test period), ``level_mae_cm``, ``level_rmse_cm``
@@ -14,8 +15,12 @@ loop from the recorded level, driven by the recorded flows, windows below the al
 one-step scores cannot tell an attenuated tank from the true one, these can), the same for
 persistence (``..._persistence``), ``level_method``, ``level_net_inflow_slope`` beside its
 physics value ``level_net_inflow_slope_physics`` (step_s / 3600 / plan area), power-model MAE,
-monotonicity violations on a dense grid, ``rules_vs_record`` and ``open_loop_drift``.
-Figure: ``outflow_vs_power.png``, outflow against total power at four tank levels.
+monotonicity violations on a dense grid, ``rules_vs_record`` and ``open_loop_drift``; for
+physics+gbt ``identified`` and ``physics_only``; ``outflow_nmae_above_train_max`` (test rows
+above the largest training outflow), ``envelope``, ``outside_envelope``, ``min_freq_hz``,
+``compare`` (the other kind on the same split) and ``fitness``.
+Figures: ``outflow_vs_power.png``, outflow against total power at four tank levels;
+``identify_residuals.png``; and ``identified.yaml``, the identified station-file section.
 """
 
 from __future__ import annotations

@@ -52,6 +52,9 @@ def register(app: typer.Typer) -> None:
         resume: bool = typer.Option(False, "--resume", help="continue from RUN_DIR/checkpoint.pkl"),
         toy: bool = typer.Option(False, "--toy", help="train on the built-in toy tank (no data needed)"),
         progress: bool = typer.Option(True, "--progress/--no-progress"),
+        accept_unfit: bool = typer.Option(
+            False, "--accept-unfit", help="train even on an emulator its fitness checks call unfit"
+        ),
     ) -> None:
         """Train the PPO controller (DIGEST §6) on the learned emulator; writes RUN_DIR."""
         from wetwell.control.ppo.train import PPOConfig, train
@@ -73,6 +76,10 @@ def register(app: typer.Typer) -> None:
             )
             for variant in variants:
                 run_dir = out / variant if len(variants) > 1 else out
+                if not toy and emulator is not None:
+                    from wetwell.emulator.checks import require_fit
+
+                    require_fit(emulator, accept_unfit)  # emulator.json → fitness (issue 15)
                 env, eval_env = build_envs(
                     cfg, toy=toy, data_dir=data, emulator_dir=emulator, forecasts=variant
                 )

@@ -3,7 +3,9 @@
 ``simulate`` writes its history as the utility's Excel export; ``ingest``, ``forecast fit``,
 ``emulator fit``, ``train`` and ``evaluate`` then run as the README's "On your own SCADA
 export" lists them, with their default options except the budget (12 days of history, no
-tuning trials, two PPO iterations), so the chain runs in about a minute of CPU.
+tuning trials, two PPO iterations), so the chain runs in about a minute of CPU. Twelve days
+show too little of the station for the emulator's fitness check: ``train`` refuses until
+``--accept-unfit`` is given, as the README says.
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ def test_tunnel_station_end_to_end(tmp_path: Path) -> None:
             "--iterations",
             "2",
             "--no-progress",
+            "--accept-unfit",
         ],
         ["evaluate", "--data", "data/", "--emulator", "emulator/", "--runs", "runs/", "--out", "report/"],
     ]
@@ -48,6 +51,12 @@ def test_tunnel_station_end_to_end(tmp_path: Path) -> None:
     os.chdir(tmp_path)
     try:
         for args in steps:
+            if "--accept-unfit" in args:
+                # 12 days show too little of the station: train refuses, naming why and the fix
+                refused = CliRunner().invoke(app, [a for a in args if a != "--accept-unfit"])
+                assert refused.exit_code == 2
+                assert "not fit to train on" in refused.output and "--accept-unfit" in refused.output
+                assert not (tmp_path / "runs").exists()
             result = CliRunner().invoke(app, args)
             assert result.exit_code == 0, f"{' '.join(args)}:\n{result.output}"
     finally:

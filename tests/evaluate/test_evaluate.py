@@ -103,7 +103,8 @@ def test_agents_run_supervised_with_the_tag_maps_limits(pipeline):
     """The headline agents run under the supervisor (takeovers counted); the raw rows without it."""
     _, doc = pipeline
     assert doc["safety"]["tags"].endswith("default.tags.yaml")
-    assert doc["safety"]["limits"]["guard_level_m"] == 7.0
+    assert doc["safety"]["limits"]["guard_level_m"] is None  # below the station's alarm level:
+    assert doc["safety"]["limits"]["guard_below_alarm_m"] == pytest.approx(0.2)  # 7.0 m here
     steps = doc["test_steps"] - doc["test_episodes"]
     for variant in ("none", "perfect"):
         for side in ("emulator", "plant"):

@@ -63,8 +63,16 @@ class SafetyLimits(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    guard_level_m: float = Field(
-        default=7.0, gt=0, description="at or above this level [m] the fallback takes over"
+    guard_level_m: float | None = Field(
+        default=None,
+        gt=0,
+        description="at or above this level [m] the fallback takes over; None: guard_below_alarm_m "
+        "below the station's levels.alarm_m",
+    )
+    guard_below_alarm_m: float = Field(
+        default=0.2,
+        gt=0,
+        description="the guard's distance below the alarm level when guard_level_m is not given [m]",
     )
     guard_release_m: float = Field(
         0.3, ge=0, description="the guard releases this far [m] below guard_level_m"
@@ -85,25 +93,32 @@ class SafetyLimits(BaseModel):
         default=2, ge=1, description="clean steps before the policy gets control back"
     )
 
+    def guard_m(self, station: Station) -> float:
+        """The level [m] at or above which the high-level guard engages."""
+        if self.guard_level_m is not None:
+            return self.guard_level_m
+        return station.levels.alarm_m - self.guard_below_alarm_m
+
     def check_against(self, station: Station) -> None:
         """The guard must lie below the station's alarm level (DIGEST §1: 7.2 m)."""
-        if not self.guard_level_m < station.levels.alarm_m:
+        guard_m = self.guard_m(station)
+        if not guard_m < station.levels.alarm_m:
             raise ConfigError(
-                f"safety.guard_level_m = {self.guard_level_m} m is not below the alarm level "
+                f"safety.guard_level_m = {guard_m} m is not below the alarm level "
                 f"levels.alarm_m = {station.levels.alarm_m} m of station {station.name!r}; "
                 f"set it a few decimetres lower (e.g. {station.levels.alarm_m - 0.2:.1f})"
             )
-        if not self.guard_level_m - self.guard_release_m > station.levels.bottom_m:
+        if not guard_m - self.guard_release_m > station.levels.bottom_m:
             raise ConfigError(
                 f"safety.guard_release_m = {self.guard_release_m} m puts the release level below the "
                 f"bottom level {station.levels.bottom_m} m; use a smaller release"
             )
         low_m = self.low_guard_m(station)
-        if not low_m + self.guard_release_m < self.guard_level_m - self.guard_release_m:
+        if not low_m + self.guard_release_m < guard_m - self.guard_release_m:
             raise ConfigError(
                 f"safety.low_guard_above_band_m = {self.low_guard_above_band_m} m puts the low-level guard "
                 f"({low_m:.2f} m, released {self.guard_release_m} m higher) into the high-level guard's "
-                f"range (released below {self.guard_level_m - self.guard_release_m:.2f} m); use a smaller value"
+                f"range (released below {guard_m - self.guard_release_m:.2f} m); use a smaller value"
             )
 
     def low_guard_m(self, station: Station) -> float:
@@ -166,6 +181,7 @@ class SafetySupervisor:
         self._guard_on = False
         self._low_on = False
         self._low_m = self.limits.low_guard_m(station)
+        self._guard_m = self.limits.guard_m(station)
         self._bottom_m = station.levels.bottom_m
         self._prev_level_m = math.nan
         self._last_sent: PumpCommand | None = None
@@ -203,9 +219,9 @@ class SafetySupervisor:
 
         # Level guard with hysteresis (a NaN level keeps the guard as it was).
         if math.isfinite(obs.level_m):
-            if obs.level_m >= lim.guard_level_m:
+            if obs.level_m >= self._guard_m:
                 self._guard_on = True
-            elif obs.level_m < lim.guard_level_m - lim.guard_release_m:
+            elif obs.level_m < self._guard_m - lim.guard_release_m:
                 self._guard_on = False
             # Look one step ahead at the last step's rate of fall: at full power a tank can fall
             # further in a step than any fixed margin (0.5 m on the default station).

@@ -53,13 +53,16 @@ def deployed_limits(station: Station, tags: str | Path | None = None) -> tuple[S
 
     A tag map given is checked against ``station`` in full, as ``wetwell control run`` does;
     the built-in one (written for the default station's pumps) lends only its ``safety:``
-    block, checked against the station's levels.
+    block, with the guard placed below the station's own alarm level, checked against its levels.
     """
     from wetwell.service.tags import default_tagmap_path, load_tagmap
 
     if tags is not None:
         return load_tagmap(tags, station).safety, str(tags)
     path = default_tagmap_path()
-    limits = load_tagmap(path).safety
+    # its guard level is the default station's (7.0 m); for any station the guard sits the
+    # same distance below that station's own alarm level
+    default = load_tagmap(path).safety
+    limits = default.model_copy(update={"guard_level_m": None})
     limits.check_against(station)
     return limits, str(path)

@@ -7,6 +7,7 @@ import sys
 import typer
 
 from wetwell.control.ppo import commands as ppo_commands
+from wetwell.dashboard import commands as dashboard_commands
 from wetwell.data import commands as data_commands
 from wetwell.emulator import commands as emulator_commands
 from wetwell.errors import WetwellError
@@ -32,6 +33,7 @@ for _module in (
     service_commands,
     evaluate_commands,
     sweep_commands,
+    dashboard_commands,
 ):
     _module.register(app)
 

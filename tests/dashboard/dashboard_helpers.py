@@ -73,7 +73,9 @@ def chrome(width: int = 1500, height: int = 1250):  # -> selenium WebDriver
     """Headless chromium, or a skip (a failure under CI) naming what is missing."""
     missing = [p for p in (CHROMIUM, CHROMEDRIVER) if not shutil.which(p)]
     if missing:
-        msg = f"{', '.join(missing)} not installed (apt-get install chromium chromium-driver; .ci/run does it)"
+        msg = (
+            f"{', '.join(missing)} not installed (apt-get install chromium chromium-driver; .ci/run does it)"
+        )
         if os.environ.get("CI"):
             pytest.fail(msg)
         pytest.skip(msg)

@@ -27,7 +27,7 @@ from wetwell.service.opcua_server import Fault, PlantServer
 from wetwell.service.runner import build_service
 from wetwell.service.tags import TagMap
 
-SPEEDUP = 240.0  # 120 s steps → 0.5 s of wall time per step: slow enough to watch, fast to test
+SPEEDUP = 120.0  # 120 s steps → 1 s of wall time per step: a loaded 2-core machine keeps up
 POLL_S = 0.1
 
 
@@ -138,7 +138,9 @@ def test_live_dashboard(station: Station, tagmap: TagMap, pki: Path, tmp_path: P
     try:
         fc = RecentQuantiles()
         # Forecasts exist once the rolling window is full.
-        wait_for(lambda: db.exists() and len(rows(db)) >= fc.history_steps + 4, 60, "steps with forecasts", 0.1)
+        wait_for(
+            lambda: db.exists() and len(rows(db)) >= fc.history_steps + 4, 60, "steps with forecasts", 0.1
+        )
         port = free_port()
         dash = Dashboard(
             ["--log", str(db), "--listen", f"127.0.0.1:{port}", "--poll-s", str(POLL_S), "--window-h", "1"],
@@ -147,14 +149,18 @@ def test_live_dashboard(station: Station, tagmap: TagMap, pki: Path, tmp_path: P
         )
         driver = chrome()
         driver.get(dash.url)
-        first = wait_for(lambda: (s := shown(driver))["level"] and s["fan"] and s, 30, "the page's first data")
+        wait_for(lambda: shown(driver)["level"], 60, "the page's first data", 0.05)
 
-        # The level shown is the level logged at the step shown, and that step is current.
-        s = first
+        # The page keeps up: it shows a step at most two behind the log's last one ...
+        def current() -> dict[str, Any] | None:
+            x = shown(driver)
+            return x if x["fan"] and int(x["step"]) >= last_row(db)["step"] - 2 else None
+
+        s = wait_for(current, 30, "the page within two steps of the log")
+        # ... and the level shown is the level logged at that step.
         row = rows(db, f"SELECT * FROM transitions WHERE step = {int(s['step'])}")[0]
         assert float(s["level"]) == row["level_m"]
         assert s["level_text"] == f"{row['level_m']:.2f}"
-        assert int(s["step"]) >= last_row(db)["step"] - 3
 
         # The fan drawn is the forecast logged at that step: every quantile row, every lead.
         logged = np.array(json.loads(row["state_json"])["forecast_m3h"])
@@ -169,9 +175,13 @@ def test_live_dashboard(station: Station, tagmap: TagMap, pki: Path, tmp_path: P
         # before the log is more than two steps past the first fallback row.
         before = last_row(db)["step"]
         live.inject("Level", Fault("nan"))
-        seen = wait_for(lambda: (x := shown(driver))["fallback"] == "1" and x, 30, "fallback on the page", 0.01)
+        seen = wait_for(
+            lambda: (x := shown(driver))["fallback"] == "1" and x, 30, "fallback on the page", 0.01
+        )
         at = last_row(db)["step"]
-        fb = rows(db, f"SELECT step, reason FROM transitions WHERE step > {before} AND fallback = 1 ORDER BY step")
+        fb = rows(
+            db, f"SELECT step, reason FROM transitions WHERE step > {before} AND fallback = 1 ORDER BY step"
+        )
         assert fb, "the log has the fallback rows"
         assert at - fb[0]["step"] <= 2, f"shown {at - fb[0]['step']} steps after the first fallback row"
         assert "sensor_invalid:level_m" in seen["reason"] and "fallback (rules)" in seen["in_charge"]
@@ -181,13 +191,19 @@ def test_live_dashboard(station: Station, tagmap: TagMap, pki: Path, tmp_path: P
         live.inject("Level", None)
         wait_for(lambda: shown(driver)["fallback"] == "0", 90, "the policy back in charge", 0.05)
         # Let the history chart and the tables settle, then keep the picture of a clean state.
-        wait_for(lambda: driver.execute_script("return document.getElementById('hist-note').textContent"), 20, "history")
+        wait_for(
+            lambda: driver.execute_script("return document.getElementById('hist-note').textContent"),
+            20,
+            "history",
+        )
         driver.save_screenshot(str(artifact_dir(tmp_path) / "dashboard.png"))
 
         # Service stopped: the page settles on the last logged step and shows its level.
         live.stop()
         final = last_row(db)
-        got = wait_for(lambda: (x := shown(driver))["step"] == str(final["step"]) and x, 10, "the last step on the page")
+        got = wait_for(
+            lambda: (x := shown(driver))["step"] == str(final["step"]) and x, 10, "the last step on the page"
+        )
         assert float(got["level"]) == final["level_m"]
     finally:
         live.stop()

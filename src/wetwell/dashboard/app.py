@@ -26,7 +26,7 @@ from starlette.applications import Starlette
 from starlette.middleware import Middleware
 from starlette.middleware.base import BaseHTTPMiddleware
 from starlette.requests import Request
-from starlette.responses import FileResponse, HTMLResponse, JSONResponse, RedirectResponse, Response
+from starlette.responses import FileResponse, HTMLResponse, RedirectResponse, Response
 from starlette.routing import Mount, Route
 from starlette.staticfiles import StaticFiles
 
@@ -96,7 +96,9 @@ def create_app(
         "login": policy.login,
         "quantiles": quantiles,
     }
-    index_html = (STATIC / "index.html").read_text().replace("__CONFIG__", html.escape(json.dumps(page_config)))
+    index_html = (
+        (STATIC / "index.html").read_text().replace("__CONFIG__", html.escape(json.dumps(page_config)))
+    )
     ref = rules_reference(report_dir)
 
     def index(request: Request) -> Response:
@@ -130,7 +132,9 @@ def create_app(
         return _json({"events": reader.events(limit)})
 
     def plotly(request: Request) -> Response:
-        return FileResponse(plotly_js(), media_type="text/javascript", headers={"Cache-Control": "max-age=86400"})
+        return FileResponse(
+            plotly_js(), media_type="text/javascript", headers={"Cache-Control": "max-age=86400"}
+        )
 
     async def login(request: Request) -> Response:
         if request.method == "GET":
@@ -165,7 +169,10 @@ def create_app(
     ]
     if report_dir is not None:
         routes.append(Mount("/report", StaticFiles(directory=report_dir, html=True, check_dir=False)))
-    async def require_login(request: Request, call_next: Callable[[Request], Awaitable[Response]]) -> Response:
+
+    async def require_login(
+        request: Request, call_next: Callable[[Request], Awaitable[Response]]
+    ) -> Response:
         if request.url.path in OPEN_PATHS or sessions.user(request.cookies.get(SESSION_COOKIE)):
             return await call_next(request)
         if request.url.path.startswith("/api/"):

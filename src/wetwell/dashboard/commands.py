@@ -32,7 +32,9 @@ def forecast_quantiles(model_dir: Path | None) -> list[float] | None:
         return None
     f = model_dir / "forecaster.json"
     if not f.is_file():
-        raise ConfigError(f"--forecaster {model_dir}: no forecaster.json; give the folder `wetwell forecast fit` wrote")
+        raise ConfigError(
+            f"--forecaster {model_dir}: no forecaster.json; give the folder `wetwell forecast fit` wrote"
+        )
     q = json.loads(f.read_text()).get("quantiles")
     return [float(x) for x in q] if isinstance(q, list) else None
 
@@ -45,8 +47,12 @@ def register(app: typer.Typer) -> None:
         log: Path | None = typer.Option(None, "--log", help="transition log of `control run` [SQLite]"),
         station_path: Path = typer.Option(default_station_path(), "--station", help="station file [YAML]"),
         report: Path | None = typer.Option(None, "--report", help="report folder of `wetwell evaluate`"),
-        listen: str = typer.Option("127.0.0.1:8080", "--listen", help="HOST:PORT; off loopback needs a login"),
-        users: Path | None = typer.Option(None, "--users", help="users file (PBKDF2 hashes, as the OPC UA server)"),
+        listen: str = typer.Option(
+            "127.0.0.1:8080", "--listen", help="HOST:PORT; off loopback needs a login"
+        ),
+        users: Path | None = typer.Option(
+            None, "--users", help="users file (PBKDF2 hashes, as the OPC UA server)"
+        ),
         tls_cert: Path | None = typer.Option(None, "--tls-cert", help="HTTPS certificate [PEM]"),
         tls_key: Path | None = typer.Option(None, "--tls-key", help="HTTPS private key [PEM]"),
         insecure: bool = typer.Option(False, "--insecure", help="allow plain HTTP off the loopback address"),
@@ -74,12 +80,14 @@ def register(app: typer.Typer) -> None:
         station = load_station(station_path)
         quantiles = forecast_quantiles(forecaster)
         if log is None and not demo:
-            raise ConfigError("give --log LOG.sqlite (the file `wetwell control run --log` writes), or --demo")
+            raise ConfigError(
+                "give --log LOG.sqlite (the file `wetwell control run --log` writes), or --demo"
+            )
         children: list[subprocess.Popen[bytes]] = []
         try:
             if demo:
                 log = log or Path("demo-live") / "log.sqlite"
-                children = _start_demo(station_path, log, speedup, policy, opcua_port, forecaster)
+                _start_demo(children, station_path, log, speedup, policy, opcua_port, forecaster)
             assert log is not None
             reader = LogReader(log, station)
             app = create_app(
@@ -115,9 +123,16 @@ def register(app: typer.Typer) -> None:
 
 
 def _start_demo(
-    station_path: Path, log: Path, speedup: float, policy: str, port: int, forecaster: Path | None
-) -> list[subprocess.Popen[bytes]]:
-    """``plant serve`` and ``control run`` on loopback, the log in ``log``; waits for its first step."""
+    children: list[subprocess.Popen[bytes]],
+    station_path: Path,
+    log: Path,
+    speedup: float,
+    policy: str,
+    port: int,
+    forecaster: Path | None,
+) -> None:
+    """``plant serve`` and ``control run`` on loopback (appended to ``children`` as they start, so
+    the caller stops them whatever happens), the log in ``log``; waits for its first step."""
     from wetwell.service.tags import default_tagmap_path
 
     folder = log.parent
@@ -133,18 +148,20 @@ def _start_demo(
     ]  # fmt: skip
     if forecaster is not None:
         service_args += ["--forecaster", str(forecaster)]
-    children = [server]
+    children.append(server)
     time.sleep(1.0)  # the server binds its port first; the service retries anyway
     children.append(subprocess.Popen(service_args))
     t_end = time.monotonic() + 60.0
     while not _has_steps(log):
         for child in children:
             if child.poll() is not None:
-                raise ConfigError(f"--demo: `{' '.join(child.args[3:6])} …` exited with {child.returncode}")
+                what = " ".join(str(a) for a in list(child.args)[3:5])  # type: ignore[arg-type]
+                raise ConfigError(
+                    f"--demo: `wetwell {what}` exited with {child.returncode}; see the messages above"
+                )
         if time.monotonic() > t_end:
             raise ConfigError(f"--demo: no step in {log} after 60 s; see the messages above")
         time.sleep(0.2)
-    return children
 
 
 def _has_steps(log: Path) -> bool:

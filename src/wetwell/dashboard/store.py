@@ -240,7 +240,9 @@ class LogReader:
         stride = max(1, math.ceil((z - a + 1) / max_points))
         sel = "t.step, t.time_utc, t.level_m, t.inflow_m3h, t.total_power_kw, t.fallback"
         if stride == 1:
-            rows = self._q(f"SELECT {sel} FROM transitions t WHERE t.step BETWEEN ? AND ? ORDER BY t.step", (a, z))
+            rows = self._q(
+                f"SELECT {sel} FROM transitions t WHERE t.step BETWEEN ? AND ? ORDER BY t.step", (a, z)
+            )
         else:
             # Every stride-th step by primary-key look-ups: a scan would read every row's JSON
             # (about 4 kB a row: a year is a gigabyte), a look-up reads one row.
@@ -364,7 +366,9 @@ class LogReader:
                     "starts": int(sum(starts)),
                     "starts_per_day": sum(starts) / max(k * dt_h / 24.0, 1e-9),
                     "pump_starts": starts,
-                    "pump_run_h": [float(np.count_nonzero(power[:, i] > 0) * dt_h) for i in range(power.shape[1])],
+                    "pump_run_h": [
+                        float(np.count_nonzero(power[:, i] > 0) * dt_h) for i in range(power.shape[1])
+                    ],
                 }
             )
         out = {"periods": periods, "last_step": tail.last_step}

@@ -41,7 +41,9 @@ def write_synthetic_log(
     for i in range(n_steps):
         x = float(np.clip(x + steps[i] - 0.01 * (x - lv.setpoint_m), lv.bottom_m, lv.overflow_m))
         level[i] = x
-    inflow = 300.0 + 150.0 * np.sin(np.arange(n_steps) * dt / 86400.0 * 2 * np.pi) + rng.normal(0, 20, n_steps)
+    inflow = (
+        300.0 + 150.0 * np.sin(np.arange(n_steps) * dt / 86400.0 * 2 * np.pi) + rng.normal(0, 20, n_steps)
+    )
     db = sqlite3.connect(str(p), isolation_level=None)
     db.execute("PRAGMA journal_mode=WAL")
     db.executescript(SCHEMA)

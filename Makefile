@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install test lint typecheck demo bench clean
+.PHONY: install test lint typecheck browser demo bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -23,7 +23,16 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy src
 
-test: lint typecheck
+# The dashboard's browser tests drive Debian's chromium through its chromedriver (browser
+# downloads are blocked). Installed here when missing and root (CI); otherwise a hint, and
+# the browser tests skip with the reason (under CI=true they fail instead).
+browser:
+	@if command -v chromium >/dev/null && command -v chromedriver >/dev/null; then :; \
+	elif [ "$$(id -u)" = 0 ]; then \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver; \
+	else echo "browser tests need chromium and chromedriver: sudo apt-get install chromium chromium-driver" >&2; fi
+
+test: lint typecheck browser
 	$(BIN)/python -m pytest
 
 demo: $(STAMP)

@@ -69,7 +69,7 @@ class Dashboard:
             self.proc.kill()
 
 
-def chrome(width: int = 1500, height: int = 1250):  # -> selenium WebDriver
+def chrome(width: int = 1500, height: int = 1750):  # -> selenium WebDriver
     """Headless chromium, or a skip (a failure under CI) naming what is missing."""
     missing = [p for p in (CHROMIUM, CHROMEDRIVER) if not shutil.which(p)]
     if missing:

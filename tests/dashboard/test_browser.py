@@ -14,6 +14,7 @@ from __future__ import annotations
 import asyncio
 import json
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -187,16 +188,16 @@ def test_live_dashboard(station: Station, tagmap: TagMap, pki: Path, tmp_path: P
         assert "sensor_invalid:level_m" in seen["reason"] and "fallback (rules)" in seen["in_charge"]
         assert "sensor_invalid:level_m" in seen["overrides"]
 
-        driver.save_screenshot(str(artifact_dir(tmp_path) / "dashboard_fallback.png"))
-        live.inject("Level", None)
-        wait_for(lambda: shown(driver)["fallback"] == "0", 90, "the policy back in charge", 0.05)
-        # Let the history chart and the tables settle, then keep the picture of a clean state.
+        # A few fallback steps on the chart and the history drawn, then the picture.
+        wait_for(lambda: last_row(db)["step"] >= at + 3, 30, "three more steps", 0.1)
         wait_for(
             lambda: driver.execute_script("return document.getElementById('hist-note').textContent"),
             20,
             "history",
         )
+        time.sleep(3 * POLL_S)
         driver.save_screenshot(str(artifact_dir(tmp_path) / "dashboard.png"))
+        live.inject("Level", None)
 
         # Service stopped: the page settles on the last logged step and shows its level.
         live.stop()

@@ -183,8 +183,10 @@ class LogReader:
         step = int(r["step"])
         overrides = self.overrides(n_overrides)
         forecast = state.get("forecast_m3h")
+        first = self._q("SELECT time_utc FROM transitions ORDER BY step LIMIT 1")[0][0]
         return {
             "step": step,
+            "first_time_utc": first,
             "run_id": int(r["run_id"]),
             "time_utc": r["time_utc"],
             "age_s": now_s - parse_utc(r["time_utc"]).timestamp(),

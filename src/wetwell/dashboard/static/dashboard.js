@@ -196,7 +196,8 @@ async function tick() {
       renderEvents(await getJSON("/api/events?limit=12"));
       if (first) {
         const end = new Date(Date.parse(data.now.time_utc) + 60000).toISOString();
-        const start = new Date(Date.parse(end) - 24 * 3600 * 1000).toISOString();
+        // The last 24 h, or the whole log when it is shorter.
+        const start = new Date(Math.max(Date.parse(end) - 24 * 3600 * 1000, Date.parse(data.now.first_time_utc) - 60000)).toISOString();
         $("hist-start").value = toLocalInput(start); $("hist-end").value = toLocalInput(end);
         await loadHistory(start, end);
         const gd = $("chart-history");

@@ -143,3 +143,13 @@ def test_refuses_bad_inputs(tmp_path: Path, log: Path, station: Station) -> None
     three = station.model_copy(update={"pumps": station.pumps[:3]})
     with pytest.raises(DataError, match="5 pumps at 120.0 s steps, but --station"):
         LogReader(log, three)
+
+
+def test_empty_log(tmp_path: Path, station: Station) -> None:
+    """A service that has just started: tables, no steps yet."""
+    from wetwell.service.log import TransitionLog
+
+    TransitionLog(tmp_path / "log.sqlite").close()
+    r = LogReader(tmp_path / "log.sqlite", station)
+    assert r.latest() is None and r.summary() == {"periods": []} and r.overrides() == []
+    assert r.recent(6)["level_m"] == [] and r.step_at("2026-01-01T00:00:00.000Z") is None

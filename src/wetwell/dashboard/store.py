@@ -224,7 +224,8 @@ class LogReader:
         zoom in to see every step). The cost is bounded by ``max_points`` row reads whatever
         the window.
         """
-        empty: dict[str, Any] = {"bucket_steps": 1, "time_utc": [], "step": []}
+        cols = ["step", "time_utc", "level_m", "inflow_m3h", "total_power_kw", "fallback"]
+        empty: dict[str, Any] = {"bucket_steps": 1, **{c: [] for c in cols}}
         b = self.bounds()
         if b is None or end < start:
             return empty
@@ -253,7 +254,6 @@ class LogReader:
                 f"SELECT {sel} FROM s JOIN transitions t ON t.step = s.x ORDER BY t.step",
                 (a, stride, stride, z),
             )
-        cols = ["step", "time_utc", "level_m", "inflow_m3h", "total_power_kw", "fallback"]
         out: dict[str, Any] = {c: [r[c] for r in rows] for c in cols}
         out["bucket_steps"] = stride
         return out
@@ -262,7 +262,7 @@ class LogReader:
         """The window of the last ``hours`` before the last logged step."""
         last = self._q("SELECT time_utc FROM transitions ORDER BY step DESC LIMIT 1")
         if not last:
-            return {"bucket_steps": 1, "time_utc": [], "step": []}
+            return self.window("", "")
         end = parse_utc(last[0][0])
         return self.window(iso_utc(end - timedelta(hours=hours)), last[0][0])
 

@@ -106,10 +106,10 @@ class LogReader:
             return list(self._db.execute(sql, args))
 
     def runs(self) -> dict[int, RunInfo]:
-        """Every run, cached (runs are only ever appended)."""
+        """Every run, cached (runs are only ever appended); each new one checked against the station."""
         last = max(self._runs) if self._runs else 0
         for r in self._q("SELECT * FROM runs WHERE run_id > ? ORDER BY run_id", (last,)):
-            self._runs[int(r["run_id"])] = RunInfo(
+            run = RunInfo(
                 int(r["run_id"]),
                 r["started_utc"],
                 int(r["first_step"]),
@@ -118,21 +118,23 @@ class LogReader:
                 r["endpoint"],
                 json.loads(r["config_json"]),
             )
+            self._check_station(run)
+            self._runs[run.run_id] = run
         return self._runs
 
     def check_station(self) -> None:
         """Refuse a log written for another pump count or step."""
+        self.runs()
+
+    def _check_station(self, run: RunInfo) -> None:
         st = self.station
-        for run in self.runs().values():
-            n, step_s = run.config.get("n_pumps"), run.config.get("step_s")
-            if (n is not None and int(n) != st.n_pumps) or (
-                step_s is not None and float(step_s) != st.step_s
-            ):
-                raise DataError(
-                    f"--log {self.path}: run {run.run_id} logged station {run.config.get('station')!r} "
-                    f"with {n} pumps at {step_s} s steps, but --station {st.name!r} has {st.n_pumps} "
-                    f"pumps at {st.step_s:g} s; give the station file the service ran with"
-                )
+        n, step_s = run.config.get("n_pumps"), run.config.get("step_s")
+        if (n is not None and int(n) != st.n_pumps) or (step_s is not None and float(step_s) != st.step_s):
+            raise DataError(
+                f"--log {self.path}: run {run.run_id} logged station {run.config.get('station')!r} "
+                f"with {n} pumps at {step_s} s steps, but --station {st.name!r} has {st.n_pumps} "
+                f"pumps at {st.step_s:g} s; give the station file the service ran with"
+            )
 
     def bounds(self) -> tuple[int, int] | None:
         """(first step, last step), None for an empty log."""

@@ -113,6 +113,8 @@ def main() -> None:
     http_lines = []
     paints: list[float] = []
     data: list[float] = []
+    charts: list[float] = []
+    plotly_s: list[float] = []
     try:
         for name, length in cases.items():
             runs = []
@@ -134,6 +136,18 @@ def main() -> None:
                     "level",
                 )  # type: ignore[misc]
                 data.append(driver.execute_script("return performance.now()") / 1e3)
+                wait_for(
+                    lambda d=driver: d.execute_script(
+                        "const g = document.getElementById('chart-level'); return g.data && g.data.length"
+                    ),
+                    60,
+                    "charts",
+                )  # type: ignore[misc]
+                charts.append(driver.execute_script("return performance.now()") / 1e3)
+                js = driver.execute_script(
+                    "const e = performance.getEntriesByType('resource').filter(r => r.name.endsWith('plotly.min.js')); return e.length ? e[0].responseEnd : null"
+                )
+                plotly_s.append(float(js) / 1e3 if js is not None else float("nan"))
                 fcp = driver.execute_script(
                     "const e = performance.getEntriesByName('first-contentful-paint'); return e.length ? e[0].startTime : null"
                 )
@@ -164,7 +178,11 @@ def main() -> None:
         f"Headless chromium, fresh profile each time (plotly.min.js, 4.8 MB, not cached), {args.paints} loads [s]:\n\n"
         "| | median | max |\n|---|---|---|\n"
         f"| first contentful paint | {statistics.median(paints):.2f} | {max(paints):.2f} |\n"
-        f"| level of the last step on the page | {statistics.median(data):.2f} | {max(data):.2f} |\n\n"
+        f"| level of the last step on the page | {statistics.median(data):.2f} | {max(data):.2f} |\n"
+        f"| plotly.min.js received | {statistics.median(plotly_s):.2f} | {max(plotly_s):.2f} |\n"
+        f"| level and intake charts drawn | {statistics.median(charts):.2f} | {max(charts):.2f} |\n\n"
+        "Times from the start of navigation. The numbers are drawn as soon as `/api/now` answers;\n"
+        "plotly.js loads in parallel and the charts follow when it is parsed.\n\n"
         "Targets (issue 19): history window < 50 ms, first paint < 2 s.\n"
     )
     write_result("dashboard", text, args.out)

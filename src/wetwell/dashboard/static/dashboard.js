@@ -5,6 +5,14 @@ const LV = CFG.levels;
 const $ = (id) => document.getElementById(id);
 const fmt = (x, d) => (x === null || x === undefined || !isFinite(x) ? "–" : Number(x).toFixed(d));
 const esc = (s) => String(s).replace(/[&<>"]/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;" })[c]);
+// plotly.js (4.8 MB) loads in parallel: the numbers are on the page before it is parsed.
+const plotlyLoaded = new Promise((resolve, reject) => {
+  const s = document.createElement("script");
+  s.src = "/static/plotly.min.js";
+  s.onload = resolve;
+  s.onerror = () => reject(new Error("plotly.min.js did not load"));
+  document.head.appendChild(s);
+});
 let lastStep = null;
 let fetchedAt = 0;
 let lastAge = null;
@@ -113,7 +121,7 @@ function renderNow(data) {
   $("overrides").tBodies[0].innerHTML = now.overrides.map((o) =>
     `<tr class="${o.fallback ? "fallback" : ""}"><td>${o.step}</td><td>${esc(o.time_utc.slice(0, 19).replace("T", " "))}</td><td>${o.fallback ? "fallback (rules)" : esc(now.policy)}</td><td>${esc(o.reason)}</td></tr>`).join("")
     || `<tr><td colspan="4">none in the last 7 days</td></tr>`;
-  if (data.recent) { drawLevel(data.recent); drawIntake(data.recent, now); }
+  if (data.recent) plotlyLoaded.then(() => { drawLevel(data.recent); drawIntake(data.recent, now); });
 }
 
 function renderAge() {
@@ -161,6 +169,7 @@ async function loadHistory(start, end) {
   if (histBusy) return;
   histBusy = true;
   try {
+    await plotlyLoaded;
     const w = await getJSON(`/api/history?start=${encodeURIComponent(start)}&end=${encodeURIComponent(end)}`);
     const traces = [
       { x: w.time_utc, y: w.level_m, type: "scatter", mode: "lines", name: "level [m]", line: { color: "#1f5fa8" }, yaxis: "y" },
@@ -200,6 +209,7 @@ async function tick() {
         const start = new Date(Math.max(Date.parse(end) - 24 * 3600 * 1000, Date.parse(data.now.first_time_utc) - 60000)).toISOString();
         $("hist-start").value = toLocalInput(start); $("hist-end").value = toLocalInput(end);
         await loadHistory(start, end);
+        await plotlyLoaded;
         const gd = $("chart-history");
         gd.on("plotly_relayout", (ev) => {
           const a = ev["xaxis.range[0]"], b = ev["xaxis.range[1]"];

@@ -124,34 +124,23 @@ def main() -> None:
                     resp.read()
                 runs.append(time.perf_counter() - t0)
             http_lines.append(f"| `/api/history`, {name} | {stats_ms(runs)} |")
+        mark = "const m = performance.getEntriesByName(arguments[0]); return m.length ? m[0].startTime : null"
         for _ in range(args.paints):
-            driver = chrome()
+            driver = chrome(page_load="eager")
             try:
                 driver.get(url)
-                wait_for(
-                    lambda d=driver: d.execute_script(
-                        "return document.getElementById('level-now').dataset.value"
-                    ),
-                    30,
-                    "level",
+                # The page marks when it first shows the level and first draws the charts.
+                charts.append(
+                    wait_for(lambda d=driver: d.execute_script(mark, "charts-drawn"), 120, "charts", 0.2)
+                    / 1e3
                 )  # type: ignore[misc]
-                data.append(driver.execute_script("return performance.now()") / 1e3)
-                wait_for(
-                    lambda d=driver: d.execute_script(
-                        "const g = document.getElementById('chart-level'); return g.data && g.data.length"
-                    ),
-                    60,
-                    "charts",
-                )  # type: ignore[misc]
-                charts.append(driver.execute_script("return performance.now()") / 1e3)
+                data.append(driver.execute_script(mark, "level-shown") / 1e3)
+                fcp = driver.execute_script(mark, "first-contentful-paint")
+                paints.append(float(fcp) / 1e3 if fcp is not None else float("nan"))
                 js = driver.execute_script(
                     "const e = performance.getEntriesByType('resource').filter(r => r.name.endsWith('plotly.min.js')); return e.length ? e[0].responseEnd : null"
                 )
                 plotly_s.append(float(js) / 1e3 if js is not None else float("nan"))
-                fcp = driver.execute_script(
-                    "const e = performance.getEntriesByName('first-contentful-paint'); return e.length ? e[0].startTime : null"
-                )
-                paints.append(float(fcp) / 1e3 if fcp is not None else float("nan"))
             finally:
                 driver.quit()
     finally:
@@ -179,7 +168,7 @@ def main() -> None:
         "| | median | max |\n|---|---|---|\n"
         f"| first contentful paint | {statistics.median(paints):.2f} | {max(paints):.2f} |\n"
         f"| level of the last step on the page | {statistics.median(data):.2f} | {max(data):.2f} |\n"
-        f"| plotly.min.js received | {statistics.median(plotly_s):.2f} | {max(plotly_s):.2f} |\n"
+        f"| plotly.min.js received (then parsed) | {statistics.median(plotly_s):.2f} | {max(plotly_s):.2f} |\n"
         f"| level and intake charts drawn | {statistics.median(charts):.2f} | {max(charts):.2f} |\n\n"
         "Times from the start of navigation. The numbers are drawn as soon as `/api/now` answers;\n"
         "plotly.js loads in parallel and the charts follow when it is parsed.\n\n"

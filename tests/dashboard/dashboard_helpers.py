@@ -69,7 +69,7 @@ class Dashboard:
             self.proc.kill()
 
 
-def chrome(width: int = 1500, height: int = 1750):  # -> selenium WebDriver
+def chrome(width: int = 1500, height: int = 1750, page_load: str = "normal"):  # -> selenium WebDriver
     """Headless chromium, or a skip (a failure under CI) naming what is missing."""
     missing = [p for p in (CHROMIUM, CHROMEDRIVER) if not shutil.which(p)]
     if missing:
@@ -84,6 +84,7 @@ def chrome(width: int = 1500, height: int = 1750):  # -> selenium WebDriver
 
     opts = webdriver.ChromeOptions()
     opts.binary_location = CHROMIUM
+    opts.page_load_strategy = page_load  # "eager": get() returns at DOMContentLoaded
     for a in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", "--disable-gpu",
               f"--window-size={width},{height}", "--force-device-scale-factor=1"):  # fmt: skip
         opts.add_argument(a)

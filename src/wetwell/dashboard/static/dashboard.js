@@ -60,6 +60,7 @@ function drawLevel(w) {
   layout.shapes = levelShapes("y");
   layout.annotations = levelNotes("y");
   Plotly.react("chart-level", traces, layout, { displaylogo: false, responsive: true });
+  if (!performance.getEntriesByName("charts-drawn").length) performance.mark("charts-drawn");
 }
 
 // The forecast fan: the logged quantile rows, paired outside-in (lowest with highest, ...).
@@ -97,6 +98,7 @@ function renderNow(data) {
   const lvl = $("level-now");
   lvl.textContent = fmt(now.level_m, 2);
   lvl.dataset.value = now.level_m === null ? "" : String(now.level_m);
+  if (!performance.getEntriesByName("level-shown").length) performance.mark("level-shown");
   $("inflow-now").textContent = fmt(now.inflow_m3h, 0);
   $("power-now").textContent = fmt(now.total_power_kw, 1);
   $("step-now").textContent = now.step;

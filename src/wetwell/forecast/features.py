@@ -17,9 +17,15 @@ god        growth or decay, ``(W[i-1] - W[i]) / W[i]`` as printed     [-]
 hour       hour of day of the target time, fractional               [h]
 weekday    day of week of the target time, Monday = 0               [-]
 month      month of the target time, 1…12                           [-]
+rain_Xh    rain depth in the ``X`` hours up to the issue time        [mm]
+           (rows ``i-n+1 … i``, ``n = X·3600 / step_s``)
+rain_fc    forecast rain depth from the issue to the target time     [mm]
+           (rows ``i+1 … i+k`` of the rain-forecast series)
 ========== ====================================================== ============
 
-Calendar values are taken from the series' own timestamps (UTC for the ingest grid).
+Calendar values are those of the station's local time (``timezone``, an IANA name; DST
+handled by the zone database), the grid itself stays in UTC. Rain series are intensities
+[mm/h] on the intake's grid (:func:`rain_on_grid` puts a gauge of any step there).
 A feature that would read a missing value (``NaN``: an invalid grid step or a time
 before the series starts) is ``NaN``; callers exclude such rows and count them.
 
@@ -42,6 +48,10 @@ FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
 CALENDAR = ("hour", "weekday", "month")
+RAIN_FORECAST = "rain_fc"
+# The exogenous series a feature set may read, by name (intensities on the grid [mm/h]).
+EXOG_RAIN = "rain_mm_h"
+EXOG_RAIN_FORECAST = "rain_fc_mm_h"
 
 _NS_PER_S = 1_000_000_000
 _NS_PER_H = 3600 * _NS_PER_S
@@ -56,6 +66,36 @@ def lag_names(n_lags: int) -> tuple[str, ...]:
 def all_features(n_lags: int) -> tuple[str, ...]:
     """The full feature set of the paper (model M10), in a fixed order."""
     return (*CALENDAR, *lag_names(n_lags), "day_lag", "cot", "god")
+
+
+def rain_names(windows_h: Sequence[float], forecast: bool = False) -> tuple[str, ...]:
+    """``("rain_1h", "rain_6h", …)`` for past sums, plus ``rain_fc`` with a rain forecast."""
+    past = tuple(f"rain_{w:g}h" for w in windows_h)
+    return (*past, RAIN_FORECAST) if forecast else past
+
+
+def exog_needed(names: Sequence[str]) -> tuple[str, ...]:
+    """The exogenous series (``rain_mm_h``, ``rain_fc_mm_h``) a feature set reads."""
+    need = []
+    if any(n.startswith("rain_") and n != RAIN_FORECAST for n in names):
+        need.append(EXOG_RAIN)
+    if RAIN_FORECAST in names:
+        need.append(EXOG_RAIN_FORECAST)
+    return tuple(need)
+
+
+def _rain_window_steps(name: str, step_s: float) -> int:
+    try:
+        hours = float(name[len("rain_") : -1])
+    except ValueError:
+        raise ConfigError(f"unknown feature {name!r}; rain windows are written rain_<hours>h, e.g. rain_3h") from None
+    n = hours * 3600.0 / step_s
+    if hours <= 0 or abs(n - round(n)) > 1e-9:
+        raise ConfigError(
+            f"rain window {name!r} is not a positive whole number of {step_s:g} s steps; "
+            "choose windows that are multiples of the grid step"
+        )
+    return int(round(n))
 
 
 def ablation_sets(n_lags: int) -> dict[str, tuple[str, ...]]:
@@ -152,8 +192,27 @@ def uniform_series(inflow_m3h: pd.Series) -> tuple[pd.Series, float]:
     return s, step_s
 
 
-def calendar_of(t_ns: IntArray) -> dict[str, FloatArray]:
-    """Hour of day [h, fractional], weekday (Mon = 0) and month (1…12) of epoch-ns times."""
+def local_ns(t_ns: IntArray, timezone: str = "UTC") -> IntArray:
+    """Epoch-ns UTC times shifted to the wall clock of ``timezone`` (still int ns) [ns].
+
+    The zone database gives each instant its own offset, so the hour after a DST change
+    is right on both sides of it.
+    """
+    t = np.asarray(t_ns, dtype=np.int64)
+    if timezone.upper() == "UTC":
+        return t
+    try:
+        idx = pd.DatetimeIndex(t.ravel().astype("datetime64[ns]")).tz_localize("UTC").tz_convert(timezone)
+    except Exception as err:  # pytz/zoneinfo raise several types for an unknown zone
+        raise ConfigError(f"time zone {timezone!r} is not known ({err}); use an IANA name like Europe/Lisbon") from None
+    wall = idx.tz_localize(None).as_unit("ns").asi8
+    return np.asarray(wall, dtype=np.int64).reshape(t.shape)
+
+
+def calendar_of(t_ns: IntArray, timezone: str = "UTC") -> dict[str, FloatArray]:
+    """Hour of day [h, fractional], weekday (Mon = 0) and month (1…12) of epoch-ns times,
+    on the wall clock of ``timezone``."""
+    t_ns = local_ns(t_ns, timezone)
     hour = (t_ns % _NS_PER_DAY) / _NS_PER_H
     days = t_ns // _NS_PER_DAY
     weekday = (days + 3) % 7  # 1970-01-01 was a Thursday
@@ -176,12 +235,17 @@ def feature_block(
     issue_idx: IntArray,
     leads: Sequence[int],
     names: Sequence[str],
+    timezone: str = "UTC",
+    exog: dict[str, FloatArray] | None = None,
 ) -> FloatArray:
     """Features for each lead at each issue row: shape ``(len(leads), len(issue_idx), len(names))``.
 
     ``w_m3h`` is the intake on a uniform grid starting at ``t0_ns`` [epoch ns] with step
     ``step_s`` [s]; ``issue_idx`` are the issue rows. Only values at or before each issue
-    row are read (see the module table).
+    row are read (see the module table), except ``rain_fc``, which reads the rain
+    *forecast* (known at issue time) up to the target. ``exog`` holds the rain series
+    (``rain_mm_h``, ``rain_fc_mm_h``) on the same grid [mm/h]; ``timezone`` is the
+    station's, for the calendar.
     """
     w = np.asarray(w_m3h, dtype=float)
     idx = np.asarray(issue_idx, dtype=np.int64)
@@ -191,6 +255,7 @@ def feature_block(
     cur = _take(w, idx)
     prev = _take(w, idx - 1)
     shared: dict[str, FloatArray] = {}
+    depth = _exog_depth(exog, names, w.size, step_s)
     for j, name in enumerate(names):
         if name.startswith("lag"):
             shared[name] = _take(w, idx - (int(name[3:]) - 1))
@@ -199,22 +264,84 @@ def feature_block(
         elif name == "god":
             with np.errstate(divide="ignore", invalid="ignore"):
                 shared[name] = np.where(cur != 0, (prev - cur) / cur, np.nan)
-        elif name not in (*CALENDAR, "day_lag"):
+        elif name.startswith("rain_") and name != RAIN_FORECAST:
+            n = _rain_window_steps(name, step_s)
+            c = depth[EXOG_RAIN]
+            shared[name] = _take(c, idx + 1) - _take(c, idx + 1 - n)
+        elif name not in (*CALENDAR, "day_lag", RAIN_FORECAST):
             raise ConfigError(
-                f"unknown feature {name!r}; known: lagN, day_lag, cot, god, {', '.join(CALENDAR)}"
+                f"unknown feature {name!r}; known: lagN, day_lag, cot, god, rain_<X>h, rain_fc, "
+                f"{', '.join(CALENDAR)}"
             )
         if name in shared:
             out[:, :, j] = shared[name]
     for a, k in enumerate(leads):
         if k > day:
             raise ConfigError(f"lead {k} exceeds the {day} steps of 24 h; the 24 h lag would read the future")
-        cal = calendar_of(t0_ns + (idx + k) * step_ns)
+        cal = calendar_of(t0_ns + (idx + k) * step_ns, timezone) if any(n in CALENDAR for n in names) else {}
         for j, name in enumerate(names):
             if name in cal:
                 out[a, :, j] = cal[name]
             elif name == "day_lag":
                 out[a, :, j] = _take(w, idx + k - day)
+            elif name == RAIN_FORECAST:
+                c = depth[EXOG_RAIN_FORECAST]
+                out[a, :, j] = _take(c, idx + 1 + k) - _take(c, idx + 1)
     return out
+
+
+def _exog_depth(
+    exog: dict[str, FloatArray] | None, names: Sequence[str], n: int, step_s: float
+) -> dict[str, FloatArray]:
+    """Cumulative rain depth ``C[j] = Σ_{m<j} r[m]·Δt`` [mm] (length ``n + 1``) of each needed series.
+
+    A window sum is then ``C[b] − C[a]``; a missing value (NaN) makes every window over it NaN.
+    """
+    out: dict[str, FloatArray] = {}
+    for key in exog_needed(names):
+        if exog is None or key not in exog:
+            raise DataError(
+                f"features {[x for x in names if x.startswith('rain_')]} need the {key!r} series [mm/h] on the "
+                "intake grid; declare the rain gauge (and forecast) in the station file or drop the rain features"
+            )
+        r = np.asarray(exog[key], dtype=float)
+        if r.shape != (n,):
+            raise DataError(f"{key} has {r.size} values, the intake grid {n}; align it with rain_on_grid first")
+        out[key] = np.concatenate([[0.0], np.cumsum(r * (step_s / 3600.0))])
+    return out
+
+
+def rain_on_grid(rain_mm_h: pd.Series, index: pd.DatetimeIndex) -> FloatArray:
+    """A rain series [mm/h] of any step as mean intensities over each step of ``index`` [mm/h].
+
+    Each rain value holds from its time stamp to the next one (the last for one median
+    spacing), so depth is conserved: the cumulative depth is piecewise linear and is read
+    at the grid's step edges ``[t, t + step)``. A grid step overlapping a missing rain
+    value, or outside the rain record, is NaN.
+    """
+    if not isinstance(rain_mm_h.index, pd.DatetimeIndex) or len(rain_mm_h) < 2:
+        raise DataError("the rain series needs a DatetimeIndex and at least 2 values")
+    r = rain_mm_h.sort_index()
+    if r.index.has_duplicates:
+        raise DataError("the rain series has duplicate time stamps; de-duplicate it first")
+    t = r.index.as_unit("ns").asi8.astype(np.float64)
+    dt = np.diff(t)
+    edges = np.concatenate([t, [t[-1] + np.median(dt)]])
+    vals = r.to_numpy(dtype=float)
+    miss = ~np.isfinite(vals)
+    if (vals[~miss] < 0).any():
+        raise DataError(f"the rain series has {int((vals[~miss] < 0).sum())} negative values; rain is >= 0 mm/h")
+    width_h = np.diff(edges) / (_NS_PER_H)
+    depth = np.concatenate([[0.0], np.cumsum(np.where(miss, 0.0, vals) * width_h)])
+    bad = np.concatenate([[0.0], np.cumsum(miss * np.diff(edges))])
+    g = pd.DatetimeIndex(index).as_unit("ns").asi8.astype(np.float64)
+    step = float(np.min(np.diff(g))) if g.size > 1 else float(np.median(dt))
+    lo, hi = g, g + step
+    d = np.interp(hi, edges, depth) - np.interp(lo, edges, depth)
+    b = np.interp(hi, edges, bad) - np.interp(lo, edges, bad)
+    out = d / (step / _NS_PER_H)
+    out[(b > 0) | (lo < edges[0]) | (hi > edges[-1])] = np.nan
+    return np.asarray(out, dtype=float)
 
 
 def targets(w_m3h: FloatArray, issue_idx: IntArray, lead: int) -> FloatArray:
@@ -227,7 +354,8 @@ def impute_backward(x: FloatArray, names: Sequence[str]) -> tuple[FloatArray, in
 
     Used only when a forecast is *required* (episodes, the control loop), never in fitting
     or scoring: a missing ``lagj`` takes ``lag(j-1)``; ``day_lag`` takes ``lag1``
-    (persistence); ``cot`` and ``god`` take 0 (no change). ``x`` is ``(..., n_features)``.
+    (persistence); ``cot``, ``god`` and the rain sums take 0 (no change, no rain known).
+    ``x`` is ``(..., n_features)``.
     A missing ``lag1`` stays missing (nothing is known at issue time).
     """
     out = np.array(x, dtype=float, copy=True)
@@ -243,7 +371,7 @@ def impute_backward(x: FloatArray, names: Sequence[str]) -> tuple[FloatArray, in
         col = pos["day_lag"]
         miss = np.isnan(out[..., col])
         out[..., col][miss] = out[..., pos["lag1"]][miss]
-    for n in ("cot", "god"):
+    for n in ("cot", "god", *(x for x in names if x.startswith("rain_"))):
         if n in pos:
             col = pos[n]
             out[..., col][np.isnan(out[..., col])] = 0.0

@@ -12,7 +12,21 @@ uniform DatetimeIndex (the step is inferred; missing rows become NaN). It
 
 ``save(folder)`` writes ``forecaster.json`` (kind, step, horizon, quantiles, lags,
 features, hyper-parameters, fit report) beside the model files; :func:`load_forecaster`
-reads it back.
+reads it back (format 1, written before calibration and time zones, loads as UTC with
+no calibration shift, so it predicts exactly as it did).
+
+**Calibration** (``calibration_frac > 0``): the last share of the selected rows in time
+(after a purge of H rows) is held out; the models are fitted on the rest and, per lead
+and quantile, the forecast is shifted by the ``τ``-quantile of the residuals
+``y − q̂_τ`` on that window (split-conformal quantile regression), so that on it a
+share ``τ`` of the observations falls below each quantile. :meth:`recalibrate` redraws
+the shifts on a more recent window without refitting, so the service can keep them
+current. Kind ``auto`` also picks, per lead on that window, the GBT, the LQR or their
+mean by CRPS (after the shift).
+
+**Exogenous rain**: features ``rain_<X>h`` and ``rain_fc`` (see
+:mod:`~wetwell.forecast.features`) read the series of an ``exog`` frame passed to
+``fit``/``predict_*`` (columns ``rain_mm_h``, ``rain_fc_mm_h`` [mm/h], any step).
 """
 
 from __future__ import annotations
@@ -32,9 +46,13 @@ import pandas as pd
 from wetwell.errors import ConfigError, DataError, ModelError
 from wetwell.forecast import fastpath
 from wetwell.forecast import features as ft
+from wetwell.forecast.metrics import crps_quantiles, rearrange
 from wetwell.forecast.models import (
+    BLEND_WEIGHTS,
     KINDS,
+    Blend,
     GradientBoosted,
+    LinearQuantile,
     QuantileRegressor,
     load_regressor,
     make_regressor,
@@ -46,7 +64,7 @@ BoolArray = npt.NDArray[np.bool_]
 
 DEFAULT_QUANTILES = (0.05, 0.10, 0.25, 0.50, 0.75, 0.90, 0.95)
 MANIFEST = "forecaster.json"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 
 def default_jobs() -> int:
@@ -60,6 +78,12 @@ def default_jobs() -> int:
 def _fitted(reg: QuantileRegressor, x: FloatArray, y: FloatArray) -> QuantileRegressor:
     reg.fit(x, y)
     return reg
+
+
+def _shifts(y: FloatArray, q: FloatArray, taus: npt.NDArray[np.float64]) -> FloatArray:
+    """Conformal shift per quantile: the ``τ``-quantile of ``y − q̂_τ`` [m³/h], ``(n_quantiles,)``."""
+    r = y[:, None] - q
+    return np.array([np.quantile(r[:, j], t, method="inverted_cdf") for j, t in enumerate(taus)])
 
 
 def default_features(kind: str, n_lags: int) -> tuple[str, ...]:
@@ -86,6 +110,9 @@ class Forecaster:
         releases the GIL); default :func:`default_jobs`. Results do not depend on it.
     max_rows : cap on training rows per lead (a seeded random subsample), or None.
     only_leads : fit just these leads (tuning uses it to save fits); default ``1 … horizon``.
+    timezone : the station's IANA time zone; the calendar features are its wall clock.
+    calibration_frac : share of the selected rows (the latest) held out to calibrate the
+        quantiles (and, for ``auto``, to choose the model per lead); 0 = none.
     """
 
     def __init__(
@@ -100,6 +127,8 @@ class Forecaster:
         seed: int = 0,
         max_rows: int | None = None,
         only_leads: Sequence[int] | None = None,
+        timezone: str = "UTC",
+        calibration_frac: float = 0.0,
     ) -> None:
         if kind not in KINDS:
             raise ConfigError(f"unknown forecaster kind {kind!r}; choose one of {', '.join(KINDS)}")
@@ -122,6 +151,16 @@ class Forecaster:
         self.n_jobs = default_jobs() if n_jobs is None else max(1, int(n_jobs))
         self.seed = seed
         self.max_rows = max_rows
+        if not 0.0 <= calibration_frac < 0.9:
+            raise ConfigError(f"calibration_frac must lie in [0, 0.9), got {calibration_frac}")
+        if kind == "auto" and calibration_frac <= 0:
+            raise ConfigError("kind 'auto' chooses its model per lead on a calibration window; set calibration_frac > 0")
+        self.calibration_frac = float(calibration_frac)
+        self.timezone = str(timezone)
+        ft.local_ns(np.zeros(1, dtype=np.int64), self.timezone)  # an unknown zone fails here, not mid-fit
+        # Calibration shift per lead and quantile [m³/h] (zero: none).
+        self.offsets_m3h = np.zeros((len(self._leads), len(q)))
+        self.calibration: dict[str, Any] = {}
         self.step_s: float | None = None
         self.regressors: list[QuantileRegressor] = []
         self.fit_report: dict[str, Any] = {}
@@ -145,7 +184,14 @@ class Forecaster:
     @property
     def history_steps(self) -> int:
         """Recent values ``predict_one`` needs, the issue-time value last."""
-        return ft.history_steps(self._step(), self.n_lags)
+        rain = [ft._rain_window_steps(n, self._step()) for n in self.features if n.startswith("rain_")
+                and n != ft.RAIN_FORECAST]
+        return max(ft.history_steps(self._step(), self.n_lags), *rain, 2)
+
+    @property
+    def exog_needed(self) -> tuple[str, ...]:
+        """The rain series this forecaster reads (``rain_mm_h``, ``rain_fc_mm_h``)."""
+        return ft.exog_needed(self.features)
 
     @property
     def columns(self) -> list[str]:
@@ -159,35 +205,69 @@ class Forecaster:
     # ------------------------------------------------------------ fit / predict
 
     def design(
-        self, w_m3h: FloatArray, t0_ns: int, issue_idx: npt.NDArray[np.int64], lead: int
+        self,
+        w_m3h: FloatArray,
+        t0_ns: int,
+        issue_idx: npt.NDArray[np.int64],
+        lead: int,
+        exog: dict[str, FloatArray] | None = None,
     ) -> FloatArray:
         """Feature matrix ``(len(issue_idx), n_features)`` for one lead."""
-        return ft.feature_block(w_m3h, t0_ns, self._step(), issue_idx, [lead], self.features)[0]
+        return ft.feature_block(
+            w_m3h, t0_ns, self._step(), issue_idx, [lead], self.features, self.timezone, exog
+        )[0]
+
+    def _exog_grid(self, exog: pd.DataFrame | None, index: pd.DatetimeIndex) -> dict[str, FloatArray] | None:
+        """The rain columns this forecaster reads, put on the intake's grid [mm/h]."""
+        need = self.exog_needed
+        if not need:
+            return None
+        if exog is None:
+            raise DataError(
+                f"{self.kind}: features {[n for n in self.features if n.startswith('rain_')]} need rain "
+                f"series {list(need)} [mm/h]; pass exog= (from the station file's rain section)"
+            )
+        missing = [c for c in need if c not in exog.columns]
+        if missing:
+            raise DataError(f"{self.kind}: the rain frame has no column {missing} (found {list(exog.columns)})")
+        return {c: ft.rain_on_grid(exog[c], index) for c in need}
 
     def fit(
-        self, inflow_m3h: pd.Series, rows: BoolArray | None = None, rng: np.random.Generator | None = None
+        self,
+        inflow_m3h: pd.Series,
+        rows: BoolArray | None = None,
+        rng: np.random.Generator | None = None,
+        exog: pd.DataFrame | None = None,
     ) -> Forecaster:
         """Fit one regressor per lead on issue rows where ``rows`` is True (default all).
 
         Rows with any missing feature or target are excluded and counted per lead in
         ``fit_report``. ``rng`` draws the subsample when ``max_rows`` caps the rows.
+        With ``calibration_frac`` the latest rows calibrate instead (module docstring).
+        ``exog`` holds the rain series the rain features read (any step, UTC index).
         """
         series, step_s = ft.uniform_series(inflow_m3h)
         ft.check_horizon(step_s, self.horizon)
         self.step_s = step_s
         w = series.to_numpy(dtype=float)
         t0 = int(series.index[0].value)
+        xg = self._exog_grid(exog, pd.DatetimeIndex(series.index))
         mask = np.ones(w.size, dtype=bool) if rows is None else self._align_rows(rows, series, inflow_m3h)
-        idx = np.flatnonzero(mask)
+        idx_all = np.flatnonzero(mask)
+        idx, cal_idx = idx_all, idx_all[:0]
+        if self.calibration_frac > 0:
+            n_cal = int(round(self.calibration_frac * idx_all.size))
+            cut = idx_all[idx_all.size - n_cal] if n_cal else w.size
+            idx, cal_idx = idx_all[idx_all < cut - self.horizon], idx_all[idx_all >= cut]
         rng = rng or np.random.default_rng(self.seed)
         used, excluded = [], []
-        jobs = self.n_jobs if self.kind == "gbt" else 1
+        jobs = self.n_jobs if self.kind in ("gbt", "auto") else 1
         self._fast = None
         with ThreadPoolExecutor(max_workers=jobs) as pool:
             pending: deque[Future[QuantileRegressor]] = deque()
             done: list[QuantileRegressor] = []
             for k in self.leads:
-                x = self.design(w, t0, idx, k)
+                x = self.design(w, t0, idx, k, xg)
                 y = ft.targets(w, idx, k)
                 ok = np.isfinite(x).all(axis=1) & np.isfinite(y)
                 if ok.sum() < 10 * (len(self.features) + 1):
@@ -206,13 +286,92 @@ class Forecaster:
                     done.append(pending.popleft().result())
             done.extend(f.result() for f in pending)
         self.regressors = done
+        self.offsets_m3h = np.zeros((len(self.leads), len(self.quantiles)))
         self.fit_report = {
-            "rows_selected": int(idx.size),
+            "rows_selected": int(idx_all.size),
+            "rows_fitted_span": int(idx.size),
             "rows_used_per_lead": used,
             "rows_excluded_missing_per_lead": excluded,
-            "period": [str(series.index[idx[0]]), str(series.index[idx[-1]])],
+            "period": [str(series.index[idx_all[0]]), str(series.index[idx_all[-1]])],
         }
+        self.calibration = {}
+        if self.calibration_frac > 0:
+            self._calibrate(w, t0, cal_idx, xg, choose=self.kind == "auto")
+            self.calibration["window"] = [str(series.index[cal_idx[0]]), str(series.index[cal_idx[-1]])]
         return self
+
+    def _calibrate(
+        self,
+        w: FloatArray,
+        t0: int,
+        cal_idx: npt.NDArray[np.int64],
+        xg: dict[str, FloatArray] | None,
+        choose: bool,
+    ) -> None:
+        """Per-lead conformal shifts (and, with ``choose``, the blend weight) from rows ``cal_idx``."""
+        taus = np.asarray(self.quantiles)
+        offsets = np.zeros((len(self.leads), taus.size))
+        per_lead = []
+        for a, (k, reg) in enumerate(zip(self.leads, self.regressors, strict=True)):
+            x = self.design(w, t0, cal_idx, k, xg)
+            y = ft.targets(w, cal_idx, k)
+            ok = np.isfinite(x).all(axis=1) & np.isfinite(y)
+            n = int(ok.sum())
+            if n < 20 * taus.size:
+                raise DataError(
+                    f"{self.kind}: only {n} complete calibration rows for lead {k}; give more history or a "
+                    "larger calibration_frac"
+                )
+            x, y = x[ok], y[ok]
+            entry: dict[str, Any] = {"lead": k, "rows": n}
+            if choose and isinstance(reg, Blend):
+                g, lq = reg.members(x)
+                scores = {}
+                for wt in BLEND_WEIGHTS:
+                    q = Blend.mix(g, lq, wt)
+                    off = _shifts(y, q, taus)
+                    scores[wt] = crps_quantiles(y, rearrange(q + off), taus)
+                best = min(scores, key=lambda v: scores[v])
+                reg.weight_gbt = best
+                reg.prune()
+                entry["weight_gbt"] = best
+                entry["crps_by_weight_m3h"] = {f"{v:g}": scores[v] for v in BLEND_WEIGHTS}
+            q = reg.predict(x)
+            offsets[a] = _shifts(y, q, taus)
+            before = np.asarray((y[:, None] < q).mean(axis=0)) - taus
+            entry["deviation_before"] = [round(float(d), 4) for d in before]
+            per_lead.append(entry)
+        self.offsets_m3h = offsets
+        self.calibration = {"rows": int(cal_idx.size), "per_lead": per_lead}
+
+    def recalibrate(
+        self, inflow_m3h: pd.Series, rows: BoolArray | None = None, exog: pd.DataFrame | None = None
+    ) -> Forecaster:
+        """Redraw the calibration shifts on ``rows`` of ``inflow_m3h`` (e.g. the last weeks), no refit.
+
+        The models stay as fitted (for ``auto`` also the per-lead choice); only
+        :attr:`offsets_m3h` moves, so the quantiles follow a drift of the intake.
+        """
+        series, step_s = self._on_grid(inflow_m3h)
+        w = series.to_numpy(dtype=float)
+        xg = self._exog_grid(exog, pd.DatetimeIndex(series.index))
+        mask = np.ones(w.size, dtype=bool) if rows is None else self._align_rows(rows, series, inflow_m3h)
+        window = self.calibration.get("window")
+        self._calibrate(w, int(series.index[0].value), np.flatnonzero(mask), xg, choose=False)
+        idx = np.flatnonzero(mask)
+        self.calibration["window"] = [str(series.index[idx[0]]), str(series.index[idx[-1]])]
+        self.calibration["fitted_window"] = window
+        self._fast = None
+        return self
+
+    def _on_grid(self, inflow_m3h: pd.Series) -> tuple[pd.Series, float]:
+        series, step_s = ft.uniform_series(inflow_m3h)
+        if abs(step_s - self._step()) > 1e-9:
+            raise ModelError(
+                f"the series has a {step_s:g} s step but the {self.kind} forecaster was fitted at "
+                f"{self._step():g} s; refit on this station's grid"
+            )
+        return series, step_s
 
     @staticmethod
     def _align_rows(rows: BoolArray, series: pd.Series, original: pd.Series) -> BoolArray:
@@ -224,7 +383,11 @@ class Forecaster:
         raise DataError(f"rows mask has {rows.size} entries, the intake series {original.size}")
 
     def predict_array(
-        self, inflow_m3h: pd.Series, rows: BoolArray | None = None, impute: bool = False
+        self,
+        inflow_m3h: pd.Series,
+        rows: BoolArray | None = None,
+        impute: bool = False,
+        exog: pd.DataFrame | None = None,
     ) -> tuple[pd.DatetimeIndex, FloatArray, int]:
         """Quantiles ``(n_issue, H, n_quantiles)`` at the selected issue rows [m³/h].
 
@@ -233,43 +396,58 @@ class Forecaster:
         (:func:`~wetwell.forecast.features.impute_backward`). Returns the issue times,
         the array and the number of (row, lead) pairs that were imputed or left NaN.
         """
-        series, step_s = ft.uniform_series(inflow_m3h)
-        if abs(step_s - self._step()) > 1e-9:
-            raise ModelError(
-                f"the series has a {step_s:g} s step but the {self.kind} forecaster was fitted at "
-                f"{self._step():g} s; refit on this station's grid"
-            )
+        series, _ = self._on_grid(inflow_m3h)
         w = series.to_numpy(dtype=float)
         t0 = int(series.index[0].value)
+        xg = self._exog_grid(exog, pd.DatetimeIndex(series.index))
         mask = np.ones(w.size, dtype=bool) if rows is None else self._align_rows(rows, series, inflow_m3h)
         idx = np.flatnonzero(mask)
         out = np.full((idx.size, len(self.leads), len(self.quantiles)), np.nan)
         n_missing = 0
         for a, (k, reg) in enumerate(zip(self.leads, self.regressors, strict=True)):
-            x = self.design(w, t0, idx, k)
+            x = self.design(w, t0, idx, k, xg)
             if impute:
                 x, n = ft.impute_backward(x, self.features)
                 n_missing += n
             ok = np.isfinite(x).all(axis=1)
             n_missing += 0 if impute else int((~ok).sum())
             if ok.any():
-                out[ok, a, :] = reg.predict(x[ok])
+                out[ok, a, :] = self._shifted(reg.predict(x[ok]), a)
         return pd.DatetimeIndex(series.index[idx]), out, n_missing
 
+    def _shifted(self, q: FloatArray, a: int) -> FloatArray:
+        """Lead ``a``'s quantiles with its calibration shift, re-sorted [m³/h]."""
+        if not self.offsets_m3h[a].any():
+            return q
+        return rearrange(q + self.offsets_m3h[a])
+
     def predict_quantiles(
-        self, inflow_m3h: pd.Series, rows: BoolArray | None = None, impute: bool = False
+        self,
+        inflow_m3h: pd.Series,
+        rows: BoolArray | None = None,
+        impute: bool = False,
+        exog: pd.DataFrame | None = None,
     ) -> pd.DataFrame:
         """Frame indexed by (``issue_time``, ``lead``), one column per quantile (``q0.25``) [m³/h]."""
-        times, q, _ = self.predict_array(inflow_m3h, rows, impute)
+        times, q, _ = self.predict_array(inflow_m3h, rows, impute, exog)
         index = pd.MultiIndex.from_product([times, self.leads], names=["issue_time", "lead"])
         return pd.DataFrame(q.reshape(-1, len(self.quantiles)), index=index, columns=self.columns)
 
-    def predict_one(self, history_m3h: npt.ArrayLike, issue_time: pd.Timestamp) -> FloatArray:
+    def predict_one(
+        self,
+        history_m3h: npt.ArrayLike,
+        issue_time: pd.Timestamp,
+        rain_history_mm_h: npt.ArrayLike | None = None,
+        rain_forecast_mm_h: npt.ArrayLike | None = None,
+    ) -> FloatArray:
         """Quantiles ``(n_quantiles, n_leads)`` [m³/h] for one issue time, the control-loop path.
 
         ``history_m3h`` holds at least :attr:`history_steps` values on the grid, the last
         one at ``issue_time``. Missing values are filled from earlier ones (see
-        :func:`~wetwell.forecast.features.impute_backward`).
+        :func:`~wetwell.forecast.features.impute_backward`). With rain features,
+        ``rain_history_mm_h`` holds the gauge on the same grid rows as the history (the
+        last at ``issue_time``) and ``rain_forecast_mm_h`` the forecast intensity of the
+        next ``horizon`` steps [mm/h]; missing rain counts as none.
         """
         h = np.asarray(history_m3h, dtype=float)
         need = self.history_steps
@@ -286,25 +464,78 @@ class Forecaster:
         t_issue = pd.Timestamp(issue_time)
         t_issue = t_issue.tz_localize("UTC") if t_issue.tzinfo is None else t_issue
         t0 = int(t_issue.value) - (need - 1) * step_ns
-        x = ft.feature_block(h, t0, self._step(), np.array([need - 1]), self.leads, self.features)[:, 0, :]
+        xg = self._exog_one(need, rain_history_mm_h, rain_forecast_mm_h)
+        if xg is not None:  # the rain forecast reads rows after the issue row
+            h = np.concatenate([h, np.full(self.horizon, np.nan)])
+        x = ft.feature_block(
+            h, t0, self._step(), np.array([need - 1]), self.leads, self.features, self.timezone, xg
+        )[:, 0, :]
         x, _ = ft.impute_backward(x, self.features)
-        if self.kind == "gbt" and fastpath.available():
+        if self.kind in ("gbt", "auto") and fastpath.available():
             return self._predict_one_fast(x)
         out = np.empty((len(self.quantiles), len(self.leads)))
         for a, reg in enumerate(self.regressors):
-            out[:, a] = reg.predict(x[a : a + 1])[0]
+            out[:, a] = self._shifted(reg.predict(x[a : a + 1]), a)[0]
         return out
 
+    def _exog_one(
+        self, need: int, past: npt.ArrayLike | None, ahead: npt.ArrayLike | None
+    ) -> dict[str, FloatArray] | None:
+        """The rain arrays of one issue time, on the rows ``history + horizon``, NaN as 0."""
+        wanted = self.exog_needed
+        if not wanted:
+            return None
+        n = need + self.horizon
+        out: dict[str, FloatArray] = {}
+        if ft.EXOG_RAIN in wanted:
+            if past is None:
+                raise DataError(f"predict_one: features {list(self.features)} need rain_history_mm_h")
+            r = np.asarray(past, dtype=float)
+            if r.ndim != 1 or r.size < need:
+                raise DataError(f"predict_one needs the last {need} rain values [mm/h], got shape {r.shape}")
+            out[ft.EXOG_RAIN] = np.concatenate([np.nan_to_num(r[-need:]), np.zeros(self.horizon)])
+        if ft.EXOG_RAIN_FORECAST in wanted:
+            if ahead is None:
+                raise DataError("predict_one: the rain_fc feature needs rain_forecast_mm_h (next horizon steps)")
+            f = np.asarray(ahead, dtype=float)
+            if f.ndim != 1 or f.size < self.horizon:
+                raise DataError(f"predict_one needs {self.horizon} rain-forecast values [mm/h], got {f.shape}")
+            out[ft.EXOG_RAIN_FORECAST] = np.concatenate([np.zeros(need), np.nan_to_num(f[: self.horizon])])
+        return {k: v[:n] for k, v in out.items()}
+
     def _predict_one_fast(self, x: FloatArray) -> FloatArray:
-        """Every booster on its lead's row through LightGBM's single-row C path."""
-        regs = [r for r in self.regressors if isinstance(r, GradientBoosted)]
-        if self._fast is None:
-            boosters = [b for r in regs for b in r.boosters]
-            rows = [a for a, r in enumerate(regs) for _ in r.boosters]
+        """Every booster on its lead's row through LightGBM's single-row C path, LQR members in numpy."""
+        gbts: list[tuple[int, GradientBoosted]] = []
+        lqrs: list[tuple[int, LinearQuantile, float]] = []
+        for a, r in enumerate(self.regressors):
+            if isinstance(r, GradientBoosted):
+                gbts.append((a, r))
+            elif isinstance(r, Blend):
+                if r.gbt.boosters:
+                    gbts.append((a, r.gbt))
+                if r.lqr.coef is not None:
+                    lqrs.append((a, r.lqr, 1.0 - r.weight_gbt))
+        n_q = len(self.quantiles)
+        if self._fast is None and gbts:
+            boosters = [b for _, g in gbts for b in g.boosters]
+            rows = [a for a, g in gbts for _ in g.boosters]
             self._fast = fastpath.FastBoosters(boosters, rows, len(self.features))
-        raw = self._fast.predict(x).reshape(len(self.leads), len(self.quantiles))
-        base = np.array([r._offset(x[a : a + 1])[0] for a, r in enumerate(regs)])
-        return np.sort(raw + base[:, None], axis=1).T
+        q = np.zeros((len(self.leads), n_q))
+        weight = np.ones(len(self.leads))
+        if gbts:
+            assert self._fast is not None
+            raw = self._fast.predict(x).reshape(len(gbts), n_q)
+            at = np.array([a for a, _ in gbts])
+            base = np.array([g._offset(x[a : a + 1])[0] for a, g in gbts])
+            g_q = np.sort(raw + base[:, None], axis=1)
+            for b, (a, _) in enumerate(gbts):
+                r = self.regressors[a]
+                weight[a] = r.weight_gbt if isinstance(r, Blend) else 1.0
+            q[at] = g_q * weight[at, None]
+        for a, lq, wl in lqrs:
+            assert lq.coef is not None
+            q[a] += wl * np.sort(lq.coef[:, 0] + lq.coef[:, 1:] @ x[a])
+        return np.sort(q + self.offsets_m3h, axis=1).T
 
     # ------------------------------------------------------------ persistence of the model
 
@@ -322,6 +553,10 @@ class Forecaster:
             "params": self.params,
             "max_rows": self.max_rows,
             "fit_report": self.fit_report,
+            "timezone": self.timezone,
+            "calibration_frac": self.calibration_frac,
+            "offsets_m3h": self.offsets_m3h.round(6).tolist(),
+            "calibration": self.calibration,
         }
 
     def save(self, folder: str | Path, extra: dict[str, Any] | None = None) -> Path:
@@ -361,9 +596,14 @@ def load_forecaster(folder: str | Path, model: str = "gbt") -> Forecaster:
             params=man["params"],
             max_rows=man.get("max_rows"),
             only_leads=man["leads"],
+            timezone=man.get("timezone", "UTC"),  # format 1: UTC calendar, no calibration
+            calibration_frac=man.get("calibration_frac", 0.0),
         )
         f.step_s = float(man["step_s"])
         f.fit_report = man.get("fit_report", {})
+        f.calibration = man.get("calibration", {})
+        if "offsets_m3h" in man:
+            f.offsets_m3h = np.asarray(man["offsets_m3h"], dtype=float).reshape(len(f.leads), len(f.quantiles))
         f.regressors = [
             load_regressor(f.kind, f.quantiles, path.parent, state, f.params) for state in man["lead_models"]
         ]

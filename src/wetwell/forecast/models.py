@@ -13,6 +13,8 @@ cond_by_hour    LQR on hour-of-day indicators only = the sample quantile of  ``h
                 the target per hour of the target time (the LQR solution
                 with one dummy per hour and no other regressor)
 persistence     ``W(t + k) = W(t)`` for every quantile (a point forecast)    ``lag1``
+auto            per lead, the GBT, the LQR or their mean, whichever scored   any
+                best on the calibration window (:class:`Blend`)
 =============== ============================================================ =========
 
 State is saved without pickles: LightGBM boosters as text, coefficients as JSON.
@@ -34,7 +36,12 @@ from wetwell.forecast.metrics import rearrange
 
 FloatArray = npt.NDArray[np.float64]
 
-KINDS = ("gbt", "lqr", "cond_by_hour", "persistence")
+KINDS = ("gbt", "lqr", "cond_by_hour", "persistence", "auto")
+
+# Candidate GBT weights of the per-lead choice: the LQR alone, their mean, the GBT alone.
+BLEND_WEIGHTS = (0.0, 0.5, 1.0)
+# Rows of the LQR member of a blend: statsmodels IRLS on more rows costs time, not skill.
+LQR_MAX_ROWS = 20_000
 
 # Defaults chosen for speed on a year of 2-min data on 2 cores; tuning replaces them.
 GBT_DEFAULTS: dict[str, Any] = {
@@ -273,6 +280,81 @@ class GradientBoosted:
         return cls(quantiles, params, boosters=boosters, base=np.asarray(state["base"], dtype=float))
 
 
+class Blend:
+    """``w · GBT + (1 − w) · LQR`` quantile by quantile, ``w`` in :data:`BLEND_WEIGHTS`.
+
+    Both members are fitted; :meth:`Forecaster.fit` picks ``w`` per lead on its
+    calibration window and :meth:`prune` drops a member of zero weight, so a lead that
+    chose the LQR costs no tree evaluation. The mean of two sorted quantile vectors is
+    sorted, so no rearrangement is needed beyond each member's own.
+    """
+
+    def __init__(
+        self,
+        quantiles: Sequence[float],
+        params: dict[str, Any] | None = None,
+        n_jobs: int = 1,
+        seed: int = 0,
+        gbt: GradientBoosted | None = None,
+        lqr: LinearQuantile | None = None,
+        weight_gbt: float = 1.0,
+    ) -> None:
+        self.quantiles = tuple(quantiles)
+        self.gbt = gbt if gbt is not None else GradientBoosted(quantiles, params, n_jobs=n_jobs, seed=seed)
+        self.lqr = lqr if lqr is not None else LinearQuantile(quantiles)
+        self.weight_gbt = float(weight_gbt)
+        self.seed = seed
+
+    def fit(self, x: FloatArray, y: FloatArray) -> None:
+        self.gbt.fit(x, y)
+        sel = np.arange(len(x))
+        if sel.size > LQR_MAX_ROWS:  # a seeded, time-ordered subsample
+            sel = np.sort(np.random.default_rng(self.seed).choice(sel, size=LQR_MAX_ROWS, replace=False))
+        self.lqr.fit(x[sel], y[sel])
+
+    def members(self, x: FloatArray) -> tuple[FloatArray | None, FloatArray | None]:
+        """Each member's quantiles ``(n, n_quantiles)``, None for a pruned member."""
+        g = self.gbt.predict(x) if self.gbt.boosters else None
+        lq = self.lqr.predict(x) if self.lqr.coef is not None else None
+        return g, lq
+
+    @staticmethod
+    def mix(g: FloatArray | None, lq: FloatArray | None, w: float) -> FloatArray:
+        if w >= 1.0 or lq is None:
+            assert g is not None
+            return g
+        if w <= 0.0 or g is None:
+            return lq
+        return w * g + (1.0 - w) * lq
+
+    def predict(self, x: FloatArray) -> FloatArray:
+        g, lq = self.members(x)
+        return self.mix(g, lq, self.weight_gbt)
+
+    def prune(self) -> None:
+        """Drop the member a weight of 0 or 1 never reads."""
+        if self.weight_gbt >= 1.0:
+            self.lqr = LinearQuantile(self.quantiles)
+        elif self.weight_gbt <= 0.0:
+            self.gbt = GradientBoosted(self.quantiles, self.gbt.params)
+
+    def save(self, folder: Path, prefix: str) -> dict[str, Any]:
+        return {
+            "weight_gbt": self.weight_gbt,
+            "gbt": self.gbt.save(folder, prefix) if self.gbt.boosters else None,
+            "lqr": self.lqr.save(folder, prefix) if self.lqr.coef is not None else None,
+        }
+
+    @classmethod
+    def load(
+        cls, quantiles: Sequence[float], folder: Path, state: dict[str, Any], params: dict[str, Any]
+    ) -> Blend:
+        g = GradientBoosted.load(quantiles, folder, state["gbt"], params) if state["gbt"] else None
+        lq = LinearQuantile.load(quantiles, folder, state["lqr"]) if state["lqr"] else None
+        b = cls(quantiles, params, gbt=g, lqr=lq, weight_gbt=float(state["weight_gbt"]))
+        return b
+
+
 def make_regressor(
     kind: str,
     quantiles: Sequence[float],
@@ -289,6 +371,8 @@ def make_regressor(
         return CondByHour(quantiles)
     if kind == "persistence":
         return Persistence(quantiles)
+    if kind == "auto":
+        return Blend(quantiles, params, n_jobs=n_jobs, seed=seed)
     raise ModelError(f"unknown model kind {kind!r}; choose one of {', '.join(KINDS)}")
 
 
@@ -304,6 +388,8 @@ def load_regressor(
         return CondByHour.load(quantiles, folder, state)
     if kind == "persistence":
         return Persistence.load(quantiles, folder, state)
+    if kind == "auto":
+        return Blend.load(quantiles, folder, state, params)
     raise ModelError(
         f"{folder}: unknown model kind {kind!r} in the manifest; expected one of {', '.join(KINDS)}"
     )

@@ -183,6 +183,17 @@ def lgbm_sklearn_params(params: dict) -> dict:
     return out
 
 
+def _near_gap(w: np.ndarray, reach: int) -> np.ndarray:
+    """True for rows within ``reach`` steps (either side) of a missing value."""
+    bad = ~np.isfinite(w)
+    if not bad.any():
+        return bad
+    c = np.concatenate([[0], np.cumsum(bad)])
+    i = np.arange(w.size)
+    lo, hi = np.clip(i - reach, 0, w.size), np.clip(i + reach + 1, 0, w.size)
+    return (c[hi] - c[lo]) > 0
+
+
 def peer(
     series: pd.Series,
     n_lags: int,
@@ -190,33 +201,51 @@ def peer(
     quantiles: list[float],
     params: dict,
     work: Path,
-    days: float,
+    days: float | None,
     n_issue: int = 300,
+    timezone: str = "UTC",
+    ours_kinds: tuple[str, ...] = ("gbt",),
+    calibration_frac: float = 0.0,
+    n_boot: int = 1000,
 ) -> dict:
-    """Our GBT and skforecast's ForecasterDirect + LGBMRegressor(objective="quantile") on the same data.
+    """Ours and skforecast's ForecasterDirect + LGBMRegressor(objective="quantile") on the same data.
 
-    The first ``days`` of ``series`` (complete, no gaps). Both sides see the same rows:
-    day one only feeds the 24-h-before value; of the rest, the first 70 % are in sample
-    (both fit on the same issue rows, targets inside that span) and ``n_issue`` issue times
-    every H steps in the last 30 % are scored with our metric functions. Features on both
-    sides: lags 1…L (ours chosen), and for the target time hour, weekday, month and the
-    value 24 h before it (skforecast takes the last four as ``exog``; ``cot`` and ``god``
-    are left out of both because skforecast has no built-in window feature for them —
-    on this data they change the ablation's CRPS by < 0.1 %). Our side runs in this
-    process, skforecast in ``.venv-peer`` (``benchmarks/peer_forecast.py``) on Parquet files.
+    The first ``days`` of ``series`` (all of it when None), gaps (NaN) allowed. Both sides
+    see the same rows: day one only feeds the 24-h-before value; of the rest, the first
+    70 % are in sample and ``n_issue`` issue times every H steps in the last 30 % are
+    scored with our metric functions, each only if its inputs and all H targets are
+    valid. Gaps: our side drops the rows whose features or target read one (as the
+    project fits); the peer sees the series filled forward with those rows (and every
+    row within lags + H + 1 day of a gap) weighted 0 (``peer_forecast.py``). Features
+    on both sides: lags 1…L and, for the target time, hour, weekday, month (station
+    time zone) and the value 24 h before it (``cot``, ``god`` left out of both:
+    skforecast has no built-in window feature for them). Every CRPS ratio ours/peer gets
+    a day-block bootstrap interval (``metrics.day_block_ratio``).
     """
     from wetwell.forecast.forecaster import Forecaster
-    from wetwell.forecast.metrics import calibration_deviation, crps_quantiles, mae, rearrange
+    from wetwell.forecast.metrics import (
+        calibration_deviation,
+        crps_quantiles,
+        crps_rows,
+        day_block_ratio,
+        mae,
+        rearrange,
+    )
 
     s, step_s = ft.uniform_series(series)
     day = ft.steps_per_day(step_s)
-    s = s.iloc[: int(round(days * 86400 / step_s))]
+    if days is not None:
+        s = s.iloc[: int(round(days * 86400 / step_s))]
     w = s.to_numpy(dtype=float)
-    if not np.isfinite(w).all():
-        raise ValueError("peer comparison needs a complete series (no NaN)")
     n_p = len(w) - day  # rows the peer sees: day .. end
     fit_rows = int(0.7 * n_p)
-    all_issues = np.arange(fit_rows, n_p - horizon, horizon)
+    lead = np.arange(1, horizon + 1)
+    candidates = np.arange(fit_rows, n_p - horizon, horizon)
+    pos = day + candidates
+    window_ok = np.array(
+        [np.isfinite(w[i - max(n_lags, day) + 1 : i + horizon + 1]).all() for i in pos], dtype=bool
+    )
+    all_issues = candidates[window_ok]
     pick = np.unique(np.linspace(0, len(all_issues) - 1, min(n_issue, len(all_issues))).round().astype(int))
     issues = all_issues[pick]
     feats = (*ft.CALENDAR, *ft.lag_names(n_lags), "day_lag")
@@ -225,53 +254,90 @@ def peer(
         "rows": n_p,
         "fit_rows": fit_rows,
         "n_issues": len(issues),
-        "days": days,
+        "issues_skipped_for_gaps": int((~window_ok).sum()),
+        "missing_steps": int((~np.isfinite(w)).sum()),
+        "days": days if days is not None else len(w) * step_s / 86400,
+        "step_s": step_s,
         "features": " ".join(feats),
         "n_quantiles": len(quantiles),
         "params": params,
+        "timezone": timezone,
     }
 
-    # Ours: the same in-sample issue rows (the peer's first usable row is lags - 1).
     rows = np.zeros(day + fit_rows, dtype=bool)
     rows[day + n_lags - 1 :] = True
-    ours = Forecaster(
-        "gbt", horizon=horizon, quantiles=quantiles, n_lags=n_lags, features=feats, params=params
-    )
-    t, c = time.perf_counter(), time.process_time()
-    ours.fit(s.iloc[: day + fit_rows], rows)
-    ours_fit = {"fit_s": time.perf_counter() - t, "fit_cpu_s": time.process_time() - c}
     at = np.zeros(len(w), dtype=bool)
     at[day + issues] = True
-    _, q_ours, n_missing = ours.predict_array(s, at)
-    assert n_missing == 0
-    lat = []
-    for i in day + issues[:200]:
-        t = time.perf_counter()
-        ours.predict_one(w[i - ours.history_steps + 1 : i + 1], s.index[i])
-        lat.append(time.perf_counter() - t)
-    ours_fit["predict_one_median_ms"] = float(1e3 * np.median(lat))
-    obs = w[day + issues[:, None] + np.arange(1, horizon + 1)[None, :]]
+    obs = w[day + issues[:, None] + lead[None, :]]
+    days_of = (s.index[day + issues].as_unit("ns").asi8 // (86400 * 10**9)).astype(np.int64)
 
     def score(q: np.ndarray) -> dict:
         per_lead = [crps_quantiles(obs[:, a], q[:, a, :], quantiles) for a in range(horizon)]
         med = quantiles.index(0.5)
-        dev = calibration_deviation(obs.ravel(), q.reshape(-1, len(quantiles)), quantiles)
+        dev = [calibration_deviation(obs[:, a], q[:, a, :], quantiles) for a in range(horizon)]
         return {
             "mae_m3h": mae(obs.ravel(), q[:, :, med].ravel()),
             "crps_m3h": crps_quantiles(obs.ravel(), q.reshape(-1, len(quantiles)), quantiles),
             "crps_per_lead_m3h": per_lead,
-            "worst_calibration_points": float(100 * np.abs(dev).max()),
+            "worst_calibration_points": float(100 * np.abs(np.array(dev)).max()),
+            "worst_calibration_points_per_lead": [float(100 * np.abs(d).max()) for d in dev],
         }
 
-    out = {"info": info, "ours": {**ours_fit, **score(q_ours)}, "peer": None, "peer_note": ""}
+    def rows_crps(q: np.ndarray) -> np.ndarray:
+        return np.stack([crps_rows(obs[:, a], q[:, a, :], quantiles) for a in range(horizon)], axis=1)
+
+    ours: dict[str, dict] = {}
+    ours_rows: dict[str, np.ndarray] = {}
+    for kind in ours_kinds:
+        f = Forecaster(
+            kind,
+            horizon=horizon,
+            quantiles=quantiles,
+            n_lags=n_lags,
+            features=feats,
+            params=params,
+            timezone=timezone,
+            calibration_frac=calibration_frac if kind != "auto" else max(calibration_frac, 0.2),
+        )
+        t, c = time.perf_counter(), time.process_time()
+        f.fit(s.iloc[: day + fit_rows], rows)
+        fit = {"fit_s": time.perf_counter() - t, "fit_cpu_s": time.process_time() - c}
+        _, q, n_missing = f.predict_array(s, at)
+        assert n_missing == 0
+        lat = []
+        for i in day + issues[:200]:
+            t = time.perf_counter()
+            f.predict_one(w[i - f.history_steps + 1 : i + 1], s.index[i])
+            lat.append(time.perf_counter() - t)
+        fit["predict_one_median_ms"] = float(1e3 * np.median(lat))
+        if kind == "auto":
+            fit["weight_gbt_per_lead"] = [e.get("weight_gbt") for e in f.calibration["per_lead"]]
+        ours[kind] = {**fit, **score(q)}
+        ours_rows[kind] = rows_crps(q)
+    # persistence on the same rows: CRPS of a point forecast = its absolute error
+    pers = np.abs(obs - w[day + issues][:, None])
+    boot_rng = np.random.default_rng(0)
+    for kind, r in ours_rows.items():
+        ratio, lo, hi = day_block_ratio(r, pers, days_of, n_boot, boot_rng)
+        ours[kind]["crps_over_persistence_mae"] = {
+            "ratio": ratio.tolist(),
+            "low": lo.tolist(),
+            "high": hi.tolist(),
+        }
+
+    out = {"info": info, "ours": ours, "peer": None, "peer_note": ""}
     if not PEER_PY.is_file():
         out["peer_note"] = "peer venv absent (.venv-peer; `make bench` builds it): skforecast side not run"
         return out
     folder = work / "peer"
     folder.mkdir(parents=True, exist_ok=True)
+    filled = pd.Series(w).ffill().bfill().to_numpy()
     t_ns = s.index.as_unit("ns").asi8[day:]
-    cal = ft.calendar_of(t_ns)
-    frame = pd.DataFrame({"time_ns": t_ns, "inflow_m3h": w[day:], **cal, "day_lag": w[:-day]})
+    cal = ft.calendar_of(t_ns, timezone)
+    weight = (~_near_gap(w, n_lags + horizon + day)[day:]).astype(float)
+    frame = pd.DataFrame(
+        {"time_ns": t_ns, "inflow_m3h": filled[day:], **cal, "day_lag": filled[:-day], "train_weight": weight}
+    )
     frame.to_parquet(folder / "series.parquet", index=False)
     spec = {
         "step_s": step_s,
@@ -282,13 +348,13 @@ def peer(
         "lgbm_params": lgbm_sklearn_params(params),
         "fit_rows": fit_rows,
         "issues": issues.tolist(),
-        "configs": PEER_CONFIGS,
+        "configs": PEER_CONFIGS[:1],
     }
     (folder / "spec.json").write_text(json.dumps(spec, indent=1))
     for old in folder.glob("peer_*"):
         old.unlink()
     proc = subprocess.run(
-        [str(PEER_PY), str(PEER_SCRIPT), str(folder)], capture_output=True, text=True, timeout=1800
+        [str(PEER_PY), str(PEER_SCRIPT), str(folder)], capture_output=True, text=True, timeout=3600
     )
     if proc.returncode != 0:
         tail = (proc.stderr or proc.stdout).strip().splitlines()[-3:]
@@ -302,14 +368,20 @@ def peer(
         if not np.array_equal(got["issue"].unique(), issues):
             raise ValueError("skforecast side returned other issue times than asked")
         q_peer = rearrange(got[cols].to_numpy().reshape(len(issues), horizon, len(quantiles)))
-        out["peer"].append({**config, **score(q_peer)})
+        entry = {**config, **score(q_peer)}
+        r_peer = rows_crps(q_peer)
+        entry["ours_over_peer"] = {}
+        for kind, r in ours_rows.items():
+            ratio, lo, hi = day_block_ratio(r, r_peer, days_of, n_boot, boot_rng)
+            entry["ours_over_peer"][kind] = {"ratio": ratio.tolist(), "low": lo.tolist(), "high": hi.tolist()}
+        out["peer"].append(entry)
     out["peer_versions"] = res["versions"]
     return out
 
 
 def peer_markdown(cmp: dict) -> str:
     """The comparison table, ratios ours/peer from the same run."""
-    info, o, p = cmp["info"], cmp["ours"], cmp["info"]["params"]
+    info, o, p = cmp["info"], cmp["ours"]["gbt"], cmp["info"]["params"]
     lines = [
         f"Reduced size: the first {info['days']:g} days of the 2-min series ({info['rows']} rows after the "
         f"first day); {info['fit_rows']} in-sample rows (first 70 %) to fit, {info['n_issues']} issue times "
@@ -460,6 +532,330 @@ def load_avg() -> str:
         return "n/a"
 
 
+# Series of the issue-21 study: other steps, other towns (intake parameters), other zones.
+STUDY_CASES = [
+    {
+        "label": "virtual station, 2 min",
+        "step_s": 120.0,
+        "horizon": 20,
+        "intake": {},
+        "tz": "UTC",
+        "rain": True,
+    },
+    {
+        "label": "other town, 15 min",
+        "step_s": 900.0,
+        "horizon": 16,
+        "intake": {
+            "dry_weather_mean_m3h": 2400.0,
+            "daily_amplitude_frac": 0.4,
+            "storms_per_day_winter": 0.5,
+            "storm_peak_mean_m3h": 2500.0,
+            "fast_response_h": 0.7,
+            "noise_frac": 0.05,
+            "max_m3h": 9000.0,
+        },
+        "tz": "Europe/Lisbon",
+        "rain": False,
+    },
+    {
+        "label": "other town, 1 h",
+        "step_s": 3600.0,
+        "horizon": 24,
+        "intake": {
+            "dry_weather_mean_m3h": 900.0,
+            "daily_amplitude_frac": 0.45,
+            "weekend_factor": 0.85,
+            "storms_per_day_winter": 0.25,
+            "storm_peak_mean_m3h": 700.0,
+            "slow_share": 0.6,
+            "slow_response_h": 48.0,
+            "noise_frac": 0.04,
+            "max_m3h": 4000.0,
+        },
+        "tz": "Europe/Berlin",
+        "rain": False,
+    },
+]
+
+
+def with_gaps(series: pd.Series, n_gaps: int, gap_h: float, rng: np.random.Generator) -> pd.Series:
+    """The series with ``n_gaps`` missing stretches of ``gap_h`` hours (meter outages)."""
+    out = series.copy()
+    step_s = (series.index[1] - series.index[0]).total_seconds()
+    length = max(1, int(round(gap_h * 3600 / step_s)))
+    for start in rng.choice(np.arange(len(out) // 20, len(out) - length), size=n_gaps, replace=False):
+        out.iloc[start : start + length] = np.nan
+    return out
+
+
+def rain_gains(
+    series: pd.Series,
+    rain: pd.DataFrame,
+    n_lags: int,
+    horizon: int,
+    quantiles: list[float],
+    params: dict,
+    timezone: str,
+    n_boot: int = 1000,
+) -> dict:
+    """Calibrated GBT without rain, with past rain, with past rain + rain forecast: CRPS per lead.
+
+    First 70 % in sample, every valid issue row of the last 30 % (after an H-row purge)
+    scored; gains against the variant without rain, with day-block bootstrap intervals.
+    """
+    from wetwell.forecast.forecaster import Forecaster
+    from wetwell.forecast.metrics import crps_rows, day_block_ratio
+
+    s, step_s = ft.uniform_series(series)
+    n = len(s)
+    train = np.zeros(n, dtype=bool)
+    train[: int(0.7 * n)] = True
+    test = np.zeros(n, dtype=bool)
+    test[int(0.7 * n) + horizon : n - horizon] = True
+    base = ft.all_features(n_lags)
+    past = ft.rain_names((1.0, 3.0, 12.0))
+    variants = {
+        "no rain": base,
+        "past rain": (*base, *past),
+        "past rain + rain forecast": (*base, *past, "rain_fc"),
+    }
+    w = s.to_numpy()
+    idx = np.flatnonzero(test)
+    y = np.stack([ft.targets(w, idx, k) for k in range(1, horizon + 1)], axis=1)
+    days_of = (s.index[idx].as_unit("ns").asi8 // (86400 * 10**9)).astype(np.int64)
+    per: dict[str, np.ndarray] = {}
+    timing: dict[str, dict] = {}
+    ok = np.isfinite(y).all(axis=1)
+    for label, feats in variants.items():
+        f = Forecaster(
+            "gbt",
+            horizon=horizon,
+            quantiles=quantiles,
+            n_lags=n_lags,
+            features=feats,
+            params=params,
+            timezone=timezone,
+            calibration_frac=0.2,
+        )
+        t = time.perf_counter()
+        f.fit(s, train, exog=rain)
+        fit_s = time.perf_counter() - t
+        _, q, _ = f.predict_array(s, test, exog=rain)
+        ok &= np.isfinite(q).all(axis=(1, 2))
+        per[label] = q
+        r, fc = rain["rain_mm_h"].to_numpy(), rain["rain_fc_mm_h"].to_numpy()
+        need = f.history_steps
+        lat = []
+        for i in idx[:: max(1, len(idx) // 200)][:200]:
+            t = time.perf_counter()
+            f.predict_one(
+                w[i - need + 1 : i + 1], s.index[i], r[i - need + 1 : i + 1], fc[i + 1 : i + 1 + horizon]
+            )
+            lat.append(time.perf_counter() - t)
+        timing[label] = {"fit_s": fit_s, "predict_one_median_ms": float(1e3 * np.median(lat))}
+    rows = {
+        label: np.stack([crps_rows(y[ok, a], q[ok, a, :], quantiles) for a in range(horizon)], axis=1)
+        for label, q in per.items()
+    }
+    rng = np.random.default_rng(0)
+    out = {"scored_rows": int(ok.sum()), "timing": timing, "crps_per_lead_m3h": {}, "ratio_to_no_rain": {}}
+    for label, r in rows.items():
+        out["crps_per_lead_m3h"][label] = r.mean(axis=0).tolist()
+        if label != "no rain":
+            ratio, lo, hi = day_block_ratio(r, rows["no rain"], days_of[ok], n_boot, rng)
+            out["ratio_to_no_rain"][label] = {
+                "ratio": ratio.tolist(),
+                "low": lo.tolist(),
+                "high": hi.tolist(),
+            }
+    return out
+
+
+def year_fit(model_params: dict, days: float) -> dict:
+    """A year of 2-min virtual intake with rain: the chosen model (auto) with every input, fit and latency."""
+    from wetwell.forecast.forecaster import Forecaster
+    from wetwell.forecast.io import virtual_intake_and_rain
+    from wetwell.station.intake import RainGauge
+
+    model = load_station(ROOT / "stations" / "default.yaml").virtual.intake
+    s, rain = virtual_intake_and_rain(
+        model, "2023-01-01", days, 120.0, np.random.default_rng(2024), gauge=RainGauge()
+    )
+    feats = (*ft.all_features(3), *ft.rain_names((1.0, 3.0, 12.0), forecast=True))
+    out = {"days": days}
+    for kind in ("gbt", "auto"):
+        f = Forecaster(kind, horizon=20, n_lags=3, features=feats, params=model_params, calibration_frac=0.2)
+        t, c = time.perf_counter(), time.process_time()
+        f.fit(s, exog=rain)
+        out[kind] = {"fit_s": time.perf_counter() - t, "fit_cpu_s": time.process_time() - c}
+        w, r, fc = s.to_numpy(), rain["rain_mm_h"].to_numpy(), rain["rain_fc_mm_h"].to_numpy()
+        need = f.history_steps
+        lat = []
+        for i in np.random.default_rng(0).integers(need, len(w) - 21, size=320):
+            t = time.perf_counter()
+            f.predict_one(w[i - need + 1 : i + 1], s.index[i], r[i - need + 1 : i + 1], fc[i + 1 : i + 21])
+            lat.append(time.perf_counter() - t)
+        ms = 1e3 * np.asarray(lat[20:])
+        out[kind].update(
+            {
+                "predict_one_median_ms": float(np.median(ms)),
+                "predict_one_p95_ms": float(np.percentile(ms, 95)),
+            }
+        )
+        print(f"[year] {kind}: {out[kind]}", flush=True)
+    return out
+
+
+def _interval(d: dict, a: int) -> str:
+    return f"{d['ratio'][a]:.3f} [{d['low'][a]:.3f}, {d['high'][a]:.3f}]"
+
+
+def study_markdown(
+    results: list[dict], rain: dict | None, year: dict | None, args: argparse.Namespace
+) -> str:
+    lines = [
+        "# Forecast study (issue 21): calibration, per-lead choice, rain, the peer",
+        "",
+        f"Produced by `benchmarks/bench_forecast.py --study --study-days {args.study_days}` "
+        f"{'--year-fit ' if year else ''}on a shared 2-core machine (load average at start "
+        f"{results[0]['load']}). Each series: virtual-station intake generator, meter noise 1.5 %, "
+        "8 gaps of 3 h (NaN); first 70 % in sample (the latest 20 % of it calibrates), issue times every H "
+        "steps in the last 30 % scored when their inputs and all H targets are valid. Intervals: 95 % "
+        "day-block bootstrap (1000 resamples of whole days). Ratios < 1 favour the first named.",
+        "",
+    ]
+    for r in results:
+        c, cmp = r["case"], r["cmp"]
+        info = cmp["info"]
+        lines += [
+            f"## {c['label']} ({info['days']:.0f} days, step {c['step_s']:g} s, H = {c['horizon']}, "
+            f"time zone {c['tz']})",
+            "",
+            f"{info['fit_rows']} in-sample rows, {info['n_issues']} scored issue times "
+            f"({info['issues_skipped_for_gaps']} skipped for gaps, {info['missing_steps']} missing steps); "
+            f"lags {r['n_lags']}; GBT `{json.dumps(info['params'])}` on both sides; "
+            f"auto's GBT weight per lead: {cmp['ours']['auto'].get('weight_gbt_per_lead')}.",
+            "",
+            "| lead | worst calibration gbt / auto / skforecast (points) | CRPS / persistence MAE, gbt | "
+            "auto | CRPS gbt / skforecast | auto / skforecast |",
+            "|---|---|---|---|---|---|",
+        ]
+        g, au = cmp["ours"]["gbt"], cmp["ours"]["auto"]
+        p = cmp["peer"][0] if cmp["peer"] else None
+        for a in range(c["horizon"]):
+            peer_cal = f"{p['worst_calibration_points_per_lead'][a]:.1f}" if p else "–"
+            vs_g = _interval(p["ours_over_peer"]["gbt"], a) if p else "–"
+            vs_a = _interval(p["ours_over_peer"]["auto"], a) if p else "–"
+            lines.append(
+                f"| {a + 1} | {g['worst_calibration_points_per_lead'][a]:.1f} / "
+                f"{au['worst_calibration_points_per_lead'][a]:.1f} / {peer_cal} | "
+                f"{_interval(g['crps_over_persistence_mae'], a)} | {_interval(au['crps_over_persistence_mae'], a)} | "
+                f"{vs_g} | {vs_a} |"
+            )
+        lines += [
+            "",
+            f"Fit: gbt {g['fit_s']:.0f} s, auto {au['fit_s']:.0f} s"
+            + (f", skforecast {p['fit_s']:.0f} s" if p else "")
+            + f"; predict_one median gbt {g['predict_one_median_ms']:.2f} ms, auto {au['predict_one_median_ms']:.2f} ms."
+            + ("" if p else f" {cmp['peer_note']}"),
+            "",
+        ]
+    if rain:
+        lines += [
+            "## Rain on the virtual station (2 min): CRPS gain per lead",
+            "",
+            f"Calibrated GBT, same split (every valid issue row of the last 30 %: {rain['scored_rows']} rows); "
+            "past rain = gauge sums over 1, 3, 12 h; rain forecast = forecast depth from issue to target time "
+            "(the virtual station's noisy forecast: storms moved by N(0, 0.5 h), amounts x lognormal(0.4), "
+            "10 % missed). Ratio to the GBT without rain, 95 % day-block interval; gain = 1 − ratio.",
+            "",
+            "| lead | CRPS no rain (m³/h) | past rain / no rain | past rain + forecast / no rain |",
+            "|---|---|---|---|",
+        ]
+        base = rain["crps_per_lead_m3h"]["no rain"]
+        for a in range(len(base)):
+            lines.append(
+                f"| {a + 1} | {base[a]:.0f} | {_interval(rain['ratio_to_no_rain']['past rain'], a)} | "
+                f"{_interval(rain['ratio_to_no_rain']['past rain + rain forecast'], a)} |"
+            )
+        t = rain["timing"]
+        lines += [
+            "",
+            "predict_one with all inputs (median): "
+            + ", ".join(f"{k} {v['predict_one_median_ms']:.2f} ms" for k, v in t.items()),
+            "",
+        ]
+    if year:
+        lines += [
+            f"## A year's fit ({year['days']:g} days of 2-min data, H = 20, 7 quantiles, rain inputs)",
+            "",
+            "| model | fit wall (s) | fit CPU (s) | predict_one median / p95 (ms) |",
+            "|---|---|---|---|",
+            *[
+                f"| {k} | {year[k]['fit_s']:.0f} | {year[k]['fit_cpu_s']:.0f} | "
+                f"{year[k]['predict_one_median_ms']:.2f} / {year[k]['predict_one_p95_ms']:.2f} |"
+                for k in ("gbt", "auto")
+            ],
+            "",
+        ]
+    return "\n".join(lines)
+
+
+def run_study(args: argparse.Namespace) -> None:
+    """The issue-21 study on three series; writes ``benchmarks/results/forecast_study.md`` and ``.json``."""
+    from wetwell.forecast.io import virtual_intake_and_rain
+    from wetwell.forecast.models import GBT_DEFAULTS
+    from wetwell.station.intake import RainGauge
+
+    base_model = load_station(ROOT / "stations" / "default.yaml").virtual.intake
+    quantiles = [0.05, 0.1, 0.25, 0.5, 0.75, 0.9, 0.95]
+    results, rain_res = [], None
+    for j, case in enumerate(STUDY_CASES):
+        if args.study_only and case["label"] not in args.study_only:
+            continue
+        model = base_model.model_copy(update=case["intake"])
+        days = args.study_days * {120.0: 1, 900.0: 3, 3600.0: 6}[case["step_s"]]
+        s, rain = virtual_intake_and_rain(
+            model,
+            "2023-01-01",
+            days,
+            case["step_s"],
+            np.random.default_rng(100 + j),
+            gauge=RainGauge() if case["rain"] else None,
+            timezone=case["tz"],
+        )
+        s = with_gaps(s, 8, 3.0, np.random.default_rng(200 + j))
+        n_fit = int(0.7 * len(s))
+        params = {**GBT_DEFAULTS, "min_data_in_leaf": int(min(500, max(20, n_fit // 100)))}
+        n_lags = 4
+        print(f"[study] {case['label']}: {len(s)} rows", flush=True)
+        cmp = peer(
+            s,
+            n_lags,
+            case["horizon"],
+            quantiles,
+            params,
+            args.work / f"study{j}",
+            None,
+            args.peer_issues,
+            timezone=case["tz"],
+            ours_kinds=("gbt", "auto"),
+            calibration_frac=0.2,
+        )
+        results.append({"case": case, "cmp": cmp, "n_lags": n_lags, "load": load_avg()})
+        if case["rain"] and rain is not None:
+            print("[study] rain gains", flush=True)
+            rain_res = rain_gains(s, rain, 3, case["horizon"], quantiles, params, case["tz"])
+    year = year_fit({**GBT_DEFAULTS}, 365.0) if args.year_fit else None
+    out = ROOT / "benchmarks" / "results" / "forecast_study.md"
+    out.write_text(study_markdown(results, rain_res, year, args))
+    (out.with_suffix(".json")).write_text(
+        json.dumps({"results": results, "rain": rain_res, "year": year}, indent=1, default=str)
+    )
+    print(f"wrote {out}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--days", type=float, default=365.0, help="2-min case; the GBT fit is timed at this size")
@@ -476,7 +872,14 @@ def main() -> None:
     ap.add_argument(
         "--resume", action="store_true", help="reuse models saved by a stopped run (skips episodes)"
     )
+    ap.add_argument("--study", action="store_true", help="the issue-21 study instead (forecast_study.md)")
+    ap.add_argument("--study-days", type=float, default=30.0, help="2-min days; 15-min x3, 1-h x6")
+    ap.add_argument("--study-only", nargs="*", default=None, help="labels of the study cases to run")
+    ap.add_argument("--year-fit", action="store_true", help="with --study: time a year's fit with rain")
     args = ap.parse_args()
+    if args.study:
+        run_study(args)
+        return
     t_run = time.perf_counter()
     info = machine()
     model = load_station(ROOT / "stations" / "default.yaml").virtual.intake

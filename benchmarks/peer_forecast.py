@@ -3,9 +3,13 @@
 Called by ``bench_forecast.py`` as ``.venv-peer/bin/python benchmarks/peer_forecast.py DIR``.
 Reads what our side wrote into ``DIR``:
 
-* ``series.parquet``: ``time_ns`` (epoch ns, UTC), ``inflow_m3h`` [m³/h] and the exogenous
+* ``series.parquet``: ``time_ns`` (epoch ns, UTC), ``inflow_m3h`` [m³/h], the exogenous
   columns named in the spec, computed by our feature code and aligned to each row's own
-  time (the calendar of that time, the value 24 h before it);
+  time (the calendar of that time, the value 24 h before it), and ``train_weight``: 0 for
+  every row whose lags, exogenous values or targets could touch a gap of the record
+  (gaps are filled forward in ``inflow_m3h``, as our side fills them at issue time, and
+  then weighted out of the fit through skforecast's ``weight_func``: the rows our side
+  drops are the rows this side ignores);
 * ``spec.json``: ``step_s``, ``lags``, ``steps`` (H), ``quantiles``, ``exog`` (column names),
   ``lgbm_params`` (scikit-learn names), ``fit_rows`` (rows ``[0, fit_rows)`` are in sample),
   ``issues`` (row positions of the out-of-sample issue times), ``configs`` (a label and
@@ -57,6 +61,12 @@ def main(folder: Path) -> None:
     index.freq = pd.tseries.frequencies.to_offset(pd.Timedelta(seconds=float(spec["step_s"])))
     y = pd.Series(frame["inflow_m3h"].to_numpy(dtype=float), index=index, name="inflow_m3h")
     exog = pd.DataFrame({c: frame[c].to_numpy(dtype=float) for c in spec["exog"]}, index=index)
+    weight = pd.Series(frame["train_weight"].to_numpy(dtype=float), index=index)
+    has_gaps = bool((weight == 0).any())
+
+    def weight_func(idx: pd.Index) -> np.ndarray:
+        return weight.reindex(idx).fillna(0.0).to_numpy()
+
     n_fit, lags, steps = int(spec["fit_rows"]), int(spec["lags"]), int(spec["steps"])
     quantiles = [float(q) for q in spec["quantiles"]]
 
@@ -74,7 +84,9 @@ def main(folder: Path) -> None:
                 **spec["lgbm_params"],
                 **config["lgbm"],
             )
-            f = ForecasterDirect(estimator=est, steps=steps, lags=lags)
+            f = ForecasterDirect(
+                estimator=est, steps=steps, lags=lags, weight_func=weight_func if has_gaps else None
+            )
             f.fit(y=y.iloc[:n_fit], exog=exog.iloc[:n_fit])
             forecasters.append(f)
         fit_s, fit_cpu_s = time.perf_counter() - t, _cpu_s() - c

@@ -260,6 +260,21 @@ class ScadaMap(_Strict):
     gap_tolerance_s: float = Field(600.0, gt=0, description="longest gap bridged by resampling")
 
 
+class RainSource(_Strict):
+    """Rain for the intake forecast (optional): a gauge and, if there is one, a rain forecast [mm/h].
+
+    Read from ``file`` (CSV or Parquet with a UTC ``timestamp`` column, any step; a
+    relative path is taken from the station file's folder), or from the grid the ingest
+    wrote when ``file`` is None. Past sums over ``windows_h`` and the forecast depth up to
+    each lead become forecast features (``docs/forecast.md``).
+    """
+
+    file: str | None = None
+    column: str = "rain_mm_h"
+    forecast_column: str | None = Field(None, description="rain forecast intensity [mm/h], e.g. rain_fc_mm_h")
+    windows_h: list[float] = Field(default_factory=lambda: [1.0, 3.0, 12.0], min_length=1)
+
+
 # ---------------------------------------------------------------- virtual station only
 
 
@@ -336,6 +351,7 @@ class Station(_Strict):
     control: Control = Control()
     rules: RuleTuning = RuleTuning()
     scada: ScadaMap = ScadaMap()
+    rain: RainSource | None = None
     virtual: Virtual = Virtual()
 
     @model_validator(mode="after")

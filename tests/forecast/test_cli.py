@@ -72,16 +72,24 @@ def test_fit_and_evaluate_on_15_min_data(tmp_path: Path) -> None:
     )
     assert res.exit_code == 0, res.output
     out = json.loads((report / "forecast.json").read_text())
-    assert set(out) == {"leads", "models"} and out["leads"] == list(range(1, H + 1))
-    assert set(out["models"]) == {"gbt", "lqr", "cond_by_hour", "persistence"}
+    assert set(out) == {"leads", "models", "choice"} and out["leads"] == list(range(1, H + 1))
+    assert set(out["models"]) == {"gbt", "lqr", "cond_by_hour", "persistence", "auto"}
+    weights = out["choice"]["weight_gbt_per_lead"]
+    assert len(weights) == H and set(weights) <= {0.0, 0.5, 1.0}
     for name, m in out["models"].items():
-        assert set(m) == {"mae_m3h", "crps_m3h", "calibration_dev"}
         assert len(m["mae_m3h"]) == H
         if name == "persistence":
+            assert set(m) == {"mae_m3h", "crps_m3h", "calibration_dev"}
             assert m["crps_m3h"] is None and m["calibration_dev"] is None
         else:
-            assert len(m["crps_m3h"]) == H
+            assert {"mae_m3h", "crps_m3h", "calibration_dev", "worst_calibration_points_per_lead"} <= set(m)
+            assert len(m["crps_m3h"]) == H and len(m["worst_calibration_points_per_lead"]) == H
             assert list(m["calibration_dev"]) == ["0.05", "0.10", "0.25", "0.50", "0.75", "0.90", "0.95"]
+            # the worst deviation of a lead bounds the mean deviation over leads at no quantile
+            assert (
+                max(abs(v) for v in m["calibration_dev"].values())
+                <= max(m["worst_calibration_points_per_lead"]) / 100 + 1e-9
+            )
     for name in ("scores_per_lead", "calibration", "sharpness", "ablation", "lag_curve"):
         assert (report / f"{name}.csv").stat().st_size > 0
     for name in ("skill", "lags", "fan_chart"):

@@ -44,11 +44,19 @@ def register(app: typer.Typer) -> None:
         max_rows_gbt: int = typer.Option(0, help="cap on GBT training rows per lead (0 = all)"),
         seed: int = typer.Option(0),
         episodes: bool = typer.Option(True, help="write DIR/forecasts.parquet for the episodes"),
+        station: Path | None = typer.Option(
+            None, "--station", help="station file: its time zone (scada.timestamp.timezone) and rain: section"
+        ),
+        calibration_frac: float = typer.Option(
+            0.2, help="latest share of the in-sample rows that calibrates gbt, lqr and auto (0 = none)"
+        ),
     ) -> None:
-        """Tune and fit gbt, lqr, cond_by_hour and persistence; forecast every episode step."""
+        """Tune and fit gbt, lqr, cond_by_hour, persistence and auto; forecast every episode step."""
+        from wetwell.config import load_station
         from wetwell.forecast.pipeline import fit_suite
 
         try:
+            st = load_station(station) if station is not None else None
             with console.status("fitting forecasters…"):
                 suite = fit_suite(
                     data,
@@ -64,6 +72,10 @@ def register(app: typer.Typer) -> None:
                     seed=seed,
                     episodes=episodes,
                     progress=lambda m: console.log(m),
+                    timezone=st.scada.timestamp.timezone if st is not None else "UTC",
+                    calibration_frac=calibration_frac,
+                    rain=st.rain if st is not None else None,
+                    station_dir=station.parent if station is not None else None,
                 )
         except WetwellError as err:
             console.print(f"[red]error:[/red] {err}")

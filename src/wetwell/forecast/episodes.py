@@ -99,13 +99,15 @@ def episode_forecasts(
     n_folds: int = 3,
     test_model: Forecaster | None = None,
     progress: Callable[[str], None] | None = None,
+    exog: pd.DataFrame | None = None,
 ) -> tuple[pd.DataFrame, dict[str, Any]]:
     """Forecasts for every episode step: columns ``episode_id``, ``step``, ``fc_q25_k1`` …
 
     ``make`` builds an unfitted forecaster (its quantiles must include 0.25, 0.5, 0.75);
     ``test`` marks the out-of-sample grid rows; ``test_model`` (already fitted on the
     training period) serves the test episodes instead of a new fit. Missing inputs
-    are filled from earlier values and counted in the report.
+    are filled from earlier values and counted in the report. ``exog``: the rain frame,
+    when the forecaster reads rain.
     """
     s, step_s = ft.uniform_series(series)
     n = len(s)
@@ -127,7 +129,7 @@ def episode_forecasts(
             return
         at = np.zeros(n, dtype=bool)
         at[pos[sel]] = True
-        _, q, n_imp = model.predict_array(s, at, impute=True)
+        _, q, n_imp = model.predict_array(s, at, impute=True, exog=exog)
         pick = [model.quantiles.index(t) for t in STATE_QUANTILES]
         grid_sorted = np.flatnonzero(at)
         # predict_array returns rows in grid order; map them back to the episode rows.
@@ -139,10 +141,14 @@ def episode_forecasts(
         if progress is not None:
             progress(label)
 
-    history = ft.history_steps(step_s, proto.n_lags)
+    history = ft.history_steps(step_s, proto.n_lags)  # rain windows are at most 24 h too
     is_test = (episodes["split"] == "test").to_numpy()
     if is_test.any():
-        model = test_model if test_model is not None else make().fit(s, training_rows(test, H, history))
+        model = (
+            test_model
+            if test_model is not None
+            else make().fit(s, training_rows(test, H, history), exog=exog)
+        )
         run(model, is_test, "test episodes")
 
     train_eps = episodes[~is_test]
@@ -159,7 +165,7 @@ def episode_forecasts(
                 continue
             block = span_mask(n, pos[rows_ep], episodes.loc[rows_ep, "episode_id"].to_numpy())
             held = block | test
-            model = make().fit(s, training_rows(held, H, history))
+            model = make().fit(s, training_rows(held, H, history), exog=exog)
             run(model, rows_ep, f"train fold {b + 1}/{n_folds}")
 
     frame = pd.DataFrame(out, columns=cols)

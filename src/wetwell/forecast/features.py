@@ -88,12 +88,14 @@ def _rain_window_steps(name: str, step_s: float) -> int:
     try:
         hours = float(name[len("rain_") : -1])
     except ValueError:
-        raise ConfigError(f"unknown feature {name!r}; rain windows are written rain_<hours>h, e.g. rain_3h") from None
-    n = hours * 3600.0 / step_s
-    if hours <= 0 or abs(n - round(n)) > 1e-9:
         raise ConfigError(
-            f"rain window {name!r} is not a positive whole number of {step_s:g} s steps; "
-            "choose windows that are multiples of the grid step"
+            f"unknown feature {name!r}; rain windows are written rain_<hours>h, e.g. rain_3h"
+        ) from None
+    n = hours * 3600.0 / step_s
+    if not 0 < hours <= 24 or abs(n - round(n)) > 1e-9:
+        raise ConfigError(
+            f"rain window {name!r} is not a whole number of {step_s:g} s steps between one step and 24 h; "
+            "choose windows (rain.windows_h) that are multiples of the grid step, at most 24 h"
         )
     return int(round(n))
 
@@ -204,7 +206,9 @@ def local_ns(t_ns: IntArray, timezone: str = "UTC") -> IntArray:
     try:
         idx = pd.DatetimeIndex(t.ravel().astype("datetime64[ns]")).tz_localize("UTC").tz_convert(timezone)
     except Exception as err:  # pytz/zoneinfo raise several types for an unknown zone
-        raise ConfigError(f"time zone {timezone!r} is not known ({err}); use an IANA name like Europe/Lisbon") from None
+        raise ConfigError(
+            f"time zone {timezone!r} is not known ({err}); use an IANA name like Europe/Lisbon"
+        ) from None
     wall = idx.tz_localize(None).as_unit("ns").asi8
     return np.asarray(wall, dtype=np.int64).reshape(t.shape)
 
@@ -266,8 +270,7 @@ def feature_block(
                 shared[name] = np.where(cur != 0, (prev - cur) / cur, np.nan)
         elif name.startswith("rain_") and name != RAIN_FORECAST:
             n = _rain_window_steps(name, step_s)
-            c = depth[EXOG_RAIN]
-            shared[name] = _take(c, idx + 1) - _take(c, idx + 1 - n)
+            shared[name] = depth[EXOG_RAIN].window(idx + 1 - n, idx + 1)
         elif name not in (*CALENDAR, "day_lag", RAIN_FORECAST):
             raise ConfigError(
                 f"unknown feature {name!r}; known: lagN, day_lag, cot, god, rain_<X>h, rain_fc, "
@@ -285,19 +288,48 @@ def feature_block(
             elif name == "day_lag":
                 out[a, :, j] = _take(w, idx + k - day)
             elif name == RAIN_FORECAST:
-                c = depth[EXOG_RAIN_FORECAST]
-                out[a, :, j] = _take(c, idx + 1 + k) - _take(c, idx + 1)
+                out[a, :, j] = depth[EXOG_RAIN_FORECAST].window(idx + 1, idx + 1 + k)
     return out
+
+
+# Rain intensities are summed as integers of this unit [mm/h]: a window sum is then exact,
+# whichever row the running sum started from (the batch and the one-row paths start at
+# different rows, and trees split between close values, so float rounding would flip them).
+_RAIN_UNIT_MM_H = 1e-6
+
+
+def _dry_zero(x: FloatArray) -> FloatArray:
+    """An intensity [mm/h] on the 1e-6 grid of the window sums (interpolation residue gone)."""
+    return np.asarray(np.round(x / _RAIN_UNIT_MM_H) * _RAIN_UNIT_MM_H + 0.0, dtype=float)
+
+
+class _RunningRain:
+    """Exact running sums of one rain series: integer units, and a count of missing values."""
+
+    def __init__(self, r_mm_h: FloatArray, step_s: float) -> None:
+        miss = ~np.isfinite(r_mm_h)
+        units = np.round(np.where(miss, 0.0, r_mm_h) / _RAIN_UNIT_MM_H).astype(np.int64)
+        self.units = np.concatenate([[0], np.cumsum(units)])
+        self.missing = np.concatenate([[0], np.cumsum(miss)])
+        self.mm_per_unit = _RAIN_UNIT_MM_H * step_s / 3600.0
+
+    def window(self, lo: IntArray, hi: IntArray) -> FloatArray:
+        """Depth [mm] over rows ``lo … hi-1``; NaN outside the series or over a missing value."""
+        n = self.units.size - 1
+        inside = (lo >= 0) & (hi <= n) & (lo <= hi)
+        out = np.full(lo.shape, np.nan)
+        a, b = lo[inside], hi[inside]
+        ok = (self.missing[b] - self.missing[a]) == 0
+        vals = (self.units[b] - self.units[a]) * self.mm_per_unit
+        out[inside] = np.where(ok, vals, np.nan)
+        return out
 
 
 def _exog_depth(
     exog: dict[str, FloatArray] | None, names: Sequence[str], n: int, step_s: float
-) -> dict[str, FloatArray]:
-    """Cumulative rain depth ``C[j] = Σ_{m<j} r[m]·Δt`` [mm] (length ``n + 1``) of each needed series.
-
-    A window sum is then ``C[b] − C[a]``; a missing value (NaN) makes every window over it NaN.
-    """
-    out: dict[str, FloatArray] = {}
+) -> dict[str, _RunningRain]:
+    """Running sums of each rain series a feature set needs (length ``n``, the grid's)."""
+    out: dict[str, _RunningRain] = {}
     for key in exog_needed(names):
         if exog is None or key not in exog:
             raise DataError(
@@ -306,8 +338,10 @@ def _exog_depth(
             )
         r = np.asarray(exog[key], dtype=float)
         if r.shape != (n,):
-            raise DataError(f"{key} has {r.size} values, the intake grid {n}; align it with rain_on_grid first")
-        out[key] = np.concatenate([[0.0], np.cumsum(r * (step_s / 3600.0))])
+            raise DataError(
+                f"{key} has {r.size} values, the intake grid {n}; align it with rain_on_grid first"
+            )
+        out[key] = _RunningRain(r, step_s)
     return out
 
 
@@ -330,7 +364,9 @@ def rain_on_grid(rain_mm_h: pd.Series, index: pd.DatetimeIndex) -> FloatArray:
     vals = r.to_numpy(dtype=float)
     miss = ~np.isfinite(vals)
     if (vals[~miss] < 0).any():
-        raise DataError(f"the rain series has {int((vals[~miss] < 0).sum())} negative values; rain is >= 0 mm/h")
+        raise DataError(
+            f"the rain series has {int((vals[~miss] < 0).sum())} negative values; rain is >= 0 mm/h"
+        )
     width_h = np.diff(edges) / (_NS_PER_H)
     depth = np.concatenate([[0.0], np.cumsum(np.where(miss, 0.0, vals) * width_h)])
     bad = np.concatenate([[0.0], np.cumsum(miss * np.diff(edges))])
@@ -339,7 +375,7 @@ def rain_on_grid(rain_mm_h: pd.Series, index: pd.DatetimeIndex) -> FloatArray:
     lo, hi = g, g + step
     d = np.interp(hi, edges, depth) - np.interp(lo, edges, depth)
     b = np.interp(hi, edges, bad) - np.interp(lo, edges, bad)
-    out = d / (step / _NS_PER_H)
+    out = _dry_zero(d / (step / _NS_PER_H))
     out[(b > 0) | (lo < edges[0]) | (hi > edges[-1])] = np.nan
     return np.asarray(out, dtype=float)
 

@@ -154,7 +154,9 @@ class Forecaster:
         if not 0.0 <= calibration_frac < 0.9:
             raise ConfigError(f"calibration_frac must lie in [0, 0.9), got {calibration_frac}")
         if kind == "auto" and calibration_frac <= 0:
-            raise ConfigError("kind 'auto' chooses its model per lead on a calibration window; set calibration_frac > 0")
+            raise ConfigError(
+                "kind 'auto' chooses its model per lead on a calibration window; set calibration_frac > 0"
+            )
         self.calibration_frac = float(calibration_frac)
         self.timezone = str(timezone)
         ft.local_ns(np.zeros(1, dtype=np.int64), self.timezone)  # an unknown zone fails here, not mid-fit
@@ -184,8 +186,11 @@ class Forecaster:
     @property
     def history_steps(self) -> int:
         """Recent values ``predict_one`` needs, the issue-time value last."""
-        rain = [ft._rain_window_steps(n, self._step()) for n in self.features if n.startswith("rain_")
-                and n != ft.RAIN_FORECAST]
+        rain = [
+            ft._rain_window_steps(n, self._step())
+            for n in self.features
+            if n.startswith("rain_") and n != ft.RAIN_FORECAST
+        ]
         return max(ft.history_steps(self._step(), self.n_lags), *rain, 2)
 
     @property
@@ -229,7 +234,9 @@ class Forecaster:
             )
         missing = [c for c in need if c not in exog.columns]
         if missing:
-            raise DataError(f"{self.kind}: the rain frame has no column {missing} (found {list(exog.columns)})")
+            raise DataError(
+                f"{self.kind}: the rain frame has no column {missing} (found {list(exog.columns)})"
+            )
         return {c: ft.rain_on_grid(exog[c], index) for c in need}
 
     def fit(
@@ -330,7 +337,7 @@ class Forecaster:
                 for wt in BLEND_WEIGHTS:
                     q = Blend.mix(g, lq, wt)
                     off = _shifts(y, q, taus)
-                    scores[wt] = crps_quantiles(y, rearrange(q + off), taus)
+                    scores[wt] = crps_quantiles(y, rearrange(q + off), self.quantiles)
                 best = min(scores, key=lambda v: scores[v])
                 reg.weight_gbt = best
                 reg.prune()
@@ -496,10 +503,14 @@ class Forecaster:
             out[ft.EXOG_RAIN] = np.concatenate([np.nan_to_num(r[-need:]), np.zeros(self.horizon)])
         if ft.EXOG_RAIN_FORECAST in wanted:
             if ahead is None:
-                raise DataError("predict_one: the rain_fc feature needs rain_forecast_mm_h (next horizon steps)")
+                raise DataError(
+                    "predict_one: the rain_fc feature needs rain_forecast_mm_h (next horizon steps)"
+                )
             f = np.asarray(ahead, dtype=float)
             if f.ndim != 1 or f.size < self.horizon:
-                raise DataError(f"predict_one needs {self.horizon} rain-forecast values [mm/h], got {f.shape}")
+                raise DataError(
+                    f"predict_one needs {self.horizon} rain-forecast values [mm/h], got {f.shape}"
+                )
             out[ft.EXOG_RAIN_FORECAST] = np.concatenate([np.zeros(need), np.nan_to_num(f[: self.horizon])])
         return {k: v[:n] for k, v in out.items()}
 
@@ -528,7 +539,7 @@ class Forecaster:
             at = np.array([a for a, _ in gbts])
             base = np.array([g._offset(x[a : a + 1])[0] for a, g in gbts])
             g_q = np.sort(raw + base[:, None], axis=1)
-            for b, (a, _) in enumerate(gbts):
+            for a, _ in gbts:
                 r = self.regressors[a]
                 weight[a] = r.weight_gbt if isinstance(r, Blend) else 1.0
             q[at] = g_q * weight[at, None]
@@ -603,7 +614,9 @@ def load_forecaster(folder: str | Path, model: str = "gbt") -> Forecaster:
         f.fit_report = man.get("fit_report", {})
         f.calibration = man.get("calibration", {})
         if "offsets_m3h" in man:
-            f.offsets_m3h = np.asarray(man["offsets_m3h"], dtype=float).reshape(len(f.leads), len(f.quantiles))
+            f.offsets_m3h = np.asarray(man["offsets_m3h"], dtype=float).reshape(
+                len(f.leads), len(f.quantiles)
+            )
         f.regressors = [
             load_regressor(f.kind, f.quantiles, path.parent, state, f.params) for state in man["lead_models"]
         ]

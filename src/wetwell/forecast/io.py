@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from wetwell.config import IntakeModel
+from wetwell.config import IntakeModel, RainSource
 from wetwell.errors import DataError
-from wetwell.station.intake import generate_intake
+from wetwell.station.intake import RainGauge, generate_intake
 
 GRID = "grid.parquet"
 EPISODES = "episodes.parquet"
@@ -71,11 +71,83 @@ def virtual_inflow(
 
     The default noise matches ``virtual.recorder.flow_noise_frac`` of the default station.
     """
+    return virtual_intake_and_rain(model, start, days, step_s, rng, meter_noise_frac)[0]
+
+
+def virtual_intake_and_rain(
+    model: IntakeModel,
+    start: str | pd.Timestamp,
+    days: float,
+    step_s: float,
+    rng: np.random.Generator,
+    meter_noise_frac: float = 0.015,
+    gauge: RainGauge | None = None,
+    timezone: str = "UTC",
+) -> tuple[pd.Series, pd.DataFrame | None]:
+    """:func:`virtual_inflow` and, with ``gauge``, its rain frame (``rain_mm_h``, ``rain_fc_mm_h``
+    [mm/h]); ``timezone`` sets the wall clock of the daily rhythm."""
     n = int(round(days * 86400.0 / step_s))
-    frame = generate_intake(model, pd.Timestamp(start), n, step_s, rng)
+    # A child generator (spawning does not advance ``rng``): the intake of a seed is the same
+    # with or without rain.
+    frame = generate_intake(
+        model, pd.Timestamp(start), n, step_s, rng, gauge=gauge, timezone=timezone, gauge_rng=rng.spawn(1)[0]
+    )
     w = frame["inflow_m3h"].to_numpy()
     w = w * (1.0 + meter_noise_frac * rng.standard_normal(n))
-    return pd.Series(w, index=frame.index, name="inflow_m3h")
+    series = pd.Series(w, index=frame.index, name="inflow_m3h")
+    rain = frame[["rain_mm_h", "rain_fc_mm_h"]] if gauge is not None else None
+    return series, rain
+
+
+def load_rain(
+    data_dir: str | Path, source: RainSource, station_dir: str | Path | None = None
+) -> pd.DataFrame:
+    """The rain frame a station's ``rain:`` section names (UTC index; ``rain_mm_h``, ``rain_fc_mm_h``).
+
+    From ``source.file`` (relative to ``station_dir``) or, without one, from the columns
+    of ``DIR/grid.parquet``. Columns are renamed to the canonical ``rain_mm_h`` and
+    ``rain_fc_mm_h``; each keeps its own step (the forecaster puts it on the grid).
+    """
+    wanted = {source.column: "rain_mm_h"}
+    if source.forecast_column:
+        wanted[source.forecast_column] = "rain_fc_mm_h"
+    if source.file:
+        path = Path(source.file)
+        if not path.is_absolute() and station_dir is not None:
+            path = Path(station_dir) / path
+        if not path.is_file():
+            raise DataError(
+                f"{path}: rain file not found (station file, rain.file); fix the path or drop rain:"
+            )
+        frame = pd.read_parquet(path) if path.suffix.lower() in {".parquet", ".pq"} else pd.read_csv(path)
+    else:
+        path = Path(data_dir) / GRID
+        frame = pd.read_parquet(path)
+    missing = [c for c in ("timestamp", *wanted) if c not in frame.columns]
+    if missing:
+        raise DataError(
+            f"{path}: no column {missing} for rain (found {list(frame.columns)[:10]}); set rain.column / "
+            "rain.forecast_column in the station file to the file's names"
+        )
+    ts = pd.to_datetime(frame["timestamp"], utc=True, errors="coerce")
+    if ts.isna().any():
+        rows = np.flatnonzero(ts.isna().to_numpy())[:5].tolist()
+        raise DataError(f"{path}: column 'timestamp' has unparseable values at rows {rows}; use ISO 8601")
+    out = pd.DataFrame(
+        {
+            new: pd.to_numeric(frame[old], errors="coerce").to_numpy(dtype=float)
+            for old, new in wanted.items()
+        },
+        index=pd.DatetimeIndex(ts, name="timestamp"),
+    ).sort_index()
+    if out.index.has_duplicates:
+        raise DataError(f"{path}: duplicate rain time stamps; de-duplicate the file")
+    neg = int((out.to_numpy() < 0).sum())
+    if neg:
+        raise DataError(
+            f"{path}: {neg} negative rain values; rain is >= 0 mm/h (is a missing-value code used?)"
+        )
+    return out
 
 
 def write_virtual_ingest(

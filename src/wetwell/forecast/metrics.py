@@ -67,3 +67,37 @@ def central_pairs(taus: Sequence[float]) -> list[tuple[int, int, float]]:
 def sharpness(q: FloatArray, taus: Sequence[float]) -> dict[float, float]:
     """Mean width [m³/h] of each central interval, keyed by nominal coverage."""
     return {cov: float(np.mean(q[:, hi] - q[:, lo])) for lo, hi, cov in central_pairs(taus)}
+
+
+def crps_rows(y: FloatArray, q: FloatArray, taus: Sequence[float]) -> FloatArray:
+    """CRPS of each row [m³/h], ``(n,)``: the quantile-score approximation before the mean."""
+    return np.asarray(2.0 * pinball(y, q, taus).mean(axis=1), dtype=float)
+
+
+def day_block_ratio(
+    num: FloatArray,
+    den: FloatArray,
+    day: npt.NDArray[np.int64],
+    n_boot: int,
+    rng: np.random.Generator,
+    level: float = 0.95,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Ratio of sums ``Σ num / Σ den`` per column and its day-block bootstrap interval.
+
+    ``num``, ``den`` are ``(n, m)`` scores per scored row (an issue time) and column (a
+    lead); ``day`` labels each row's day. Whole days are resampled with replacement, so
+    the dependence between issue times of one day (storms) stays inside a block. Returns
+    ``(ratio, low, high)``, each ``(m,)``.
+    """
+    num, den = np.atleast_2d(np.asarray(num, dtype=float)), np.atleast_2d(np.asarray(den, dtype=float))
+    _, inv = np.unique(np.asarray(day), return_inverse=True)
+    n_days = int(inv.max()) + 1
+    sum_n = np.zeros((n_days, num.shape[1]))
+    sum_d = np.zeros((n_days, num.shape[1]))
+    np.add.at(sum_n, inv, num)
+    np.add.at(sum_d, inv, den)
+    counts = rng.multinomial(n_days, np.full(n_days, 1.0 / n_days), size=n_boot).astype(float)
+    boot = (counts @ sum_n) / (counts @ sum_d)
+    a = (1.0 - level) / 2.0
+    ratio = sum_n.sum(axis=0) / sum_d.sum(axis=0)
+    return ratio, np.quantile(boot, a, axis=0), np.quantile(boot, 1.0 - a, axis=0)

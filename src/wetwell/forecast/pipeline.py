@@ -6,8 +6,11 @@
        in-sample = the rest, purged by H rows before and one day of history after;
     3. lags by the MAE-versus-lags curve on the in-sample period (or given);
     4. GBT hyper-parameters by Optuna with 3 time-ordered folds on the in-sample period;
-    5. gbt, lqr, cond_by_hour, persistence fitted on the in-sample period, saved to
-       ``MODEL_DIR/<name>/`` with ``forecaster.json``; ``MODEL_DIR/suite.json`` holds the split;
+    5. gbt, lqr, cond_by_hour, persistence and auto fitted on the in-sample period (gbt,
+       lqr and auto calibrated on its latest ``calibration_frac``; auto picks GBT, LQR or
+       their mean per lead there), saved to ``MODEL_DIR/<name>/`` with
+       ``forecaster.json``; ``MODEL_DIR/suite.json`` holds the split, the station's time
+       zone and rain declaration;
     6. ``DIR/forecasts.parquet`` for every episode step (see :mod:`.episodes`).
 
 ``evaluate_suite(DIR, MODEL_DIR, REPORT_DIR)`` scores the saved models on the
@@ -26,6 +29,7 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
+from wetwell.config import RainSource
 from wetwell.errors import ModelError
 from wetwell.forecast import features as ft
 from wetwell.forecast import io, plots, report
@@ -37,6 +41,25 @@ from wetwell.forecast.tuning import choose_lags, lag_curve, time_folds, tune_gbt
 BoolArray = npt.NDArray[np.bool_]
 Progress = Callable[[str], None]
 SUITE = "suite.json"
+# The model behind the episode forecasts (what the controller sees): the paper's GBT,
+# calibrated. `auto` is scored beside it (forecast.json) but costs an LQR fit per fold.
+EPISODE_MODEL = "gbt"
+
+
+def learner_features(n_lags: int, rain: RainSource | None) -> tuple[str, ...]:
+    """The paper's full set, plus the rain features the station declares."""
+    if rain is None:
+        return ft.all_features(n_lags)
+    return (*ft.all_features(n_lags), *ft.rain_names(rain.windows_h, forecast=bool(rain.forecast_column)))
+
+
+def suite_rain(suite: dict[str, Any], data_dir: str | Path) -> pd.DataFrame | None:
+    """The rain frame of a saved suite (None without rain)."""
+    r = suite.get("rain")
+    if not r:
+        return None
+    station_dir = r.pop("station_dir", "") or None
+    return io.load_rain(data_dir, RainSource(**r), station_dir)
 
 
 def _runs(mask: BoolArray, index: pd.DatetimeIndex) -> list[list[str]]:
@@ -81,10 +104,20 @@ def fit_suite(
     episodes: bool = True,
     test_frac: float = 0.25,
     progress: Progress | None = None,
+    timezone: str = "UTC",
+    calibration_frac: float = 0.2,
+    rain: RainSource | None = None,
+    station_dir: str | Path | None = None,
 ) -> dict[str, Any]:
-    """Fit, save and (optionally) forecast the episodes; returns the suite summary."""
+    """Fit, save and (optionally) forecast the episodes; returns the suite summary.
+
+    ``timezone`` (the station's ``scada.timestamp.timezone``) sets the calendar's wall
+    clock; ``rain`` (the station's ``rain:`` section, files relative to ``station_dir``)
+    adds the rain features to gbt, lqr and auto.
+    """
     say = progress or (lambda _m: None)
     t_start = time.perf_counter()
+    exog = io.load_rain(data_dir, rain, station_dir) if rain is not None else None
     raw, counts = io.load_grid_inflow(data_dir)
     series, step_s = ft.uniform_series(raw)
     ft.check_horizon(step_s, horizon)
@@ -130,18 +163,23 @@ def fit_suite(
     fitted: dict[str, Forecaster] = {}
     fit_s: dict[str, float] = {}
     cpu_s: dict[str, float] = {}
+    feats = learner_features(lags, rain)
     for kind in KINDS:
         t0, c0 = time.perf_counter(), time.process_time()
+        learner = kind in ("gbt", "lqr", "auto")
         f = Forecaster(
             kind,
             horizon=horizon,
             quantiles=quantiles,
             n_lags=lags,
-            params=params if kind == "gbt" else None,
+            features=feats if learner else None,
+            params=params if kind in ("gbt", "auto") else None,
             n_jobs=n_jobs,
             seed=seed,
-            max_rows=max_rows_gbt if kind == "gbt" else max_rows_lqr if kind == "lqr" else None,
-        ).fit(series, train)
+            max_rows=max_rows_gbt if kind in ("gbt", "auto") else max_rows_lqr if kind == "lqr" else None,
+            timezone=timezone,
+            calibration_frac=calibration_frac if learner else 0.0,
+        ).fit(series, train, exog=exog)
         fit_s[kind] = time.perf_counter() - t0
         cpu_s[kind] = time.process_time() - c0
         f.save(out / kind, extra={"tuning": tuning if kind == "gbt" else None, "fit_seconds": fit_s[kind]})
@@ -163,24 +201,31 @@ def fit_suite(
         "fit_cpu_seconds": cpu_s,
         "seconds": timings,
         "models": list(KINDS),
+        "timezone": timezone,
+        "calibration_frac": calibration_frac,
+        "rain": None if rain is None else {**rain.model_dump(), "station_dir": str(station_dir or "")},
+        "features": list(feats),
     }
     if episodes and eps is not None:
         say(
             f"episode forecasts: {eps['episode_id'].nunique()} episodes, {len(eps)} steps, {episode_folds} folds"
         )
         t0 = time.perf_counter()
-        test_model = fitted["gbt"] if set(STATE_QUANTILES) <= set(quantiles) else None
+        test_model = fitted[EPISODE_MODEL] if set(STATE_QUANTILES) <= set(quantiles) else None
 
         def make() -> Forecaster:
             return Forecaster(
-                "gbt",
+                EPISODE_MODEL,
                 horizon=horizon,
                 quantiles=STATE_QUANTILES,
                 n_lags=lags,
+                features=feats,
                 params=params,
                 n_jobs=n_jobs,
                 seed=seed,
                 max_rows=max_rows_gbt,
+                timezone=timezone,
+                calibration_frac=calibration_frac,
             )
 
         frame, ep_report = episode_forecasts(
@@ -191,6 +236,7 @@ def fit_suite(
             n_folds=episode_folds,
             test_model=test_model,
             progress=lambda label: say(f"  forecast {label}"),
+            exog=exog,
         )
         path = Path(data_dir) / io.FORECASTS
         frame.to_parquet(path, index=False)
@@ -234,13 +280,20 @@ def evaluate_suite(
     horizon, n_lags = int(suite["horizon"]), int(suite["n_lags"])
     train = training_rows(test, horizon, ft.history_steps(step_s, max(max_lags, n_lags)))
     models = {name: load_forecaster(model_dir, name) for name in suite["models"]}
+    exog = suite_rain(dict(suite), data_dir)
     scores = {}
     for name, f in models.items():
-        scores[name] = report.score_forecaster(f, series, test)
+        scores[name] = report.score_forecaster(f, series, test, exog)
         say(f"scored {name}")
     quantiles = tuple(float(q) for q in suite["quantiles"])
     abl = report.ablation(series, train, test, n_lags, quantiles, max_rows_lqr)
     say("ablation M1-M10 done")
+    rain_tab = None
+    if exog is not None:
+        rain_tab = report.rain_ablation(
+            series, train, test, exog, models["gbt"], suite.get("calibration_frac", 0.2)
+        )
+        say("rain ablation done")
     curve = lag_curve(series, train, test, max_lags=max_lags, max_rows=max_rows_lqr)
     say("lag curve done")
     leads = models["gbt"].leads
@@ -255,11 +308,16 @@ def evaluate_suite(
         "calibration_dev": "empirical minus nominal proportion, as a fraction (0.01 = 1 point), mean over leads",
         "sharpness_m3h": {n: s["sharpness_m3h"] for n, s in scores.items()},
         "excluded_rows_per_lead": {n: [r["n_excluded"] for r in s["per_lead"]] for n, s in scores.items()},
+        "timezone": suite.get("timezone", "UTC"),
     }
-    out = report.write_report(report_dir, leads, scores, {"ablation": abl, "lag_curve": curve}, meta)
+    extra = {"ablation": abl, "lag_curve": curve}
+    if rain_tab is not None:
+        extra["rain_ablation"] = rain_tab
+    choice = {n: f.calibration for n, f in models.items() if f.calibration}
+    out = report.write_report(report_dir, leads, scores, extra, meta, choice)
     tabs = report.tables(scores)
     plots.skill_figure(tabs, out / "skill.png")
     plots.lag_figure(curve, n_lags, out / "lags.png")
-    plots.fan_chart(models["gbt"], series, test, out / "fan_chart.png")
+    plots.fan_chart(models["gbt"], series, test, out / "fan_chart.png", exog)
     say(f"wrote {out}")
-    return report.forecast_json(leads, scores)
+    return report.forecast_json(leads, scores, choice)

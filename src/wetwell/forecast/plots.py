@@ -74,12 +74,14 @@ def storm_issue_rows(series: pd.Series, test: np.ndarray, horizon: int) -> list[
     return [max(0, i - horizon), i, min(w.size - horizon - 1, i + horizon)]
 
 
-def fan_chart(f: Forecaster, series: pd.Series, test: np.ndarray, out: Path) -> Path:
+def fan_chart(
+    f: Forecaster, series: pd.Series, test: np.ndarray, out: Path, exog: pd.DataFrame | None = None
+) -> Path:
     """Quantile fans issued at three times through a storm, with what happened."""
     rows = storm_issue_rows(series, test, f.horizon)
     at = np.zeros(len(series), dtype=bool)
     at[rows] = True
-    times, q, _ = f.predict_array(series, at, impute=True)
+    times, q, _ = f.predict_array(series, at, impute=True, exog=exog)
     step = pd.Timedelta(seconds=float(f.step_s or 0))
     fig, axes = plt.subplots(1, len(rows), figsize=(5 * len(rows), 4), sharey=True)
     n_pairs = len(f.quantiles) // 2

@@ -3,7 +3,9 @@
 ``evaluate`` scores each forecaster per lead on the out-of-sample rows (a row counts
 when the forecast and its target are known and the target also lies out of sample):
 MAE of the median, CRPS (quantile-score approximation, see :mod:`.metrics`),
-calibration deviation per nominal proportion and sharpness per central coverage.
+calibration deviation per nominal proportion (over all leads, per lead, and per
+meteorological season of the issue time in the station's time zone) and sharpness per
+central coverage.
 ``write_report`` writes ``forecast.json`` (the contract shape), CSV tables and PNG figures.
 """
 
@@ -26,36 +28,109 @@ from wetwell.forecast.tuning import score_rows
 BoolArray = npt.NDArray[np.bool_]
 
 
-def score_forecaster(f: Forecaster, series: pd.Series, test: BoolArray) -> dict[str, Any]:
-    """Per-lead MAE and CRPS, calibration and sharpness (averaged over leads) [m³/h]."""
-    q, y, ok = score_rows(f, series, test)
+SEASONS = {12: "DJF", 1: "DJF", 2: "DJF", 3: "MAM", 4: "MAM", 5: "MAM", 6: "JJA", 7: "JJA", 8: "JJA"}
+# Seasons with fewer scored (row, lead) pairs than this are left out of the season table.
+MIN_SEASON_PAIRS = 500
+
+
+def season_of(t_ns: npt.NDArray[np.int64], timezone: str) -> npt.NDArray[np.str_]:
+    """Meteorological season (DJF, MAM, JJA, SON) of epoch-ns times on the station's clock."""
+    month = ft.calendar_of(t_ns, timezone)["month"].astype(int)
+    return np.array([SEASONS.get(int(m), "SON") for m in month])
+
+
+def score_forecaster(
+    f: Forecaster, series: pd.Series, test: BoolArray, exog: pd.DataFrame | None = None
+) -> dict[str, Any]:
+    """Per-lead MAE, CRPS and calibration, per-season calibration, sharpness [m³/h]."""
+    q, y, ok = score_rows(f, series, test, exog)
     taus = f.quantiles
     med = taus.index(0.5) if 0.5 in taus else int(np.argmin(np.abs(np.asarray(taus) - 0.5)))
     rows, cal, sharp = [], [], []
     for a, k in enumerate(f.leads):
         m = ok[:, a]
         ya, qa = y[m, a], q[m, a, :]
-        rows.append(
-            {
-                "lead": k,
-                "n_scored": int(m.sum()),
-                "n_excluded": int((~m).sum()),
-                "mae_m3h": mt.mae(ya, qa[:, med]),
-                "crps_m3h": None if f.point_only else mt.crps_quantiles(ya, qa, taus),
-            }
-        )
+        row: dict[str, Any] = {
+            "lead": k,
+            "n_scored": int(m.sum()),
+            "n_excluded": int((~m).sum()),
+            "mae_m3h": mt.mae(ya, qa[:, med]),
+            "crps_m3h": None if f.point_only else mt.crps_quantiles(ya, qa, taus),
+        }
         if not f.point_only:
-            cal.append(mt.calibration_deviation(ya, qa, taus))
+            dev = mt.calibration_deviation(ya, qa, taus)
+            row["worst_calibration_points"] = float(100 * np.abs(dev).max())
+            row["calibration_dev"] = [round(float(d), 5) for d in dev]
+            cal.append(dev)
             sharp.append(mt.sharpness(qa, taus))
+        rows.append(row)
     out: dict[str, Any] = {"per_lead": rows}
     if f.point_only:
         out["calibration_dev"] = None
         out["sharpness_m3h"] = None
-    else:
-        dev = np.mean(cal, axis=0)
-        out["calibration_dev"] = {f"{t:.2f}": float(d) for t, d in zip(taus, dev, strict=True)}
-        out["sharpness_m3h"] = {f"{c:.2f}": float(np.mean([s[c] for s in sharp])) for c in sharp[0]}
+        out["calibration_by_season"] = None
+        return out
+    dev = np.mean(cal, axis=0)
+    out["calibration_dev"] = {f"{t:.2f}": float(d) for t, d in zip(taus, dev, strict=True)}
+    out["sharpness_m3h"] = {f"{c:.2f}": float(np.mean([s[c] for s in sharp])) for c in sharp[0]}
+    s_uniform, _ = ft.uniform_series(series)
+    issue_ns = pd.DatetimeIndex(s_uniform.index).as_unit("ns").asi8[np.flatnonzero(test)]
+    season = season_of(issue_ns, f.timezone)
+    by_season = {}
+    for name in ("DJF", "MAM", "JJA", "SON"):
+        at = season == name
+        worst = []
+        for a in range(len(f.leads)):
+            m = ok[:, a] & at
+            if m.sum() * len(f.leads) < MIN_SEASON_PAIRS:
+                break
+            worst.append(float(100 * np.abs(mt.calibration_deviation(y[m, a], q[m, a, :], taus)).max()))
+        if len(worst) == len(f.leads):
+            by_season[name] = {"issue_rows": int(at.sum()), "worst_calibration_points_per_lead": worst}
+    out["calibration_by_season"] = by_season
     return out
+
+
+def rain_ablation(
+    series: pd.Series,
+    train: BoolArray,
+    test: BoolArray,
+    exog: pd.DataFrame,
+    gbt: Forecaster,
+    calibration_frac: float,
+) -> pd.DataFrame:
+    """The GBT without rain, with past rain, and with past rain and the rain forecast, per lead.
+
+    Same hyper-parameters, lags, rows and calibration as ``gbt``; columns ``variant``,
+    ``lead``, ``crps_m3h``, ``gain_pct`` (CRPS gain against the variant without rain [%]).
+    """
+    base = ft.all_features(gbt.n_lags)
+    rain = [n for n in gbt.features if n.startswith("rain_") and n != ft.RAIN_FORECAST]
+    variants = {"no rain": base, "past rain": (*base, *rain)}
+    if ft.EXOG_RAIN_FORECAST in exog.columns:
+        variants["past rain + rain forecast"] = (*base, *rain, ft.RAIN_FORECAST)
+    rows = []
+    ref: list[float] = []
+    for label, feats in variants.items():
+        f = Forecaster(
+            "gbt",
+            horizon=gbt.horizon,
+            quantiles=gbt.quantiles,
+            n_lags=gbt.n_lags,
+            features=feats,
+            params=gbt.params,
+            n_jobs=gbt.n_jobs,
+            max_rows=gbt.max_rows,
+            timezone=gbt.timezone,
+            calibration_frac=calibration_frac,
+        ).fit(series, train, exog=exog)
+        per = [r["crps_m3h"] for r in score_forecaster(f, series, test, exog)["per_lead"]]
+        ref = ref or per
+        rows += [
+            {"variant": label, "lead": k, "crps_m3h": c, "gain_pct": 100 * (1 - c / r)}
+            for k, c, r in zip(f.leads, per, ref, strict=True)
+        ]
+    return pd.DataFrame(rows)
 
 
 def ablation(
@@ -90,8 +165,14 @@ def ablation(
     return pd.DataFrame(rows)
 
 
-def forecast_json(leads: list[int], scores: Mapping[str, dict[str, Any]]) -> dict[str, Any]:
-    """The contract shape of ``forecast.json``."""
+def forecast_json(
+    leads: list[int],
+    scores: Mapping[str, dict[str, Any]],
+    calibration: Mapping[str, dict[str, Any]] | None = None,
+) -> dict[str, Any]:
+    """The contract shape of ``forecast.json``: per model ``mae_m3h``, ``crps_m3h``,
+    ``calibration_dev`` (all leads), and, for quantile models, the worst calibration per
+    lead and per season [points]; ``choice`` holds auto's GBT weight per lead."""
     models = {}
     for name, s in scores.items():
         crps = [r["crps_m3h"] for r in s["per_lead"]]
@@ -100,7 +181,22 @@ def forecast_json(leads: list[int], scores: Mapping[str, dict[str, Any]]) -> dic
             "crps_m3h": None if all(c is None for c in crps) else crps,
             "calibration_dev": s["calibration_dev"],
         }
-    return {"leads": leads, "models": models}
+        if s["calibration_dev"] is not None:
+            models[name]["worst_calibration_points_per_lead"] = [
+                r["worst_calibration_points"] for r in s["per_lead"]
+            ]
+            models[name]["calibration_by_season"] = s["calibration_by_season"]
+    out: dict[str, Any] = {"leads": leads, "models": models}
+    auto = (calibration or {}).get("auto")
+    if auto:
+        out["choice"] = {
+            "model": "auto",
+            "weight_gbt_per_lead": [e.get("weight_gbt") for e in auto["per_lead"]],
+            "rule": "per lead, the weight of the GBT in w*GBT + (1-w)*LQR (1 = GBT, 0 = LQR) with the lowest "
+            "CRPS on the calibration window after the conformal shift",
+            "window": auto.get("window"),
+        }
+    return out
 
 
 def tables(scores: Mapping[str, dict[str, Any]]) -> dict[str, pd.DataFrame]:
@@ -133,11 +229,12 @@ def write_report(
     scores: Mapping[str, dict[str, Any]],
     extra_tables: Mapping[str, pd.DataFrame],
     meta: dict[str, Any],
+    calibration: Mapping[str, dict[str, Any]] | None = None,
 ) -> Path:
     """Write ``forecast.json``, ``forecast_meta.json`` and one CSV per table; returns the folder."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "forecast.json").write_text(json.dumps(forecast_json(leads, scores), indent=1))
+    (out / "forecast.json").write_text(json.dumps(forecast_json(leads, scores, calibration), indent=1))
     (out / "forecast_meta.json").write_text(json.dumps(meta, indent=1, default=str))
     for name, frame in {**tables(scores), **extra_tables}.items():
         frame.to_csv(out / f"{name}.csv", index=False)

@@ -52,7 +52,7 @@ def time_folds(rows: BoolArray, n_folds: int = 3, purge: int = 0) -> list[tuple[
 
 
 def score_rows(
-    forecaster: Forecaster, series: pd.Series, rows: BoolArray
+    forecaster: Forecaster, series: pd.Series, rows: BoolArray, exog: pd.DataFrame | None = None
 ) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_]]:
     """Forecasts and observations at ``rows``: ``q (n, H, n_q)``, ``y (n, H)``, ``ok (n, H)``.
 
@@ -60,7 +60,7 @@ def score_rows(
     row is itself selected (so a validation block is scored on its own values only).
     """
     s, _ = ft.uniform_series(series)
-    _, q, _ = forecaster.predict_array(s, rows)
+    _, q, _ = forecaster.predict_array(s, rows, exog=exog)
     w = s.to_numpy(dtype=float)
     idx = np.flatnonzero(rows)
     y = np.stack([ft.targets(w, idx, k) for k in forecaster.leads], axis=1)

@@ -22,7 +22,7 @@ from wetwell.control.base import Controller, Observation
 from wetwell.control.rules import RuleController
 from wetwell.errors import DataError
 from wetwell.plant import Plant
-from wetwell.station.intake import generate_intake
+from wetwell.station.intake import RainGauge, generate_intake
 from wetwell.station.plant import VirtualStation
 from wetwell.station.scada import maintenance_online, record, sampling_shares
 
@@ -106,6 +106,8 @@ class SimulationResult:
     history: pd.DataFrame  # the SCADA record (irregular, noisy)
     trajectory: pd.DataFrame  # the true state, one row per control step, indexed by time
     summary: dict[str, float]
+    # The rain behind the storms (gauge, forecast) [mm/h] on the control grid, if asked for.
+    rain: pd.DataFrame | None = None
 
 
 def summarise(station: Station, history: pd.DataFrame, trajectory: pd.DataFrame) -> dict[str, float]:
@@ -137,20 +139,35 @@ def simulate_history(
     start: str | pd.Timestamp = "2024-01-01",
     inflow_m3h: pd.Series | None = None,
     show_progress: bool = False,
+    gauge: RainGauge | None = None,
 ) -> SimulationResult:
     """Run the virtual station under today's rules for ``days`` and record its SCADA history.
 
     The intake is generated (seeded) unless ``inflow_m3h`` — a measured series [m³/h] with a
     time index — is given, in which case it is averaged onto the control grid and drives the
-    station instead.
+    station instead. With ``gauge`` (generated intake only) the result also holds the rain
+    gauge and rain forecast of its storms (``rain``; drawn from a generator of its own, so
+    the history of a seed does not change).
     """
     rng = np.random.default_rng(seed)
     step_s = station.step_s
     t0 = pd.Timestamp(start)
     t0 = t0.tz_localize("UTC") if t0.tzinfo is None else t0.tz_convert("UTC")
     n = int(round(days * 86400.0 / step_s))
+    rain = None
     if inflow_m3h is None:
-        intake = generate_intake(station.virtual.intake, t0, n, step_s, rng)["inflow_m3h"]
+        frame = generate_intake(
+            station.virtual.intake,
+            t0,
+            n,
+            step_s,
+            rng,
+            gauge=gauge,
+            gauge_rng=np.random.default_rng([seed, 21]),
+        )
+        intake = frame["inflow_m3h"]
+        if gauge is not None:
+            rain = frame[["rain_mm_h", "rain_fc_mm_h"]]
     else:
         grid = pd.date_range(t0, periods=n, freq=pd.Timedelta(seconds=step_s))
         intake = (
@@ -180,7 +197,9 @@ def simulate_history(
         t0 + pd.Timedelta(seconds=step_s), periods=n, freq=pd.Timedelta(seconds=step_s), name="timestamp"
     )
     history = record(station, t0, traj.reset_index(drop=True), online, rng)
-    return SimulationResult(history=history, trajectory=traj, summary=summarise(station, history, traj))
+    return SimulationResult(
+        history=history, trajectory=traj, summary=summarise(station, history, traj), rain=rain
+    )
 
 
 def check_output_format(out: str | Path) -> str:
@@ -194,7 +213,11 @@ def check_output_format(out: str | Path) -> str:
 
 
 def write_history(result: SimulationResult, out: str | Path) -> tuple[Path, Path]:
-    """Write the record (Parquet or CSV by extension) and ``<stem>.summary.json``, atomically."""
+    """Write the record (Parquet or CSV by extension) and ``<stem>.summary.json``, atomically.
+
+    A result with rain also writes ``<stem>.rain.<ext>`` (``timestamp``, ``rain_mm_h``,
+    ``rain_fc_mm_h``), the file a station's ``rain.file`` can name.
+    """
     path = Path(out)
     fmt = check_output_format(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -204,6 +227,15 @@ def write_history(result: SimulationResult, out: str | Path) -> tuple[Path, Path
     else:
         result.history.to_csv(tmp, index=False, date_format="%Y-%m-%dT%H:%M:%SZ")
     tmp.replace(path)
+    if result.rain is not None:
+        rain_path = path.with_name(f"{path.stem}.rain{path.suffix}")
+        frame = result.rain.reset_index()
+        tmp = rain_path.with_name(rain_path.name + ".tmp")
+        if fmt == "parquet":
+            frame.to_parquet(tmp, index=False)
+        else:
+            frame.to_csv(tmp, index=False, date_format="%Y-%m-%dT%H:%M:%SZ")
+        tmp.replace(rain_path)
     summary_path = path.with_name(path.stem + ".summary.json")
     summary_path.write_text(json.dumps(result.summary, indent=2) + "\n")
     return path, summary_path

@@ -183,15 +183,24 @@ def lgbm_sklearn_params(params: dict) -> dict:
     return out
 
 
-def _near_gap(w: np.ndarray, reach: int) -> np.ndarray:
-    """True for rows within ``reach`` steps (either side) of a missing value."""
+def _reads_gap(w: np.ndarray, n_lags: int, horizon: int, day: int) -> np.ndarray:
+    """True for issue rows whose lags, 24-h-before values or targets read a missing value.
+
+    Row ``i`` reads ``i-L+1 … i`` (lags), ``i+1-S … i+H-S`` (the value 24 h before each
+    target) and ``i+1 … i+H`` (targets). The row after each is flagged too: skforecast
+    labels a training row by its first target's time, one step after the issue time.
+    """
     bad = ~np.isfinite(w)
-    if not bad.any():
-        return bad
     c = np.concatenate([[0], np.cumsum(bad)])
     i = np.arange(w.size)
-    lo, hi = np.clip(i - reach, 0, w.size), np.clip(i + reach + 1, 0, w.size)
-    return (c[hi] - c[lo]) > 0
+
+    def any_in(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:  # rows lo … hi inclusive
+        lo, hi = np.clip(lo, 0, w.size), np.clip(hi + 1, 0, w.size)
+        return (c[hi] - c[lo]) > 0
+
+    out = any_in(i - n_lags + 1, i) | any_in(i + 1 - day, i + horizon - day) | any_in(i + 1, i + horizon)
+    out[1:] |= out[:-1]
+    return out
 
 
 def peer(
@@ -216,7 +225,8 @@ def peer(
     scored with our metric functions, each only if its inputs and all H targets are
     valid. Gaps: our side drops the rows whose features or target read one (as the
     project fits); the peer sees the series filled forward with those rows (and every
-    row within lags + H + 1 day of a gap) weighted 0 (``peer_forecast.py``). Features
+    row whose lags, 24-h-before values or targets read a gap) weighted 0
+    (``peer_forecast.py``). Features
     on both sides: lags 1…L and, for the target time, hour, weekday, month (station
     time zone) and the value 24 h before it (``cot``, ``god`` left out of both:
     skforecast has no built-in window feature for them). Every CRPS ratio ours/peer gets
@@ -304,12 +314,14 @@ def peer(
         fit = {"fit_s": time.perf_counter() - t, "fit_cpu_s": time.process_time() - c}
         _, q, n_missing = f.predict_array(s, at)
         assert n_missing == 0
-        lat = []
+        lat, cpu = [], []
         for i in day + issues[:200]:
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.thread_time()
             f.predict_one(w[i - f.history_steps + 1 : i + 1], s.index[i])
             lat.append(time.perf_counter() - t)
+            cpu.append(time.thread_time() - c)
         fit["predict_one_median_ms"] = float(1e3 * np.median(lat))
+        fit["predict_one_cpu_median_ms"] = float(1e3 * np.median(cpu))
         if kind == "auto":
             fit["weight_gbt_per_lead"] = [e.get("weight_gbt") for e in f.calibration["per_lead"]]
         ours[kind] = {**fit, **score(q)}
@@ -334,7 +346,7 @@ def peer(
     filled = pd.Series(w).ffill().bfill().to_numpy()
     t_ns = s.index.as_unit("ns").asi8[day:]
     cal = ft.calendar_of(t_ns, timezone)
-    weight = (~_near_gap(w, n_lags + horizon + day)[day:]).astype(float)
+    weight = (~_reads_gap(w, n_lags, horizon, day)[day:]).astype(float)
     frame = pd.DataFrame(
         {"time_ns": t_ns, "inflow_m3h": filled[day:], **cal, "day_lag": filled[:-day], "train_weight": weight}
     )
@@ -757,7 +769,14 @@ def study_markdown(
             "",
             f"Fit: gbt {g['fit_s']:.0f} s, auto {au['fit_s']:.0f} s"
             + (f", skforecast {p['fit_s']:.0f} s" if p else "")
-            + f"; predict_one median gbt {g['predict_one_median_ms']:.2f} ms, auto {au['predict_one_median_ms']:.2f} ms."
+            + f"; predict_one median gbt {g['predict_one_median_ms']:.2f} ms wall"
+            + (f" ({g['predict_one_cpu_median_ms']:.2f} ms CPU)" if "predict_one_cpu_median_ms" in g else "")
+            + f", auto {au['predict_one_median_ms']:.2f} ms wall"
+            + (
+                f" ({au['predict_one_cpu_median_ms']:.2f} ms CPU)."
+                if "predict_one_cpu_median_ms" in au
+                else "."
+            )
             + ("" if p else f" {cmp['peer_note']}"),
             "",
         ]
@@ -810,7 +829,17 @@ def run_study(args: argparse.Namespace) -> None:
 
     base_model = load_station(ROOT / "stations" / "default.yaml").virtual.intake
     quantiles = [0.05, 0.1, 0.25, 0.5, 0.75, 0.9, 0.95]
-    results, rain_res = [], None
+    results: list[dict] = []
+    rain_res = None
+    out = ROOT / "benchmarks" / "results" / "forecast_study.md"
+
+    def write(results: list[dict], rain_res: dict | None, year: dict | None) -> None:
+        out.write_text(study_markdown(results, rain_res, year, args))
+        out.with_suffix(".json").write_text(
+            json.dumps({"results": results, "rain": rain_res, "year": year}, indent=1, default=str)
+        )
+        print(f"wrote {out}", flush=True)
+
     for j, case in enumerate(STUDY_CASES):
         if args.study_only and case["label"] not in args.study_only:
             continue
@@ -844,16 +873,13 @@ def run_study(args: argparse.Namespace) -> None:
             calibration_frac=0.2,
         )
         results.append({"case": case, "cmp": cmp, "n_lags": n_lags, "load": load_avg()})
+        write(results, rain_res, None)  # after each case: a stopped run keeps what it measured
         if case["rain"] and rain is not None:
             print("[study] rain gains", flush=True)
             rain_res = rain_gains(s, rain, 3, case["horizon"], quantiles, params, case["tz"])
+            write(results, rain_res, None)
     year = year_fit({**GBT_DEFAULTS}, 365.0) if args.year_fit else None
-    out = ROOT / "benchmarks" / "results" / "forecast_study.md"
-    out.write_text(study_markdown(results, rain_res, year, args))
-    (out.with_suffix(".json")).write_text(
-        json.dumps({"results": results, "rain": rain_res, "year": year}, indent=1, default=str)
-    )
-    print(f"wrote {out}")
+    write(results, rain_res, year)
 
 
 def main() -> None:

@@ -58,7 +58,7 @@ class StepModel(Protocol):
         ...
 
     def next_level(self, level_m: FloatArray, inflow_m3h: float, outflow_m3h: FloatArray) -> FloatArray:
-        """End-of-step level [m] for levels and outflows of shape (L, A)."""
+        """End-of-step level [m], (L, A), for levels (L, 1) or (L, A) and outflows (L, A)."""
         ...
 
 
@@ -153,18 +153,42 @@ class PerfectInformationOptimum:
             self._tables[key] = (frac, q, energy, feasible)
         return self._tables[key]
 
+    def interp_value(self, level_m: FloatArray, value_kwh: FloatArray) -> FloatArray:
+        """``np.interp(level_m, self.levels_m, value_kwh)`` on the uniform grid, by index arithmetic
+        (no search: the DP's inner loop spends most of its time here)."""
+        lv = self.levels_m
+        x = np.clip((level_m - lv[0]) * (1.0 / (lv[1] - lv[0])), 0.0, lv.size - 1.0)
+        i = np.minimum(x.astype(np.intp), lv.size - 2)
+        w = x - i
+        lo = value_kwh[i]
+        return lo + w * (value_kwh[i + 1] - lo)
+
     def _out_of_band(self, level: FloatArray) -> FloatArray:
         lv = self.station.levels
         return ((level > lv.alarm_m - self.alarm_margin_m) | (level < lv.band_low_m)).astype(float)
 
-    def _backward(self, q_in: FloatArray, avail: BoolArray) -> FloatArray:
+    def backward(
+        self, inflow_m3h: npt.ArrayLike, online: npt.ArrayLike, terminal_kwh: npt.ArrayLike | None = None
+    ) -> FloatArray:
+        """Cost-to-go tables (N + 1, L) [kWh] for an intake series (N,) and online pumps (N, n_pumps).
+
+        ``terminal_kwh`` (L,) is the value of ending at each grid level (0 when not given): the
+        receding-horizon controller (:mod:`wetwell.control.mpc`) prices the water left in the tank
+        there.
+        """
+        q_in = np.asarray(inflow_m3h, dtype=float)
+        avail = np.asarray(online, dtype=bool)
         n = q_in.size
         value = np.zeros((n + 1, self.levels_m.size))
+        if terminal_kwh is not None:
+            value[n] = np.asarray(terminal_kwh, dtype=float)
         lv = self.levels_m
         for t in range(n - 1, -1, -1):
             _, q, energy, feasible = self._table(avail[t])
-            nxt = self.model.next_level(np.broadcast_to(lv[:, None], q.shape), float(q_in[t]), q)
-            cost = energy + self.alarm_cost_kwh * self._out_of_band(nxt) + np.interp(nxt, lv, value[t + 1])
+            nxt = self.model.next_level(lv[:, None], float(q_in[t]), q)  # broadcasts to (L, A)
+            cost = (
+                energy + self.alarm_cost_kwh * self._out_of_band(nxt) + self.interp_value(nxt, value[t + 1])
+            )
             cost[:, ~feasible] = np.inf
             value[t] = cost.min(axis=1)
         return value
@@ -181,11 +205,11 @@ class PerfectInformationOptimum:
         """
         q_in = np.asarray(inflow_m3h, dtype=float)
         avail = np.asarray(online, dtype=bool)
-        value = self._backward(q_in, avail)
+        value = self.backward(q_in, avail)
         coarse = PerfectInformationOptimum(
             self.model, self.level_step_m, self.power_levels[::2], self.alarm_cost_kwh, self.alarm_margin_m
         )
-        v_coarse = coarse._backward(q_in, avail)
+        v_coarse = coarse.backward(q_in, avail)
         l0 = self.station.levels.setpoint_m if initial_level_m is None else initial_level_m
         _, e_fine = self.split_cost(float(np.interp(l0, self.levels_m, value[0])))
         _, e_coarse = self.split_cost(float(np.interp(l0, coarse.levels_m, v_coarse[0])))
@@ -210,18 +234,27 @@ class PerfectInformationOptimum:
         Outflow and energy at ``level_m`` are interpolated between the two grid rows of the
         table around it, so acting costs no model evaluation.
         """
+        frac, cost = self.action_costs(plan.value_kwh[t + 1], level_m, inflow_m3h, online)
+        return frac[int(np.argmin(cost))]
+
+    def action_costs(
+        self, value_next_kwh: FloatArray, level_m: float, inflow_m3h: float, online: BoolArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """Every action's set-points (A, n_pumps) and its stage cost + value of the next level (A,).
+
+        ``value_next_kwh`` (L,) is the cost-to-go on the level grid after this step; infeasible
+        actions cost ``inf``.
+        """
         frac, q_tab, e_tab, feasible = self._table(online)
-        lv = plan.levels_m
+        lv = self.levels_m
         i = int(np.clip(np.searchsorted(lv, level_m) - 1, 0, lv.size - 2))
         w = float(np.clip((level_m - lv[i]) / (lv[i + 1] - lv[i]), 0.0, 1.0))
         q = (1 - w) * q_tab[i] + w * q_tab[i + 1]
         energy = (1 - w) * e_tab[i] + w * e_tab[i + 1]
         nxt = self.model.next_level(np.full((1, q.size), level_m), inflow_m3h, q[None, :])[0]
-        cost = (
-            energy + self.alarm_cost_kwh * self._out_of_band(nxt) + np.interp(nxt, lv, plan.value_kwh[t + 1])
-        )
+        cost = energy + self.alarm_cost_kwh * self._out_of_band(nxt) + self.interp_value(nxt, value_next_kwh)
         cost[~feasible] = np.inf
-        return frac[int(np.argmin(cost))]
+        return frac, cost
 
 
 class OptimumController:

@@ -8,6 +8,7 @@ import pytest
 from wetwell.control.base import Observation
 from wetwell.control.mpc import ModelPredictiveController
 from wetwell.control.optimum import OptimumController, PerfectInformationOptimum, assign_online
+from wetwell.control.rules import RuleController
 from wetwell.station.intake import generate_intake
 from wetwell.station.plant import PhysicsStepModel, VirtualStation
 from wetwell.station.simulate import run_closed_loop
@@ -33,9 +34,10 @@ def test_perfect_forecast_and_whole_horizon_is_the_optimum(station, model, storm
     the optimum's own decisions: the same trajectory to the last bit."""
     q, online = storm_hours
     level0 = 6.6
-    opt = OptimumController(PerfectInformationOptimum(model), q, online, level0)
-    ref = run_closed_loop(VirtualStation(station), opt, q, online, level0)
     mpc = ModelPredictiveController(model, terminal_kwh_per_m3=0.0)
+    dp = PerfectInformationOptimum(model, mpc.dp.level_step_m, mpc.dp.power_levels)
+    opt = OptimumController(dp, q, online, level0)
+    ref = run_closed_loop(VirtualStation(station), opt, q, online, level0)
     got = run_closed_loop(VirtualStation(station), mpc, q, online, level0, lambda k: q[None, k + 1 :])
     np.testing.assert_array_equal(got["level_m"].to_numpy(), ref["level_m"].to_numpy())
     np.testing.assert_array_equal(got["energy_kwh"].to_numpy(), ref["energy_kwh"].to_numpy())
@@ -112,3 +114,23 @@ def test_uniform_grid_interpolation_is_np_interp(model):
     x = rng.uniform(dp.levels_m[0] - 1.0, dp.levels_m[-1] + 1.0, size=(50, 7))
     x[0, :3] = dp.levels_m[[0, -1, 5]]  # grid points and both ends
     np.testing.assert_allclose(dp.interp_value(x, value), np.interp(x, dp.levels_m, value), rtol=1e-12)
+
+
+def test_a_price_per_start_cuts_starts(station, model):
+    """A day of intake: MPC starts pumps far more often than the rules unless starts cost."""
+    n = 360
+    rng = np.random.default_rng(5)
+    q = generate_intake(station.virtual.intake, "2024-02-11", n + 21, station.step_s, rng)["inflow_m3h"]
+    q = q.to_numpy()
+    online = np.ones((n, station.n_pumps), dtype=bool)
+    runs = {}
+    for price in (0.0, 5.0):
+        mpc = ModelPredictiveController(model, replan_every_steps=5, start_cost_kwh=price)
+        runs[price] = run_closed_loop(
+            VirtualStation(station), mpc, q[:n], online, 6.0, lambda k: q[None, k + 1 : k + 21]
+        )
+    free, priced = runs[0.0], runs[5.0]
+    assert priced["starts"].sum() < 0.5 * free["starts"].sum()
+    assert (priced["level_m"] > station.levels.alarm_m).sum() == 0
+    rules = run_closed_loop(VirtualStation(station), RuleController(), q[:n], online, 6.0)
+    assert free["energy_kwh"].sum() < priced["energy_kwh"].sum() < rules["energy_kwh"].sum()

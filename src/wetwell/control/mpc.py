@@ -65,7 +65,15 @@ class ModelPredictiveController:
         Price [kWh/m³] of the water above ``levels.bottom_m`` at the plan's end; ``None`` is the
         model's least energy per m³ at the top of the band; ``0`` switches it off.
     level_step_m, power_levels, alarm_margin_m
-        The DP's grids and planning margin, as for the optimum.
+        The DP's grids and planning margin, as for the optimum; coarser than the optimum's by
+        default (5 cm, power in steps of 0.1): on a day of the default station with perfect
+        forecasts that costs 0.9 % energy against the optimum's grid and plans 3.6× faster
+        (docs/mpc.md).
+    replan_every_steps
+        Plan again after this many steps (or at once when the pumps online change); in between
+        the last plan's cost-to-go tables choose the move from the observed level.
+    start_cost_kwh
+        Price [kWh] of starting a stopped pump, charged on the move being taken (0: none).
     """
 
     def __init__(
@@ -74,14 +82,22 @@ class ModelPredictiveController:
         horizon_steps: int | None = None,
         uncertainty: Uncertainty = "scenarios",
         terminal_kwh_per_m3: float | None = None,
-        level_step_m: float = 0.02,
-        power_levels: npt.ArrayLike = tuple(np.round(np.arange(0.30, 1.0001, 0.05), 2)),
+        level_step_m: float = 0.05,
+        power_levels: npt.ArrayLike = tuple(np.round(np.arange(0.30, 1.0001, 0.10), 2)),
         alarm_margin_m: float | None = None,
+        replan_every_steps: int = 1,
+        start_cost_kwh: float = 0.0,
     ) -> None:
         if uncertainty not in UNCERTAINTIES:
             raise ValueError(f"uncertainty must be one of {UNCERTAINTIES}, got {uncertainty!r}")
         if horizon_steps is not None and horizon_steps < 1:
             raise ValueError(f"horizon_steps must be at least 1, got {horizon_steps}")
+        if replan_every_steps < 1:
+            raise ValueError(f"replan_every_steps must be at least 1, got {replan_every_steps}")
+        self.replan_every_steps = int(replan_every_steps)
+        if start_cost_kwh < 0 or not np.isfinite(start_cost_kwh):
+            raise ValueError(f"start_cost_kwh must be finite and ≥ 0, got {start_cost_kwh}")
+        self.start_cost_kwh = float(start_cost_kwh)
         self.model = model
         self.station = model.station
         self.horizon_steps = horizon_steps
@@ -94,7 +110,11 @@ class ModelPredictiveController:
         if terminal_kwh_per_m3 < 0 or not np.isfinite(terminal_kwh_per_m3):
             raise ValueError(f"terminal_kwh_per_m3 must be finite and ≥ 0, got {terminal_kwh_per_m3}")
         self.terminal_kwh_per_m3 = float(terminal_kwh_per_m3)
+        self._terminal = self.terminal_value_kwh()
         self.solve_s: list[float] = []
+        self._plan: list[FloatArray] = []  # per scenario: cost-to-go (n, L) after each planned move
+        self._plan_age = 0
+        self._plan_online: BoolArray | None = None
 
     def least_specific_energy_kwh_m3(self, online: BoolArray | None = None) -> float:
         """Least energy per m³ pumped [kWh/m³] over the actions at the top of the band."""
@@ -123,6 +143,7 @@ class ModelPredictiveController:
 
     def reset(self, station: Station) -> None:
         self.solve_s = []
+        self._plan = []
 
     def intake_scenarios(self, obs: Observation) -> FloatArray:
         """(S, N) intake [m³/h] of each planned scenario: now, then the forecast leads."""
@@ -143,20 +164,39 @@ class ModelPredictiveController:
         return np.concatenate([now, leads], axis=1)
 
     def act(self, obs: Observation) -> PumpCommand:
+        """Plan (every ``replan_every_steps`` steps, or when the pumps online change), then take
+        the move that minimises this step's cost plus the plan's cost-to-go, from the observed level.
+
+        Between plans the stored cost-to-go tables act as a feedback policy, as the optimum's do.
+        """
         t0 = time.perf_counter()
-        scenarios = self.intake_scenarios(obs)
         online = np.asarray(obs.online, dtype=bool)
-        n = scenarios.shape[1]
-        terminal = self.terminal_value_kwh()
-        avail = np.broadcast_to(online, (max(n - 1, 1), online.size))
+        stale = (
+            not self._plan
+            or self._plan_age >= self.replan_every_steps
+            or self._plan_age >= self._plan[0].shape[0]
+            or self._plan_online is None
+            or not np.array_equal(online, self._plan_online)
+        )
+        if stale:
+            scenarios = self.intake_scenarios(obs)
+            n = scenarios.shape[1]
+            avail = np.broadcast_to(online, (n - 1, online.size))
+            # per scenario, the cost-to-go after each move of the plan (row 0: after the first)
+            self._plan = [self.dp.backward(row[1:], avail, self._terminal) for row in scenarios]
+            self._plan_age, self._plan_online = 0, online.copy()
+            self.solve_s.append(time.perf_counter() - t0)
         total: FloatArray | None = None
         frac: FloatArray | None = None
-        for row in scenarios:
-            # cost-to-go after the first step, then the first step's cost from the observed level
-            value_next = self.dp.backward(row[1:], avail[: n - 1], terminal)[0] if n > 1 else terminal
-            frac, cost = self.dp.action_costs(value_next, obs.level_m, float(row[0]), online)
+        for value in self._plan:
+            frac, cost = self.dp.action_costs(value[self._plan_age], obs.level_m, obs.inflow_m3h, online)
             total = cost if total is None else total + cost
         assert total is not None and frac is not None
-        choice = frac[int(np.argmin(total))]
-        self.solve_s.append(time.perf_counter() - t0)
-        return PumpCommand(power_frac=choice.copy())
+        if self.start_cost_kwh > 0:
+            # a start must earn its price: charged on the move being taken (pumps now stopped that
+            # it runs), not inside the plan, whose state has no pump on/off
+            stopped = np.asarray(obs.power_kw, dtype=float) <= 0.0
+            starts = ((frac > 0.0) & stopped[None, :]).sum(axis=1)
+            total = total + len(self._plan) * self.start_cost_kwh * starts
+        self._plan_age += 1
+        return PumpCommand(power_frac=frac[int(np.argmin(total))].copy())

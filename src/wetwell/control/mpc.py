@@ -111,7 +111,8 @@ class ModelPredictiveController:
             raise ValueError(f"terminal_kwh_per_m3 must be finite and ≥ 0, got {terminal_kwh_per_m3}")
         self.terminal_kwh_per_m3 = float(terminal_kwh_per_m3)
         self._terminal = self.terminal_value_kwh()
-        self.solve_s: list[float] = []
+        self.solve_s: list[float] = []  # wall time of each plan [s]
+        self.solve_cpu_s: list[float] = []  # CPU time of each plan [s]
         self._plan: list[FloatArray] = []  # per scenario: cost-to-go (n, L) after each planned move
         self._plan_age = 0
         self._plan_online: BoolArray | None = None
@@ -142,7 +143,7 @@ class ModelPredictiveController:
         return np.interp(level_m, tank.level_m, tank.volume_m3)
 
     def reset(self, station: Station) -> None:
-        self.solve_s = []
+        self.solve_s, self.solve_cpu_s = [], []
         self._plan = []
 
     def intake_scenarios(self, obs: Observation) -> FloatArray:
@@ -169,7 +170,7 @@ class ModelPredictiveController:
 
         Between plans the stored cost-to-go tables act as a feedback policy, as the optimum's do.
         """
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         online = np.asarray(obs.online, dtype=bool)
         stale = (
             not self._plan
@@ -186,6 +187,7 @@ class ModelPredictiveController:
             self._plan = [self.dp.backward(row[1:], avail, self._terminal) for row in scenarios]
             self._plan_age, self._plan_online = 0, online.copy()
             self.solve_s.append(time.perf_counter() - t0)
+            self.solve_cpu_s.append(time.process_time() - c0)
         total: FloatArray | None = None
         frac: FloatArray | None = None
         for value in self._plan:

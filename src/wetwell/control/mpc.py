@@ -67,7 +67,7 @@ class ModelPredictiveController:
     level_step_m, power_levels, alarm_margin_m
         The DP's grids and planning margin, as for the optimum; coarser than the optimum's by
         default (5 cm, power in steps of 0.1): on a day of the default station with perfect
-        forecasts that costs 0.9 % energy against the optimum's grid and plans 3.6× faster
+        forecasts that costs 0.8 % energy against the optimum's grid and plans 3.2× faster
         (docs/mpc.md).
     replan_every_steps
         Plan again after this many steps (or at once when the pumps online change); in between

@@ -1,0 +1,204 @@
+"""Model-predictive control: the optimum's dynamic programme on a receding horizon.
+
+At every control step the controller plans the set-points of the next ``horizon_steps``
+steps on a :class:`~wetwell.control.optimum.StepModel` (the learned emulator or the virtual
+station's physics) against the intake forecast it observes, applies the first move and plans
+again at the next step from the level it then observes. It is the perfect-information
+optimum's DP (:class:`~wetwell.control.optimum.PerfectInformationOptimum`: levels on a grid,
+alarm records first, then energy) with two changes that a controller needs:
+
+* **The intake is a forecast.** Step 0 of the plan uses the intake observed now (as every
+  controller's observation does); steps 1 … H use the forecast leads 1 … H. Past the last
+  lead the last forecast value is held. Without a forecast the observed intake is held
+  (persistence).
+* **The horizon ends.** Water left in the tank at the end of the plan must still be pumped:
+  the plan's terminal value prices the volume above the bottom level at
+  ``terminal_kwh_per_m3``. Its default is the least energy per m³ the model reaches at the
+  top of the band (the alarm level less the planning margin), the cheapest any controller can
+  move that water later; a dearer price would make the plan drain the tank early, a price of
+  zero would let it end every plan full.
+
+Uncertainty (``uncertainty``), for an observation with several forecast rows (q25, q50, q75):
+
+* ``"median"`` — certainty-equivalent: plan on the middle row.
+* ``"upper"`` — plan on the last (highest) row: a quantile-based guard of the alarm level, as
+  a chance constraint at that quantile would be.
+* ``"scenarios"`` — one plan per row with a shared first move: the first move minimises the
+  mean over the rows of stage cost plus that row's cost-to-go (a two-stage stochastic
+  programme in which later moves may adapt to the scenario).
+
+``docs/mpc.md`` compares them on the evaluation's test days. The DP needs no warm start: its
+cost is fixed by the grid (levels × actions × horizon), and the outflow/power tables per
+pattern of pumps online are computed once and reused at every step.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+
+from wetwell.config import Station
+from wetwell.control.base import Observation, PumpCommand
+from wetwell.control.optimum import PerfectInformationOptimum, StepModel, assign_online
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+Uncertainty = Literal["median", "upper", "scenarios"]
+UNCERTAINTIES: tuple[Uncertainty, ...] = ("median", "upper", "scenarios")
+
+
+class ModelPredictiveController:
+    """Receding-horizon DP over the level on a step model, driven by the observed forecast.
+
+    Parameters
+    ----------
+    model
+        The model it plans on (emulator or physics), batched over (level, action).
+    horizon_steps
+        Plan length [control steps]; ``None`` uses the forecast's horizon (at least 1).
+    uncertainty
+        How several forecast rows are used (module docstring).
+    terminal_kwh_per_m3
+        Price [kWh/m³] of the water above ``levels.bottom_m`` at the plan's end; ``None`` is the
+        model's least energy per m³ at the top of the band; ``0`` switches it off.
+    level_step_m, power_levels, alarm_margin_m
+        The DP's grids and planning margin, as for the optimum; coarser than the optimum's by
+        default (5 cm, power in steps of 0.1): on a day of the default station with perfect
+        forecasts that costs 0.8 % energy against the optimum's grid and plans 3.2× faster
+        (docs/mpc.md).
+    replan_every_steps
+        Plan again after this many steps (or at once when the pumps online change); in between
+        the last plan's cost-to-go tables choose the move from the observed level.
+    start_cost_kwh
+        Price [kWh] of starting a stopped pump, charged on the move being taken (0: none).
+    """
+
+    def __init__(
+        self,
+        model: StepModel,
+        horizon_steps: int | None = None,
+        uncertainty: Uncertainty = "scenarios",
+        terminal_kwh_per_m3: float | None = None,
+        level_step_m: float = 0.05,
+        power_levels: npt.ArrayLike = tuple(np.round(np.arange(0.30, 1.0001, 0.10), 2)),
+        alarm_margin_m: float | None = None,
+        replan_every_steps: int = 1,
+        start_cost_kwh: float = 0.0,
+    ) -> None:
+        if uncertainty not in UNCERTAINTIES:
+            raise ValueError(f"uncertainty must be one of {UNCERTAINTIES}, got {uncertainty!r}")
+        if horizon_steps is not None and horizon_steps < 1:
+            raise ValueError(f"horizon_steps must be at least 1, got {horizon_steps}")
+        if replan_every_steps < 1:
+            raise ValueError(f"replan_every_steps must be at least 1, got {replan_every_steps}")
+        self.replan_every_steps = int(replan_every_steps)
+        if start_cost_kwh < 0 or not np.isfinite(start_cost_kwh):
+            raise ValueError(f"start_cost_kwh must be finite and ≥ 0, got {start_cost_kwh}")
+        self.start_cost_kwh = float(start_cost_kwh)
+        self.model = model
+        self.station = model.station
+        self.horizon_steps = horizon_steps
+        self.uncertainty: Uncertainty = uncertainty
+        self.dp = PerfectInformationOptimum(
+            model, level_step_m=level_step_m, power_levels=power_levels, alarm_margin_m=alarm_margin_m
+        )
+        if terminal_kwh_per_m3 is None:
+            terminal_kwh_per_m3 = self.least_specific_energy_kwh_m3()
+        if terminal_kwh_per_m3 < 0 or not np.isfinite(terminal_kwh_per_m3):
+            raise ValueError(f"terminal_kwh_per_m3 must be finite and ≥ 0, got {terminal_kwh_per_m3}")
+        self.terminal_kwh_per_m3 = float(terminal_kwh_per_m3)
+        self._terminal = self.terminal_value_kwh()
+        self.solve_s: list[float] = []  # wall time of each plan [s]
+        self.solve_cpu_s: list[float] = []  # CPU time of each plan [s]
+        self._plan: list[FloatArray] = []  # per scenario: cost-to-go (n, L) after each planned move
+        self._plan_age = 0
+        self._plan_online: BoolArray | None = None
+
+    def least_specific_energy_kwh_m3(self, online: BoolArray | None = None) -> float:
+        """Least energy per m³ pumped [kWh/m³] over the actions at the top of the band."""
+        st = self.station
+        top = st.levels.alarm_m - self.dp.alarm_margin_m
+        avail = np.ones(st.n_pumps, dtype=bool) if online is None else np.asarray(online, dtype=bool)
+        frac, feasible = assign_online(self.dp.spec, st.is_vfd, avail)
+        q, p = self.model.outflow_power(np.array([top]), frac, avail)
+        moving = (q[0] > 1e-6) & feasible
+        if not moving.any():
+            raise ValueError(f"{st.name}: no pump combination moves water at {top:.2f} m")
+        return float(np.min(p[0, moving] / q[0, moving]))
+
+    def terminal_value_kwh(self) -> FloatArray:
+        """(L,) value [kWh] of ending the plan at each grid level."""
+        vol = self._volume_m3(self.dp.levels_m)
+        return self.terminal_kwh_per_m3 * (vol - vol[0])
+
+    def _volume_m3(self, level_m: FloatArray) -> FloatArray:
+        """Stored volume [m³] at ``level_m`` from the station file's tank (area or table)."""
+        tank = self.station.tank
+        if tank.plan_area_m2 is not None:
+            return tank.plan_area_m2 * np.asarray(level_m, dtype=float)
+        assert tank.level_m is not None and tank.volume_m3 is not None
+        return np.interp(level_m, tank.level_m, tank.volume_m3)
+
+    def reset(self, station: Station) -> None:
+        self.solve_s, self.solve_cpu_s = [], []
+        self._plan = []
+
+    def intake_scenarios(self, obs: Observation) -> FloatArray:
+        """(S, N) intake [m³/h] of each planned scenario: now, then the forecast leads."""
+        fc = obs.forecast_m3h
+        if fc is None:
+            rows = np.full((1, 1), obs.inflow_m3h)
+        else:
+            rows = np.atleast_2d(np.asarray(fc, dtype=float))
+        n = self.horizon_steps if self.horizon_steps is not None else rows.shape[1] + 1
+        if rows.shape[0] > 1 and self.uncertainty != "scenarios":
+            rows = rows[[rows.shape[0] // 2 if self.uncertainty == "median" else -1]]
+        ahead = n - 1
+        if rows.shape[1] >= ahead:
+            leads = rows[:, :ahead]
+        else:  # past the last lead: hold it
+            leads = np.concatenate([rows, np.repeat(rows[:, -1:], ahead - rows.shape[1], axis=1)], axis=1)
+        now = np.full((rows.shape[0], 1), obs.inflow_m3h)
+        return np.concatenate([now, leads], axis=1)
+
+    def act(self, obs: Observation) -> PumpCommand:
+        """Plan (every ``replan_every_steps`` steps, or when the pumps online change), then take
+        the move that minimises this step's cost plus the plan's cost-to-go, from the observed level.
+
+        Between plans the stored cost-to-go tables act as a feedback policy, as the optimum's do.
+        """
+        t0, c0 = time.perf_counter(), time.process_time()
+        online = np.asarray(obs.online, dtype=bool)
+        stale = (
+            not self._plan
+            or self._plan_age >= self.replan_every_steps
+            or self._plan_age >= self._plan[0].shape[0]
+            or self._plan_online is None
+            or not np.array_equal(online, self._plan_online)
+        )
+        if stale:
+            scenarios = self.intake_scenarios(obs)
+            n = scenarios.shape[1]
+            avail = np.broadcast_to(online, (n - 1, online.size))
+            # per scenario, the cost-to-go after each move of the plan (row 0: after the first)
+            self._plan = [self.dp.backward(row[1:], avail, self._terminal) for row in scenarios]
+            self._plan_age, self._plan_online = 0, online.copy()
+            self.solve_s.append(time.perf_counter() - t0)
+            self.solve_cpu_s.append(time.process_time() - c0)
+        total: FloatArray | None = None
+        frac: FloatArray | None = None
+        for value in self._plan:
+            frac, cost = self.dp.action_costs(value[self._plan_age], obs.level_m, obs.inflow_m3h, online)
+            total = cost if total is None else total + cost
+        assert total is not None and frac is not None
+        if self.start_cost_kwh > 0:
+            # a start must earn its price: charged on the move being taken (pumps now stopped that
+            # it runs), not inside the plan, whose state has no pump on/off
+            stopped = np.asarray(obs.power_kw, dtype=float) <= 0.0
+            starts = ((frac > 0.0) & stopped[None, :]).sum(axis=1)
+            total = total + len(self._plan) * self.start_cost_kwh * starts
+        self._plan_age += 1
+        return PumpCommand(power_frac=frac[int(np.argmin(total))].copy())

@@ -262,10 +262,20 @@ class Forecaster:
         mask = np.ones(w.size, dtype=bool) if rows is None else self._align_rows(rows, series, inflow_m3h)
         idx_all = np.flatnonzero(mask)
         idx, cal_idx = idx_all, idx_all[:0]
+        skipped = ""
         if self.calibration_frac > 0:
             n_cal = int(round(self.calibration_frac * idx_all.size))
             cut = idx_all[idx_all.size - n_cal] if n_cal else w.size
             idx, cal_idx = idx_all[idx_all < cut - self.horizon], idx_all[idx_all >= cut]
+            need_fit, need_cal = 10 * (len(self.features) + 1), 20 * len(self.quantiles)
+            if idx.size < 2 * need_fit or cal_idx.size < need_cal:
+                # too short to spare a calibration window: fit on every row, uncalibrated, and say so
+                skipped = (
+                    f"{idx_all.size} rows are too few to hold out a calibration window "
+                    f"({cal_idx.size} calibration rows, need {need_cal}; {idx.size} fit rows, need "
+                    f"{2 * need_fit}); the quantiles are not calibrated: give more history"
+                )
+                idx, cal_idx = idx_all, idx_all[:0]
         rng = rng or np.random.default_rng(self.seed)
         used, excluded = [], []
         jobs = self.n_jobs if self.kind in ("gbt", "auto") else 1
@@ -301,10 +311,11 @@ class Forecaster:
             "rows_excluded_missing_per_lead": excluded,
             "period": [str(series.index[idx_all[0]]), str(series.index[idx_all[-1]])],
         }
-        self.calibration = {}
-        if self.calibration_frac > 0:
+        self.calibration = {"skipped": skipped} if skipped else {}
+        if self.calibration_frac > 0 and not skipped:
             self._calibrate(w, t0, cal_idx, xg, choose=self.kind == "auto")
-            self.calibration["window"] = [str(series.index[cal_idx[0]]), str(series.index[cal_idx[-1]])]
+            if "skipped" not in self.calibration:
+                self.calibration["window"] = [str(series.index[cal_idx[0]]), str(series.index[cal_idx[-1]])]
         return self
 
     def _calibrate(
@@ -315,21 +326,32 @@ class Forecaster:
         xg: dict[str, FloatArray] | None,
         choose: bool,
     ) -> None:
-        """Per-lead conformal shifts (and, with ``choose``, the blend weight) from rows ``cal_idx``."""
+        """Per-lead conformal shifts (and, with ``choose``, the blend weight) from rows ``cal_idx``.
+
+        A window too short to calibrate every lead (fewer than 20 complete rows per quantile)
+        leaves the model uncalibrated, and ``calibration["skipped"]`` says why: a short history
+        still gets its forecasts, and its report says they are not calibrated.
+        """
         taus = np.asarray(self.quantiles)
         offsets = np.zeros((len(self.leads), taus.size))
         per_lead = []
-        for a, (k, reg) in enumerate(zip(self.leads, self.regressors, strict=True)):
+        rows = []
+        for k in self.leads:
             x = self.design(w, t0, cal_idx, k, xg)
             y = ft.targets(w, cal_idx, k)
             ok = np.isfinite(x).all(axis=1) & np.isfinite(y)
-            n = int(ok.sum())
-            if n < 20 * taus.size:
-                raise DataError(
-                    f"{self.kind}: only {n} complete calibration rows for lead {k}; give more history or a "
-                    "larger calibration_frac"
-                )
-            x, y = x[ok], y[ok]
+            rows.append((x[ok], y[ok]))
+        short = [(k, len(y)) for k, (_, y) in zip(self.leads, rows, strict=True) if len(y) < 20 * taus.size]
+        if short:
+            k, n = short[0]
+            self.calibration = {
+                "skipped": f"only {n} complete calibration rows for lead {k} (need {20 * taus.size}); "
+                "the quantiles are not calibrated: give more history or a larger calibration_frac"
+            }
+            return
+        for a, (k, reg) in enumerate(zip(self.leads, self.regressors, strict=True)):
+            x, y = rows[a]
+            n = len(y)
             entry: dict[str, Any] = {"lead": k, "rows": n}
             if choose and isinstance(reg, Blend):
                 g, lq = reg.members(x)

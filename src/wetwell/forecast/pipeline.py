@@ -191,6 +191,8 @@ def fit_suite(
         f.save(out / kind, extra={"tuning": tuning if kind == "gbt" else None, "fit_seconds": fit_s[kind]})
         fitted[kind] = f
         say(f"fitted {kind}: {len(f.leads)} leads x {len(quantiles)} quantiles in {fit_s[kind]:.1f} s")
+        if "skipped" in f.calibration:
+            say(f"[bold yellow]warning[/]: {kind} is not calibrated: {f.calibration['skipped']}")
 
     suite: dict[str, Any] = {
         "data_dir": str(data_dir),

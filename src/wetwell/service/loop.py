@@ -44,6 +44,7 @@ from wetwell.config import Station
 from wetwell.control.base import Observation, PumpCommand
 from wetwell.control.safety import REASON_CONNECTION, Decision, SafetySupervisor
 from wetwell.errors import ConfigError
+from wetwell.reward import Reward, started_pumps
 from wetwell.service.forecasting import RollingForecast
 from wetwell.service.log import StepRecord, TransitionLog, reward_terms
 from wetwell.service.opcua_client import Backoff, ScadaClient, ScadaUnavailable, StationUnreachable
@@ -85,6 +86,7 @@ class ControlService:
         config: ServiceConfig,
         forecast: RollingForecast | None = None,
         needs_forecasts: bool = False,
+        reward: Reward | None = None,
     ) -> None:
         tagmap.check_against(station)
         if needs_forecasts and forecast is None:
@@ -100,6 +102,10 @@ class ControlService:
         self.config = config
         self.forecast = forecast
         self.needs_forecasts = needs_forecasts
+        # the reward the running policy was trained with (logged beside each state); the paper's
+        # for the rules and for controllers that carry none
+        self.reward = reward if reward is not None else Reward.for_station(station)
+        self._last_power: np.ndarray | None = None  # per pump on the previous valid step [kW]
         self.validator = ReadingValidator(tagmap, config.speedup, station)
         self.backoff = Backoff(config.backoff_initial_s, config.backoff_max_s)
         self._retry_at = 0.0
@@ -183,7 +189,7 @@ class ControlService:
                 else self.forecast.selection.note,
                 "history": self.history_note,
                 "clock_start": str(self.station_time(self.log.next_step)),
-                "reward": "wetwell.emulator.reward.reward with its defaults (c1 = 1, c2 = 0.4)",
+                "reward": self.reward.to_dict(),
             },
         )
         loop = asyncio.get_running_loop()
@@ -370,8 +376,14 @@ class ControlService:
     ) -> None:
         level_ok = readings["level_m"].valid
         power_ok = all(readings[self.station.pump_columns(i)[0]].valid for i in range(self.station.n_pumps))
+        power_now = np.asarray(obs.power_kw, dtype=float)
+        started = (
+            0 if self._last_power is None or not power_ok else int(started_pumps(power_now, self._last_power))
+        )
+        if power_ok:
+            self._last_power = power_now
         r_level, r_power, reward = reward_terms(
-            obs.level_m if level_ok else math.nan, obs.power_kw, self.station
+            obs.level_m if level_ok else math.nan, obs.power_kw, self.station, self.reward, started
         )
         if not power_ok:
             r_power = reward = math.nan

@@ -11,6 +11,7 @@ from wetwell.control.base import Controller
 from wetwell.control.rules import RuleController
 from wetwell.control.safety import SafetySupervisor
 from wetwell.errors import ConfigError
+from wetwell.reward import Reward, load_reward
 from wetwell.service.forecasting import Forecaster, RollingForecast, forecast_selection
 from wetwell.service.lock import open_writer_log
 from wetwell.service.loop import ControlService, ServiceConfig
@@ -44,6 +45,7 @@ def build_service(
     history: Path | None = None,
     clock_start: pd.Timestamp | None = None,
     connect_timeout_s: float | None = None,
+    reward: Reward | None = None,
 ) -> ControlService:
     """A ready-to-run service; every configuration error is raised here, before connecting.
 
@@ -53,12 +55,16 @@ def build_service(
     exactly those rows from the forecaster, or the service is refused here, naming both.
     ``history`` (an export) and the log itself fill the forecast window
     (:meth:`ControlService.prepare`); ``clock_start`` sets the station time of the first step.
+    The logged reward is the one the policy was trained with (its ``reward.json``), ``reward``
+    for a Controller object, the paper's for the rules.
     """
     tagmap = tags if isinstance(tags, TagMap) else load_tagmap(tags, station)
     tagmap.check_against(station)
     if isinstance(policy, str):
         name = policy
         controller = load_controller(policy, station)
+        if reward is None and policy != RULES:
+            reward = load_reward(policy, station)
     else:
         name, controller = type(policy).__name__, policy
     fallback: Controller = controller if name == RULES else RuleController()
@@ -102,6 +108,7 @@ def build_service(
         config,
         forecast=rolling,
         needs_forecasts=needs,
+        reward=reward,
     )
     service.prepare(history)
     return service

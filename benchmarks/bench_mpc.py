@@ -28,9 +28,8 @@ from wetwell.config import Station, default_station_path, load_station  # noqa: 
 from wetwell.control.mpc import UNCERTAINTIES, ModelPredictiveController  # noqa: E402
 from wetwell.control.rules import RuleController  # noqa: E402
 from wetwell.emulator.model import load_emulator  # noqa: E402
-from wetwell.emulator.plant import EmulatorPlant  # noqa: E402
+from wetwell.emulator.plant import EmulatorPlant, EmulatorStepModel  # noqa: E402
 from wetwell.evaluate.scenarios import (  # noqa: E402
-    EmulatorStepModel,
     TestEpisode,
     load_test_episodes,
     run_episode,

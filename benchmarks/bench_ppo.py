@@ -293,7 +293,9 @@ def measure_update_step(obs_dim: int, act_dim: int, budget_s: float = 1.5) -> di
 
     import torch
 
-    from wetwell.control.ppo.torch_ref import torch_loss
+    # the torch reference of the loss lives with the tests it checks (torch is a dev dependency)
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "control" / "ppo"))
+    from torch_ref import torch_loss
 
     flat, mb = _minibatch(layout, np.random.default_rng(0), np.float32)
     for threads in (1, 2):

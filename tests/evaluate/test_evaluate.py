@@ -16,7 +16,16 @@ from wetwell.errors import ModelError
 from wetwell.evaluate.kpis import FIGURES
 from wetwell.evaluate.scenarios import find_policy_runs
 
-SCENARIOS = {"history", "rules", "ppo_none", "ppo_perfect", "ppo_none_raw", "ppo_perfect_raw", "optimum"}
+SCENARIOS = {
+    "history",
+    "rules",
+    "ppo_none",
+    "ppo_perfect",
+    "ppo_none_raw",
+    "ppo_perfect_raw",
+    "mpc_perfect",
+    "optimum",
+}
 
 
 def _invoke(*args: str) -> None:
@@ -82,6 +91,8 @@ def pipeline(tmp_path_factory):
         str(d / "runs"),
         "--out",
         str(d / "report"),
+        "--mpc-replan-every",
+        "6",  # the suite's time; the demo plans every step
     )
     return d, json.loads((d / "report" / "evaluation.json").read_text())
 
@@ -114,6 +125,24 @@ def test_agents_run_supervised_with_the_tag_maps_limits(pipeline):
             # The low-level guard keeps a deployed agent out of dry running on the physics.
             if side == "plant":
                 assert sup["dry_records"] == 0, variant
+
+
+def test_mpc_runs_deployed_beside_ppo(pipeline):
+    """MPC plans on the emulator under the same supervisor, with its plan times reported."""
+    _, doc = pipeline
+    assert doc["mpc"]["uncertainty"] == "upper" and doc["mpc"]["replan_every_steps"] == 6
+    assert doc["mpc"]["start_cost_kwh"] == 0.0  # the tiny runs keep the paper's reward: no start price
+    # no episode forecasts in this folder: the probabilistic MPC is left out, and the report says why
+    assert doc["mpc"]["variants"] == ["perfect"] and "forecast fit" in doc["mpc"]["skipped"]
+    steps = doc["test_steps"] - doc["test_episodes"]
+    sc = doc["scenarios"]
+    for variant in ("perfect",):
+        for side in ("emulator", "plant"):
+            f = sc[f"mpc_{variant}"][side]
+            assert 0 <= f["fallback_steps"] <= steps
+            assert f["plans"] >= steps / 6 and 0 < f["solve_cpu_ms_p50"] <= f["solve_cpu_ms_p99"] < 1000.0
+            # planning ahead on the intake beats holding a fixed level
+            assert f["alarm_records"] <= sc["rules"][side]["alarm_records"], (variant, side)
 
 
 def test_optimum_is_the_yardstick(pipeline):
@@ -209,6 +238,7 @@ def test_same_commands_on_a_three_pump_station_with_15_minute_steps(tmp_path):
         str(tmp_path / "run"),
         "--out",
         str(tmp_path / "rep"),
+        "--no-mpc",
     )
     doc = json.loads((tmp_path / "rep" / "evaluation.json").read_text())
     assert doc["station"] == "small"

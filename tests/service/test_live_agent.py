@@ -67,6 +67,7 @@ class Artifacts:
     history: Path
     forecaster: Path
     policy: Path
+    emulator: Path
     day_start: pd.Timestamp
     day_inflow_m3h: np.ndarray
 
@@ -130,7 +131,13 @@ def artifacts(tmp_path_factory: pytest.TempPathFactory) -> Artifacts:
     n = int(86400 / st.step_s) + RESTART_STEPS
     q = generate_intake(st.virtual.intake, day_start, n, st.step_s, np.random.default_rng(12))
     return Artifacts(
-        st, root / "history.parquet", root / "forecast", root / "run", day_start, q["inflow_m3h"].to_numpy()
+        st,
+        root / "history.parquet",
+        root / "forecast",
+        root / "run",
+        root / "emulator",
+        day_start,
+        q["inflow_m3h"].to_numpy(),
     )
 
 
@@ -259,6 +266,49 @@ def test_policy_in_charge_of_a_calm_day_and_after_a_restart(
     assert first_policy <= 2, [r["reason"] for r in after[:4]]
     policy = load_policy(art.policy / "policy")
     assert policy.meta.forecast is not None and policy.meta.forecast.quantiles == (0.25, 0.5, 0.75)
+
+
+def test_mpc_runs_the_station_through_the_service(
+    artifacts: Artifacts, tagmap: TagMap, pki: Path, tmp_path: Path
+) -> None:
+    """``--policy mpc --emulator DIR``: MPC plans on the fitted emulator with the forecaster's quartiles."""
+    art = artifacts
+    steps = 120
+    db = tmp_path / "mpc.sqlite"
+    server = _server(art, pki, art.station.levels.setpoint_m)
+    with pytest.raises(ConfigError, match="--emulator DIR"):
+        build_service(station=art.station, tags=tagmap, policy="mpc", log=db, endpoint=server.endpoint)
+    service = build_service(
+        station=art.station,
+        tags=tagmap,
+        policy="mpc",
+        emulator=art.emulator,
+        forecaster=art.forecaster,
+        log=db,
+        endpoint=server.endpoint,
+        speedup=SPEEDUP,
+        steps=steps,
+        history=art.history,
+    )
+
+    async def main() -> None:
+        await server.start_endpoint()
+        try:
+            await _lockstep(server, service)
+        finally:
+            await server.stop()
+
+    asyncio.run(main())
+    got = rows(db)
+    assert len(got) == steps
+    share = sum(not r["fallback"] for r in got) / steps
+    assert share >= 0.95, Counter(r["reason"] for r in got if r["fallback"])
+    state = json.loads(got[5]["state_json"])
+    assert np.shape(state["forecast_m3h"]) == (3, HORIZON)  # q25/q50/q75 of the forecaster's 7
+    levels = np.array([r["level_m"] for r in got])
+    lv = art.station.levels
+    assert levels.max() < lv.alarm_m and levels.min() > lv.band_low_m
+    assert all(json.loads(r["written_json"])["kind"] == "power_frac" for r in got if not r["fallback"])
 
 
 def test_service_forecasts_equal_the_evaluations_at_the_same_issue_times(artifacts: Artifacts) -> None:

@@ -1,9 +1,13 @@
-"""``EmulatorPlant``: the learned emulator behind the :class:`wetwell.plant.Plant` interface.
+"""The learned emulator as a plant (``EmulatorPlant``) and as a batched step model (``EmulatorStepModel``).
+
+``EmulatorPlant`` puts the emulator behind the :class:`wetwell.plant.Plant` interface.
 
 Any controller — today's rules (frequency set-points) or a learned policy (power
 set-points) — runs on the emulator with the same ``run_closed_loop`` call as on the
 virtual station. Frequencies become power through the learned frequency→power model;
 power set-points are realised with the drives' semantics (``wetwell.emulator.power``).
+``EmulatorStepModel`` is the :class:`wetwell.control.optimum.StepModel` the optimum and MPC
+plan on: outflow, power and next level for many (level, action) pairs at once.
 """
 
 from __future__ import annotations
@@ -64,3 +68,27 @@ class EmulatorPlant:
             energy_kwh=float(power_kw.sum()) * st.step_s / 3600.0,
             bypass_m3=float(bypass_m3),
         )
+
+
+FloatArray = npt.NDArray[np.float64]
+
+
+class EmulatorStepModel:
+    """The learned emulator on many (level, action) pairs at once, for the optimum's DP."""
+
+    def __init__(self, emulator: Emulator) -> None:
+        self.emulator = emulator
+        self.station = emulator.station
+
+    def outflow_power(
+        self, level_m: FloatArray, power_frac: FloatArray, online: npt.NDArray[np.bool_]
+    ) -> tuple[FloatArray, FloatArray]:
+        n_l, n_a = level_m.size, power_frac.shape[0]
+        h = np.repeat(np.asarray(level_m, dtype=float), n_a)
+        frac = np.tile(power_frac, (n_l, 1))
+        p_kw = self.emulator.power.from_setpoint(frac, np.broadcast_to(online, frac.shape), h)
+        q = self.emulator.outflow_m3h(p_kw, h)
+        return q.reshape(n_l, n_a), p_kw.sum(axis=1).reshape(n_l, n_a)
+
+    def next_level(self, level_m: FloatArray, inflow_m3h: float, outflow_m3h: FloatArray) -> FloatArray:
+        return self.emulator.next_level_m(level_m, inflow_m3h, outflow_m3h)

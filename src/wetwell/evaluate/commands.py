@@ -8,6 +8,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from wetwell.control.mpc import UNCERTAINTIES, Uncertainty
 from wetwell.errors import WetwellError
 
 
@@ -28,6 +29,7 @@ def headline_table(doc: dict, side: str = "emulator") -> Table:
         "starts/day",
         "takeovers/day",
         "saving captured",
+        "plan CPU p99 ms",
     )
     for col in cols:
         table.add_column(col, justify="left" if col == "scenario" else "right")
@@ -43,8 +45,15 @@ def headline_table(doc: dict, side: str = "emulator") -> Table:
             f"{r['starts_per_day']:.1f}",
             "–" if r["takeovers_per_day"] is None else f"{r['takeovers_per_day']:.1f}",
             "–" if r["saving_captured"] is None else f"{r['saving_captured']:.2f}",
+            "–" if r["solve_cpu_ms_p99"] is None else f"{r['solve_cpu_ms_p99']:.0f}",
         )
     return table
+
+
+def _uncertainty(value: str) -> Uncertainty:
+    if value not in UNCERTAINTIES:
+        raise typer.BadParameter(f"--mpc-uncertainty {value!r}: give one of {', '.join(UNCERTAINTIES)}")
+    return value  # type: ignore[return-value]
 
 
 def _pct(v: float | None) -> str:
@@ -71,8 +80,19 @@ def register(app: typer.Typer) -> None:
             "--tags",
             help="the service's tag map whose safety limits the agents run under (default: the built-in one)",
         ),
+        mpc: bool = typer.Option(
+            True, "--mpc/--no-mpc", help="add model-predictive control (planning on the emulator) beside PPO"
+        ),
+        mpc_uncertainty: str = typer.Option(
+            "upper",
+            "--mpc-uncertainty",
+            help="how MPC uses the probabilistic forecast: upper (plan on q75), median, scenarios",
+        ),
+        mpc_replan_every: int = typer.Option(
+            1, "--mpc-replan-every", min=1, help="MPC plans every N steps (between plans its cost-to-go acts)"
+        ),
     ) -> None:
-        """Score rules, PPO and the optimum on the test episodes, on the emulator and the physics."""
+        """Score rules, PPO, MPC and the optimum on the test episodes, on the emulator and the physics."""
         from rich.progress import Progress
 
         from wetwell.evaluate.evaluate import evaluate
@@ -90,6 +110,9 @@ def register(app: typer.Typer) -> None:
                     progress=lambda m: bar.update(task, description=m),
                     sweep_dir=sweep,
                     tags=tags,
+                    mpc=mpc,
+                    mpc_uncertainty=_uncertainty(mpc_uncertainty),
+                    mpc_replan_every=mpc_replan_every,
                 )
         except WetwellError as err:
             console.print(f"[red]error:[/red] {err}")

@@ -7,10 +7,19 @@ from pathlib import Path
 from typing import Any
 
 from wetwell.config import Station, load_station
+from wetwell.control.mpc import Uncertainty
 from wetwell.control.safety import SafetyLimits
+from wetwell.emulator.episodes import FORECASTS_FILE
 from wetwell.emulator.model import load_emulator
 from wetwell.evaluate.report import write_report
-from wetwell.evaluate.scenarios import find_policy_runs, load_test_episodes, run_scenarios
+from wetwell.evaluate.scenarios import (
+    MPC_VARIANTS,
+    MpcSettings,
+    find_policy_runs,
+    load_test_episodes,
+    run_scenarios,
+    start_cost_kwh,
+)
 
 
 def evaluate(
@@ -22,13 +31,18 @@ def evaluate(
     progress: Callable[[str], None] | None = None,
     sweep_dir: str | Path | None = None,
     tags: str | Path | None = None,
+    mpc: bool = True,
+    mpc_uncertainty: Uncertainty = "upper",
+    mpc_replan_every: int = 1,
 ) -> dict[str, Any]:
     """Run every scenario on the test episodes of ``data_dir``; write ``out_dir``; return evaluation.json.
 
     ``station``: the plant's physics (a station file or object); by default the station the
     emulator was fitted for. ``sweep_dir``: a reward sweep whose trade-off joins the report.
     ``tags``: the service's tag map whose ``safety:`` limits the supervised agents run under
-    (default: the built-in one, ``stations/default.tags.yaml``).
+    (default: the built-in one, ``stations/default.tags.yaml``). ``mpc``: add the MPC scenarios
+    (planning on the emulator; ``mpc_uncertainty`` for the probabilistic forecasts, a start
+    priced as the agents' reward prices it, a plan every ``mpc_replan_every`` steps).
     """
     emulator = load_emulator(emulator_dir)
     st = (
@@ -40,11 +54,35 @@ def evaluate(
     )
     limits, tags_path = deployed_limits(st, tags)
     runs = find_policy_runs(run_dirs)
-    episodes = load_test_episodes(data_dir, st, runs.keys())
-    results, disc = run_scenarios(st, emulator, episodes, runs, progress, limits)
+    settings = None
+    if mpc:
+        have_forecasts = (Path(data_dir) / FORECASTS_FILE).is_file()
+        settings = MpcSettings(
+            mpc_uncertainty,
+            start_cost_kwh(st, runs),
+            mpc_replan_every,
+            MPC_VARIANTS if have_forecasts else tuple(v for v in MPC_VARIANTS if v != "probabilistic"),
+            None
+            if have_forecasts
+            else f"mpc_probabilistic: no {FORECASTS_FILE} in {data_dir}; run `wetwell forecast fit` first",
+        )
+        if settings.skipped and progress is not None:
+            progress(settings.skipped)
+    variants = set(runs) | (set(settings.variants) if settings is not None else set())
+    episodes = load_test_episodes(data_dir, st, variants)
+    done = run_scenarios(st, emulator, episodes, runs, progress, limits, settings)
     safety = {"tags": tags_path, "limits": limits.model_dump()}
     return write_report(
-        out_dir, st, episodes, results, {v: r.run_dir for v, r in runs.items()}, disc, sweep_dir, safety
+        out_dir,
+        st,
+        episodes,
+        done.results,
+        {v: r.run_dir for v, r in runs.items()},
+        done.discretisation_kwh,
+        sweep_dir,
+        safety,
+        None if settings is None else settings.to_dict(),
+        done.solve_cpu_s,
     )
 
 

@@ -75,6 +75,8 @@ SCENARIO_LABELS = {
     "ppo_none_raw": "PPO, no forecasts — raw policy, no supervisor",
     "ppo_probabilistic_raw": "PPO, probabilistic forecasts — raw policy, no supervisor",
     "ppo_perfect_raw": "PPO, perfect forecasts — raw policy, no supervisor",
+    "mpc_probabilistic": "MPC, probabilistic forecasts",
+    "mpc_perfect": "MPC, perfect forecasts",
     "optimum": "perfect-information optimum",
 }
 
@@ -173,7 +175,7 @@ def episode_figure(
     n = min(max_steps, ep.level_m.size)
     t = ep.timestamp[:n]
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(11, 5.5), sharex=True)
-    for name in ("rules", "ppo_probabilistic", "ppo_perfect", "ppo_none", "optimum"):
+    for name in ("rules", "ppo_probabilistic", "ppo_perfect", "ppo_none", "mpc_probabilistic", "optimum"):
         if name not in results or side not in results[name]:
             continue
         r = results[name][side][e]
@@ -212,7 +214,7 @@ def storm_figure(
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(11, 5.5), sharex=True)
     a1.plot(t, ep.inflow_m3h[a:b], color="k", lw=1)
     a1.set(ylabel="intake [m³/h]", title=f"storm in test episode {ep.episode_id} ({side})")
-    for name in ("rules", "ppo_none", "ppo_probabilistic", "ppo_perfect", "optimum"):
+    for name in ("rules", "ppo_none", "ppo_probabilistic", "ppo_perfect", "mpc_probabilistic", "optimum"):
         if name in results and side in results[name]:
             a2.plot(t, results[name][side][e].level_m[a:b], lw=1, label=SCENARIO_LABELS[name])
     a2.axhline(station.levels.alarm_m, color="red", ls="--", lw=0.8)
@@ -252,6 +254,7 @@ def headline_rows(figs: dict[str, dict[str, dict[str, Any]]], side: str) -> list
                 "starts_per_day": f["starts_per_day"],
                 "takeovers_per_day": f["takeovers_per_day"],
                 "saving_captured": f["saving_captured"],
+                "solve_cpu_ms_p99": f.get("solve_cpu_ms_p99"),
             }
         )
     return rows
@@ -271,15 +274,16 @@ def _pct(v: float | None) -> str:
 def headline_markdown(figs: dict[str, dict[str, dict[str, Any]]], side: str) -> str:
     lines = [
         "| scenario | alarm records | alarm events | dry-running records | energy [MWh] | vs rules | "
-        "corrected [MWh] | vs rules, corrected | level [m] | starts/day | takeovers/day |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "corrected [MWh] | vs rules, corrected | level [m] | starts/day | takeovers/day | plan CPU p99 [ms] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in headline_rows(figs, side):
         tk = "–" if r["takeovers_per_day"] is None else f"{r['takeovers_per_day']:.1f}"
+        cpu = "–" if r["solve_cpu_ms_p99"] is None else f"{r['solve_cpu_ms_p99']:.0f}"
         lines.append(
             f"| {r['scenario']} | {r['alarm_records']} | {r['alarm_events']} | {r['dry_records']} | "
             f"{r['energy_mwh']:.1f} | {_pct(r['saving_vs_rules_pct'])} | {r['energy_corrected_mwh']:.1f} | "
-            f"{_pct(r['saving_vs_rules_corrected_pct'])} | {r['level']} | {r['starts_per_day']:.1f} | {tk} |"
+            f"{_pct(r['saving_vs_rules_corrected_pct'])} | {r['level']} | {r['starts_per_day']:.1f} | {tk} | {cpu} |"
         )
     return "\n".join(lines)
 
@@ -320,8 +324,13 @@ def write_report(
     discretisation_kwh: dict[str, float],
     sweep_dir: str | Path | None = None,
     safety: dict[str, Any] | None = None,
+    mpc: dict[str, Any] | None = None,
+    solve_cpu_s: dict[str, dict[str, list[float]]] | None = None,
 ) -> dict[str, Any]:
     """Write ``evaluation.json``, ``index.html`` and the figures (PNG) into ``out_dir``.
+
+    ``mpc``: the MPC scenarios' settings; ``solve_cpu_s[scenario][side]``: their plans' CPU
+    times [s], reported as p50/p99 per scenario and side.
 
     With ``sweep_dir`` (a folder written by ``wetwell sweep``), the alarms–energy trade-off of
     that sweep is added: its Pareto figure with this report's rules and optimum marked, and
@@ -330,6 +339,13 @@ def write_report(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     figs = scenario_figures(station, results)
+    for name, per_side in (solve_cpu_s or {}).items():
+        for side, times in per_side.items():
+            if times and side in figs.get(name, {}):
+                ms = 1000.0 * np.asarray(times)
+                figs[name][side]["solve_cpu_ms_p50"] = float(np.percentile(ms, 50))
+                figs[name][side]["solve_cpu_ms_p99"] = float(np.percentile(ms, 99))
+                figs[name][side]["plans"] = int(ms.size)
     doc: dict[str, Any] = {
         "station": station.name,
         "test_episodes": len(episodes),
@@ -338,6 +354,7 @@ def write_report(
         "scenarios": figs,
         "optimum_discretisation_mwh": {k: v / 1000.0 for k, v in discretisation_kwh.items()},
         "safety": safety,
+        "mpc": mpc,
         "training_quartiles": training_quartiles(run_dirs),
         "paper": PAPER_TABLE,
     }

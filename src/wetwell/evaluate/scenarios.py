@@ -6,8 +6,11 @@ only), ``rules`` (the rule controller), ``ppo_none`` / ``ppo_probabilistic`` /
 deployed — under the :class:`~wetwell.control.safety.SafetySupervisor` with the limits of
 the service's tag map and today's rules as the fallback, exactly as
 ``wetwell.service.runner.build_service`` assembles them — with ``ppo_*_raw`` the same
-policies unsupervised, and ``optimum`` (the perfect-information optimum solved on the same
-model it runs on). Each runs on the test
+policies unsupervised, ``mpc_probabilistic`` / ``mpc_perfect`` (model-predictive control
+planning on the learned emulator — the only model a real station has — against the
+probabilistic or the perfect forecasts, under the same supervisor; :class:`MpcSettings`), and
+``optimum`` (the perfect-information optimum solved on the same model it runs on). Each runs
+on the test
 episodes, full length, from their recorded initial level, with their recorded intake and
 pump availability — on the emulator (``EmulatorPlant``) and on the virtual station's
 physics (``VirtualStation``), through the one loop :func:`run_closed_loop`.
@@ -16,7 +19,7 @@ physics (``VirtualStation``), through the one loop :func:`run_closed_loop`.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +28,7 @@ import pandas as pd
 
 from wetwell.config import Station
 from wetwell.control.base import Controller, Observation, PumpCommand
+from wetwell.control.mpc import ModelPredictiveController, Uncertainty
 from wetwell.control.optimum import OptimumController, PerfectInformationOptimum, StepModel
 from wetwell.control.ppo.policy import load_policy
 from wetwell.control.rules import RuleController
@@ -33,7 +37,7 @@ from wetwell.data.episodes import load_episodes
 from wetwell.emulator.env import load_policy_controller, policy_variant
 from wetwell.emulator.episodes import EpisodeBank, load_bank
 from wetwell.emulator.model import Emulator
-from wetwell.emulator.plant import EmulatorPlant
+from wetwell.emulator.plant import EmulatorPlant, EmulatorStepModel
 from wetwell.errors import ModelError
 from wetwell.evaluate.kpis import EpisodeResult
 from wetwell.plant import Plant
@@ -43,6 +47,51 @@ from wetwell.station.simulate import run_closed_loop
 FloatArray = npt.NDArray[np.float64]
 SIDES = ("emulator", "plant")
 PPO_VARIANTS = ("none", "probabilistic", "perfect")
+MPC_VARIANTS = ("probabilistic", "perfect")
+
+
+@dataclass(frozen=True)
+class MpcSettings:
+    """How the evaluation's MPC scenarios plan (:class:`ModelPredictiveController`).
+
+    ``uncertainty`` for the probabilistic forecasts (``upper`` plans on q75: the alarm guard,
+    and a third of the CPU of ``scenarios``); ``start_cost_kwh`` the price of a pump start,
+    by default the trained agents' own (:func:`start_cost_kwh`); ``replan_every_steps``.
+    """
+
+    uncertainty: Uncertainty = "upper"
+    start_cost_kwh: float = 0.0
+    replan_every_steps: int = 1
+    variants: tuple[str, ...] = MPC_VARIANTS
+    skipped: str | None = None  # why a variant is left out (no episode forecasts)
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "model": "the learned emulator (EmulatorStepModel), on both sides",
+            "variants": list(self.variants),
+            "skipped": self.skipped,
+            "uncertainty": self.uncertainty,
+            "start_cost_kwh": self.start_cost_kwh,
+            "replan_every_steps": self.replan_every_steps,
+        }
+
+
+def start_cost_kwh(station: Station, runs: dict[str, PolicyRun]) -> float:
+    """The agents' price of a start in kWh: the reward's ``start_cost`` over its power weight.
+
+    One step at full installed power costs ``c2`` reward units and ``P_installed · Δt`` kWh, so a
+    start priced ``start_cost`` units is worth ``start_cost · P_installed · Δt / c2`` kWh. From
+    the probabilistic run's ``reward.json`` (else any run's); 0 without runs or power weight.
+    """
+    from wetwell.reward import load_reward
+
+    order = [v for v in ("probabilistic", "none", "perfect") if v in runs]
+    if not order:
+        return 0.0
+    rw = load_reward(runs[order[0]].run_dir, station)
+    if rw.weights.c2 <= 0 or rw.weights.start_cost <= 0:
+        return 0.0
+    return float(rw.weights.start_cost * rw.installed_power_kw * station.step_s / 3600.0 / rw.weights.c2)
 
 
 @dataclass(frozen=True)
@@ -164,27 +213,6 @@ class Supervised:
         return decision.command
 
 
-class EmulatorStepModel:
-    """The learned emulator on many (level, action) pairs at once, for the optimum's DP."""
-
-    def __init__(self, emulator: Emulator) -> None:
-        self.emulator = emulator
-        self.station = emulator.station
-
-    def outflow_power(
-        self, level_m: FloatArray, power_frac: FloatArray, online: npt.NDArray[np.bool_]
-    ) -> tuple[FloatArray, FloatArray]:
-        n_l, n_a = level_m.size, power_frac.shape[0]
-        h = np.repeat(np.asarray(level_m, dtype=float), n_a)
-        frac = np.tile(power_frac, (n_l, 1))
-        p_kw = self.emulator.power.from_setpoint(frac, np.broadcast_to(online, frac.shape), h)
-        q = self.emulator.outflow_m3h(p_kw, h)
-        return q.reshape(n_l, n_a), p_kw.sum(axis=1).reshape(n_l, n_a)
-
-    def next_level(self, level_m: FloatArray, inflow_m3h: float, outflow_m3h: FloatArray) -> FloatArray:
-        return self.emulator.next_level_m(level_m, inflow_m3h, outflow_m3h)
-
-
 @dataclass(frozen=True)
 class PolicyRun:
     variant: str
@@ -233,12 +261,16 @@ def _supervised_factory(ctl: Controller, limits: SafetyLimits) -> Callable[[Test
 
 
 def scenario_controllers(
-    station: Station, emulator: Emulator, runs: dict[str, PolicyRun], limits: SafetyLimits | None = None
+    station: Station,
+    emulator: Emulator,
+    runs: dict[str, PolicyRun],
+    limits: SafetyLimits | None = None,
+    mpc: MpcSettings | None = None,
 ) -> dict[str, tuple[Callable[[TestEpisode, str], Controller], str | None]]:
     """Each scenario's controller factory (per episode and side) and its forecast variant.
 
     ``limits``: the supervisor's (the ``safety:`` block of the service's tag map); default
-    :class:`SafetyLimits`' defaults.
+    :class:`SafetyLimits`' defaults. ``mpc``: the MPC scenarios' settings; None leaves them out.
     """
     lim = limits if limits is not None else SafetyLimits()
     models: dict[str, StepModel] = {
@@ -256,6 +288,16 @@ def scenario_controllers(
         )
     for variant, run in runs.items():
         out[f"ppo_{variant}_raw"] = (_constant_factory(load_policy_controller(run.run_dir, station)), variant)
+    if mpc is not None:
+        planner = EmulatorStepModel(emulator)
+        for variant in mpc.variants:
+            ctl = ModelPredictiveController(
+                planner,
+                uncertainty=mpc.uncertainty,
+                replan_every_steps=mpc.replan_every_steps,
+                start_cost_kwh=mpc.start_cost_kwh,
+            )
+            out[f"mpc_{variant}"] = (_supervised_factory(ctl, lim), variant)
     out["optimum"] = (
         lambda ep, side: OptimumController(
             optima[side], ep.inflow_m3h[:-1], ep.online[:-1], float(ep.level_m[0])
@@ -272,14 +314,12 @@ def run_scenarios(
     runs: dict[str, PolicyRun],
     progress: Callable[[str], None] | None = None,
     limits: SafetyLimits | None = None,
-) -> tuple[dict[str, dict[str, list[EpisodeResult]]], dict[str, float]]:
-    """Results per scenario and side, and the optimum's discretisation error per side [kWh]."""
-    results: dict[str, dict[str, list[EpisodeResult]]] = {
-        "history": {"plant": [history_result(e, station) for e in episodes]}
-    }
-    disc = {side: 0.0 for side in SIDES}
-    for name, (make, variant) in scenario_controllers(station, emulator, runs, limits).items():
-        results[name] = {}
+    mpc: MpcSettings | None = None,
+) -> ScenarioRuns:
+    """Every scenario on every test episode, on both sides (:class:`ScenarioRuns`)."""
+    out = ScenarioRuns({"history": {"plant": [history_result(e, station) for e in episodes]}})
+    for name, (make, variant) in scenario_controllers(station, emulator, runs, limits, mpc).items():
+        out.results[name] = {}
         for side in SIDES:
             rs = []
             for ep in episodes:
@@ -287,8 +327,25 @@ def run_scenarios(
                 ctl = make(ep, side)
                 rs.append(run_episode(plant, ctl, ep, variant, estimates_spill=side == "plant"))
                 if isinstance(ctl, OptimumController) and ctl.plan is not None:
-                    disc[side] += ctl.plan.discretisation_kwh
+                    out.discretisation_kwh[side] += ctl.plan.discretisation_kwh
+                primary = ctl.supervisor.primary if isinstance(ctl, Supervised) else ctl
+                if isinstance(primary, ModelPredictiveController):
+                    out.solve_cpu_s.setdefault(name, {}).setdefault(side, []).extend(primary.solve_cpu_s)
                 if progress is not None:
                     progress(f"{name} on the {side}")
-            results[name][side] = rs
-    return results, disc
+            out.results[name][side] = rs
+    return out
+
+
+@dataclass
+class ScenarioRuns:
+    """What :func:`run_scenarios` returns.
+
+    ``results[scenario][side]``: one :class:`EpisodeResult` per test episode;
+    ``discretisation_kwh[side]``: the optimum's estimated discretisation error;
+    ``solve_cpu_s[scenario][side]``: CPU time of every plan an MPC scenario made [s].
+    """
+
+    results: dict[str, dict[str, list[EpisodeResult]]]
+    discretisation_kwh: dict[str, float] = field(default_factory=lambda: {side: 0.0 for side in SIDES})
+    solve_cpu_s: dict[str, dict[str, list[float]]] = field(default_factory=dict)

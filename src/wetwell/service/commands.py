@@ -121,7 +121,12 @@ def register(app: typer.Typer) -> None:
     def run_cmd(
         endpoint: str = typer.Option(..., "--endpoint", help="the station's OPC UA endpoint"),
         tags: Path = typer.Option(..., "--tags", help="tag map [YAML], e.g. stations/default.tags.yaml"),
-        policy: str = typer.Option(..., "--policy", help="'rules' or a policy folder / training run folder"),
+        policy: str = typer.Option(
+            ..., "--policy", help="'rules', 'mpc' (with --emulator), or a policy folder / training run folder"
+        ),
+        emulator: Path | None = typer.Option(
+            None, "--emulator", help="--policy mpc: the emulator folder it plans on (`wetwell emulator fit`)"
+        ),
         log: Path = typer.Option(..., "--log", help="transition log [SQLite]; resumed when it exists"),
         station_path: Path = typer.Option(default_station_path(), "--station", help="station file [YAML]"),
         shadow: bool = typer.Option(False, "--shadow", help="compute and log, never write"),
@@ -190,6 +195,7 @@ def register(app: typer.Typer) -> None:
                 watchdog_s=watchdog_s,
                 history=history,
                 connect_timeout_s=connect_timeout_s,
+                emulator=emulator,
             )
             console.print(f"forecast window: {service.history_note}")
             install_signal_handlers(service)

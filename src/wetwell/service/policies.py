@@ -1,7 +1,8 @@
 """Loading the controller and the forecaster the service runs (one place for each).
 
-``--policy rules`` is today's rule control; any other value is a policy folder (or the run
-folder training saved it in), wrapped with the observation encoder of the environment that
+``--policy rules`` is today's rule control; ``--policy mpc`` is model-predictive control
+planning on a fitted emulator (``--emulator DIR``); any other value is a policy folder (or the
+run folder training saved it in), wrapped with the observation encoder of the environment that
 trained it (``wetwell.emulator.env.load_policy_controller``). ``--forecaster DIR`` is a model
 saved by ``wetwell forecast fit`` (``wetwell.forecast.forecaster.load_forecaster``).
 """
@@ -17,14 +18,19 @@ from wetwell.errors import ConfigError, ModelError
 from wetwell.service.forecasting import Forecaster
 
 RULES = "rules"
+MPC = "mpc"
+#: The forecast rows MPC reads from the forecaster: the quartiles (its ``upper`` plans on q75).
+MPC_QUANTILES = (0.25, 0.5, 0.75)
 
 
-def load_controller(spec: str, station: Station) -> Controller:
-    """The controller named by ``--policy``: ``rules`` or a saved policy (its folder or run folder)."""
+def load_controller(spec: str, station: Station, emulator: str | Path | None = None) -> Controller:
+    """The controller named by ``--policy``: ``rules``, ``mpc`` (on ``emulator``) or a saved policy."""
     if spec == RULES:
         from wetwell.control.rules import RuleController
 
         return RuleController()
+    if spec == MPC:
+        return load_mpc(station, emulator)
     path = Path(spec)
     if not path.exists():
         raise ConfigError(
@@ -33,6 +39,30 @@ def load_controller(spec: str, station: Station) -> Controller:
     from wetwell.emulator.env import load_policy_controller
 
     return load_policy_controller(path, station)
+
+
+def load_mpc(station: Station, emulator: str | Path | None, uncertainty: str = "upper") -> Controller:
+    """MPC planning on the emulator in ``emulator`` (fitted for ``station``'s pumps)."""
+    if emulator is None:
+        raise ConfigError(
+            "--policy mpc plans on a model of the station: give --emulator DIR (the folder `wetwell emulator fit` wrote)"
+        )
+    path = Path(emulator)
+    if not path.is_dir():
+        raise ConfigError(f"--emulator {path}: no such folder; give the folder `wetwell emulator fit` wrote")
+    from wetwell.control.mpc import UNCERTAINTIES, ModelPredictiveController
+    from wetwell.emulator.model import load_emulator
+    from wetwell.emulator.plant import EmulatorStepModel
+
+    model = load_emulator(path)
+    if model.station.n_pumps != station.n_pumps or model.station.step_s != station.step_s:
+        raise ConfigError(
+            f"--emulator {path}: fitted for {model.station.n_pumps} pumps at {model.station.step_s:g} s, "
+            f"the station file has {station.n_pumps} pumps at {station.step_s:g} s; fit it on this station's record"
+        )
+    if uncertainty not in UNCERTAINTIES:
+        raise ConfigError(f"MPC uncertainty {uncertainty!r}: give one of {', '.join(UNCERTAINTIES)}")
+    return ModelPredictiveController(EmulatorStepModel(model), uncertainty=uncertainty)  # type: ignore[arg-type]
 
 
 def load_forecaster(model_dir: str | Path) -> Forecaster:
@@ -52,8 +82,16 @@ def load_forecaster(model_dir: str | Path) -> Forecaster:
     return model
 
 
-def forecast_spec(controller: Controller) -> ForecastSpec | None:
-    """The forecast rows a saved policy reads (its artifact's contract), None for other controllers."""
+def forecast_spec(controller: Controller, forecaster: object | None = None) -> ForecastSpec | None:
+    """The forecast rows a controller reads: a saved policy's artifact contract; for MPC the
+    quartiles over ``forecaster``'s whole horizon; None for other controllers."""
+    from wetwell.control.mpc import ModelPredictiveController
+
+    if isinstance(controller, ModelPredictiveController):
+        leads = getattr(forecaster, "leads", None)
+        if forecaster is None or not leads:
+            return None
+        return ForecastSpec("quantiles", MPC_QUANTILES, len(leads), controller.station.step_s)
     meta = getattr(getattr(controller, "policy", None), "meta", None)
     spec = getattr(meta, "forecast", None)
     return spec if isinstance(spec, ForecastSpec) else None

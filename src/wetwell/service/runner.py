@@ -17,6 +17,7 @@ from wetwell.service.lock import open_writer_log
 from wetwell.service.loop import ControlService, ServiceConfig
 from wetwell.service.opcua_client import ScadaClient
 from wetwell.service.policies import (
+    MPC,
     RULES,
     forecast_spec,
     load_controller,
@@ -46,10 +47,12 @@ def build_service(
     clock_start: pd.Timestamp | None = None,
     connect_timeout_s: float | None = None,
     reward: Reward | None = None,
+    emulator: Path | None = None,
 ) -> ControlService:
     """A ready-to-run service; every configuration error is raised here, before connecting.
 
-    ``policy`` is ``"rules"``, a policy folder, or a Controller object (tests, benchmarks);
+    ``policy`` is ``"rules"``, ``"mpc"`` (planning on ``emulator``), a policy folder, or a
+    Controller object (tests, benchmarks);
     the fallback is always a fresh :class:`RuleController`. A policy that records the
     forecast rows it was trained on (:class:`~wetwell.control.ppo.policy.ForecastSpec`) gets
     exactly those rows from the forecaster, or the service is refused here, naming both.
@@ -62,8 +65,8 @@ def build_service(
     tagmap.check_against(station)
     if isinstance(policy, str):
         name = policy
-        controller = load_controller(policy, station)
-        if reward is None and policy != RULES:
+        controller = load_controller(policy, station, emulator)
+        if reward is None and policy not in (RULES, MPC):
             reward = load_reward(policy, station)
     else:
         name, controller = type(policy).__name__, policy
@@ -79,7 +82,7 @@ def build_service(
         raise ConfigError(
             f"--policy {name} uses intake forecasts; give --forecaster MODEL_DIR (the folder `wetwell forecast fit` wrote)"
         )
-    spec = forecast_spec(controller)
+    spec = forecast_spec(controller, fc_model)
     where = f"--forecaster {forecaster}" if isinstance(forecaster, str | Path) else "the forecaster"
     selection = (
         forecast_selection(spec, fc_model, where) if spec is not None and fc_model is not None else None

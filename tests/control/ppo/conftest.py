@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -9,6 +11,8 @@ import pytest
 import yaml
 
 from wetwell.config import Station, default_station_path, load_station, station_from_dict
+
+sys.path.insert(0, str(Path(__file__).parent))  # torch_ref.py, the tests' torch reference
 
 
 @pytest.fixture(scope="session")

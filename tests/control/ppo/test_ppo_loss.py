@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 import torch
 from scipy import stats
+from torch_ref import torch_loss
 
 from wetwell.control.ppo.distribution import beta_log_prob, beta_params, beta_sample, log_actions
 from wetwell.control.ppo.loss import Adam, Minibatch, clipped_surrogate, ppo_loss_and_grad
 from wetwell.control.ppo.network import ForwardCache, NetLayout, forward
-from wetwell.control.ppo.torch_ref import torch_loss
 
 RATIOS = np.array([0.5, 1.0, 1.5, 0.7, 1.3])
 ADVS = np.array([1.0, 1.0, 1.0, -1.0, -1.0])

@@ -39,11 +39,20 @@ def test_full_loss_on_a_constructed_batch():
 
 
 @pytest.mark.parametrize(
-    ("ent_coef", "hidden"), [(0.0, (16, 8)), (0.01, (16, 8)), (0.0, (8,)), (0.01, (8, 6, 4))]
+    ("ent_coef", "hidden", "hidden_vf", "activation"),
+    [
+        (0.0, (16, 8), None, "relu"),
+        (0.01, (16, 8), None, "relu"),
+        (0.0, (8,), None, "relu"),
+        (0.01, (8, 6, 4), None, "relu"),
+        (0.01, (16, 8), None, "tanh"),  # tanh on the units only: the ones columns stay 1
+        (0.01, (16, 8), (5, 11), "relu"),  # a value network of its own widths
+        (0.0, (6, 4, 3), (9, 2, 7), "tanh"),
+    ],
 )
-def test_gradient_matches_torch_autograd(ent_coef, hidden):
+def test_gradient_matches_torch_autograd(ent_coef, hidden, hidden_vf, activation):
     rng = np.random.default_rng(0)
-    lay = NetLayout(obs_dim=12, act_dim=3, hidden=hidden)
+    lay = NetLayout(obs_dim=12, act_dim=3, hidden=hidden, hidden_vf=hidden_vf, activation=activation)
     flat = lay.init(rng, np.float64) + rng.normal(0, 0.2, lay.size)
     obs = rng.normal(size=(64, 12))
     z, _, _ = forward(lay, lay.views(flat), obs)

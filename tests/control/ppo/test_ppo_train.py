@@ -160,3 +160,40 @@ def test_cli_reports_the_missing_emulator_and_trains_the_toy(tmp_path):
     assert (
         json.loads((tmp_path / "toy" / "policy" / "policy.json").read_text())["config"]["reward"]["c2"] == 0.5
     )
+
+
+def test_a_tanh_policy_with_its_own_value_widths_trains_saves_and_runs(station, tmp_path):
+    """The artifact records the network; the saved policy computes a tanh MLP (checked by hand)."""
+    res = _run(station, tmp_path / "tanh", iterations=2, hidden=(12, 6), hidden_vf=(20, 4), activation="tanh")
+    doc = json.loads((res.policy_dir / "policy.json").read_text())
+    assert doc["format"] == 2 and doc["activation"] == "tanh"
+    assert doc["hidden"] == [12, 6] and doc["hidden_vf"] == [20, 4]
+    p = load_policy(res.policy_dir)
+    assert p.meta.activation == "tanh" and p.meta.hidden_vf == (20, 4)
+    x = np.random.default_rng(1).normal(6.0, 1.0, size=(5, p.meta.obs_dim))
+    w = p.weights
+    h = np.clip((x - p.obs_mean) / p.obs_std, -p.meta.obs_clip, p.meta.obs_clip)
+    for k in range(2):
+        h = np.tanh(h @ w[f"pi_w{k}"] + w[f"pi_b{k}"])
+    z = h @ w["pi_out_w"] + w["pi_out_b"]
+    ab = 1.0 + np.logaddexp(0.0, z)  # 1 + softplus
+    a, b = ab[:, : p.meta.n_pumps], ab[:, p.meta.n_pumps :]
+    np.testing.assert_allclose(p.act(x), a / (a + b), rtol=1e-6)
+    with pytest.raises(ValueError, match="same depth|depth of hidden"):
+        PPOConfig(hidden=(8, 8), hidden_vf=(8,))
+
+
+def test_policy_formats_old_read_as_relu_unknown_refused(station, tmp_path):
+    res = _run(station, tmp_path / "relu", iterations=2)
+    meta = res.policy_dir / "policy.json"
+    doc = json.loads(meta.read_text())
+    old = {k: v for k, v in doc.items() if k not in ("activation", "hidden_vf")} | {"format": 1}
+    meta.write_text(json.dumps(old))
+    p = load_policy(res.policy_dir)  # format 1: ReLU, one width list for both networks
+    assert p.meta.activation == "relu" and p.meta.hidden_vf is None
+    meta.write_text(json.dumps(doc | {"format": 3}))
+    with pytest.raises(ModelError, match="policy format 3; this wetwell reads formats 1, 2"):
+        load_policy(res.policy_dir)
+    meta.write_text(json.dumps(doc | {"activation": "gelu"}))
+    with pytest.raises(ModelError, match="activation 'gelu'"):
+        load_policy(res.policy_dir)

@@ -26,12 +26,13 @@ def torch_loss(
         i += n
     dt = params.dtype
     x = torch.as_tensor(batch.obs, dtype=dt)
+    act = torch.tanh if layout.activation == "tanh" else torch.relu
     h = layout.hidden[0]
-    h0 = torch.relu(x @ p["w0"] + p["b0"])
+    h0 = act(x @ p["w0"] + p["b0"])
     hp, hv = h0[:, :h], h0[:, h:]
     for k in range(1, len(layout.hidden)):
-        hp = torch.relu(hp @ p[f"pi_w{k}"] + p[f"pi_b{k}"])
-        hv = torch.relu(hv @ p[f"vf_w{k}"] + p[f"vf_b{k}"])
+        hp = act(hp @ p[f"pi_w{k}"] + p[f"pi_b{k}"])
+        hv = act(hv @ p[f"vf_w{k}"] + p[f"vf_b{k}"])
     z = hp @ p["pi_out_w"] + p["pi_out_b"]
     v = (hv @ p["vf_out_w"])[:, 0] + p["vf_out_b"][0]
     ab = 1.0 + torch.nn.functional.softplus(z)

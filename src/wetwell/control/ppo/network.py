@@ -1,6 +1,8 @@
-"""Policy and value networks: two ReLU MLPs with hand-written forward and backward passes.
+"""Policy and value networks: two MLPs with hand-written forward and backward passes.
 
-The paper uses separate policy and value networks, [64, 64] with ReLU (Appendix B). At this
+The paper uses separate policy and value networks, [64, 64] with ReLU (Appendix B); ReLU or
+tanh may be chosen here (``activation``), and the value network may have its own widths
+(``hidden_vf``, the same depth). At this
 size and a minibatch of 250 the cost of a training step is per-operation overhead, not
 arithmetic, so the two networks live in ONE flat parameter vector (one Adam update of ~18k
 numbers instead of a dozen tensors), with the first layers side by side in one matrix
@@ -9,14 +11,14 @@ view: with a ones column on each layer's input (:class:`ForwardCache`), one prod
 weights and bias and yields both gradients. ``benchmarks/results/ppo.md`` gives the numbers
 behind these choices. Gradients are checked against torch autograd in the tests.
 
-Parameter names (shapes; ``h`` = hidden sizes, ``A`` = act_dim):
+Parameter names (shapes; ``h`` / ``g`` = policy / value hidden sizes, ``A`` = act_dim):
 
-============== ========================= ==========================================
-``w0``, ``b0``  (obs_dim, 2·h₀), (2·h₀)   first layer, columns [policy | value]
-``pi_wK``       (h_{K-1}, h_K)            policy hidden layer K ≥ 1, bias ``pi_bK``
-``vf_wK``       (h_{K-1}, h_K)            value hidden layer K ≥ 1, bias ``vf_bK``
-``pi_out_w``    (h_last, 2·A)             Beta head: [z_alpha | z_beta], bias ``pi_out_b``
-``vf_out_w``    (h_last, 1)               value head, bias ``vf_out_b``
+============== ============================= ==========================================
+``w0``, ``b0``  (obs_dim, h₀ + g₀), (h₀ + g₀)  first layer, columns [policy | value]
+``pi_wK``       (h_{K-1}, h_K)                policy hidden layer K ≥ 1, bias ``pi_bK``
+``vf_wK``       (g_{K-1}, g_K)                value hidden layer K ≥ 1, bias ``vf_bK``
+``pi_out_w``    (h_last, 2·A)                 Beta head: [z_alpha | z_beta], bias ``pi_out_b``
+``vf_out_w``    (g_last, 1)                   value head, bias ``vf_out_b``
 ``l0``, ``pi_lK``, ``vf_lK``, ``pi_out``, ``vf_out``   the same weights with their bias as
                 a last row, (rows + 1, cols): views, not extra parameters
 ============== ========================= ==========================================
@@ -27,7 +29,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -36,7 +38,9 @@ Array = npt.NDArray[np.floating]
 
 # Orthogonal-initialisation gains (Saxe et al. 2014), the usual PPO choice: hidden layers √2
 # for ReLU, a near-zero policy head so every Beta starts at α = β = 1 + ln 2 (mean 0.5).
-_GAIN_HIDDEN = float(np.sqrt(2.0))
+_GAIN_HIDDEN = {"relu": float(np.sqrt(2.0)), "tanh": 5.0 / 3.0}
+Activation = Literal["relu", "tanh"]
+ACTIVATIONS: tuple[Activation, ...] = ("relu", "tanh")
 _GAIN_POLICY_OUT = 0.01
 _GAIN_VALUE_OUT = 1.0
 
@@ -47,19 +51,35 @@ class NetLayout:
 
     obs_dim: int
     act_dim: int
-    hidden: tuple[int, ...] = (64, 64)
+    hidden: tuple[int, ...] = (64, 64)  # the policy network's (and the value network's by default)
+    hidden_vf: tuple[int, ...] | None = None  # the value network's widths, same depth
+    activation: Activation = "relu"
+
+    def __post_init__(self) -> None:
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(f"activation must be one of {ACTIVATIONS}, got {self.activation!r}")
+        if not self.hidden or len(self.vf_hidden) != len(self.hidden):
+            raise ValueError(
+                f"hidden {list(self.hidden)} and hidden_vf {list(self.vf_hidden)} must be non-empty and of the same depth"
+            )
+
+    @property
+    def vf_hidden(self) -> tuple[int, ...]:
+        """The value network's hidden widths."""
+        return self.hidden if self.hidden_vf is None else tuple(self.hidden_vf)
 
     @cached_property
     def shapes(self) -> dict[str, tuple[int, ...]]:
-        h = self.hidden
-        s: dict[str, tuple[int, ...]] = {"w0": (self.obs_dim, 2 * h[0]), "b0": (2 * h[0],)}
+        widths = {"pi": self.hidden, "vf": self.vf_hidden}
+        h, g = widths["pi"], widths["vf"]
+        s: dict[str, tuple[int, ...]] = {"w0": (self.obs_dim, h[0] + g[0]), "b0": (h[0] + g[0],)}
         for k in range(1, len(h)):
             for net in ("pi", "vf"):
-                s[f"{net}_w{k}"] = (h[k - 1], h[k])
-                s[f"{net}_b{k}"] = (h[k],)
+                s[f"{net}_w{k}"] = (widths[net][k - 1], widths[net][k])
+                s[f"{net}_b{k}"] = (widths[net][k],)
         s["pi_out_w"] = (h[-1], 2 * self.act_dim)
         s["pi_out_b"] = (2 * self.act_dim,)
-        s["vf_out_w"] = (h[-1], 1)
+        s["vf_out_w"] = (g[-1], 1)
         s["vf_out_b"] = (1,)
         return s
 
@@ -96,12 +116,12 @@ class NetLayout:
         """A fresh flat parameter vector: orthogonal weights, zero biases."""
         flat = np.zeros(self.size, dtype=np.float64)
         p = self.views(flat)
-        h0 = self.hidden[0]
-        p["w0"][:, :h0] = _orthogonal(rng, (self.obs_dim, h0), _GAIN_HIDDEN)
-        p["w0"][:, h0:] = _orthogonal(rng, (self.obs_dim, h0), _GAIN_HIDDEN)
+        h0, gain = self.hidden[0], _GAIN_HIDDEN[self.activation]
+        p["w0"][:, :h0] = _orthogonal(rng, (self.obs_dim, h0), gain)
+        p["w0"][:, h0:] = _orthogonal(rng, (self.obs_dim, self.vf_hidden[0]), gain)
         for k in range(1, len(self.hidden)):
             for net in ("pi", "vf"):
-                p[f"{net}_w{k}"][:] = _orthogonal(rng, p[f"{net}_w{k}"].shape, _GAIN_HIDDEN)
+                p[f"{net}_w{k}"][:] = _orthogonal(rng, p[f"{net}_w{k}"].shape, gain)
         p["pi_out_w"][:] = _orthogonal(rng, p["pi_out_w"].shape, _GAIN_POLICY_OUT)
         p["vf_out_w"][:] = _orthogonal(rng, p["vf_out_w"].shape, _GAIN_VALUE_OUT)
         return flat.astype(dtype)
@@ -139,18 +159,23 @@ def _colsum(d: Array, out: Array) -> None:
     np.matmul(ones, d, out=out)
 
 
-def policy_forward(weights: Mapping[str, Array], x: Array) -> Array:
+def policy_forward(weights: Mapping[str, Array], x: Array, activation: Activation = "relu") -> Array:
     """Beta-head output z (n, 2·act_dim) of the policy network for inputs x (n, obs_dim).
 
     ``weights`` holds ``pi_w0, pi_b0, …, pi_out_w, pi_out_b`` (see
     :meth:`NetLayout.policy_weights`); numpy only, so a saved policy runs without the trainer.
     """
+    act = np.tanh if activation == "tanh" else _relu
     h = x
     k = 0
     while f"pi_w{k}" in weights:
-        h = np.maximum(h @ weights[f"pi_w{k}"] + weights[f"pi_b{k}"], 0.0)
+        h = act(h @ weights[f"pi_w{k}"] + weights[f"pi_b{k}"])
         k += 1
     return h @ weights["pi_out_w"] + weights["pi_out_b"]
+
+
+def _relu(x: Array) -> Array:
+    return np.maximum(x, 0.0)
 
 
 class ForwardCache:
@@ -161,7 +186,8 @@ class ForwardCache:
     overwritten. Every layer's input carries a ones column, so one product applies a layer's
     weights *and* bias (the ``l0``, ``*_l{k}``, ``*_out`` views of :meth:`NetLayout.views`):
     ``x1`` is [x | 1] (n, obs_dim + 1) and hidden layer k is stored as
-    [policy | 1 | value | 1] (n, 2·h_k + 2); ReLU leaves the ones at 1.
+    [policy | 1 | value | 1] (n, h_k + g_k + 2). ReLU runs over the whole layer (it leaves the
+    ones at 1); tanh, which would not, runs over the units alone.
     """
 
     def __init__(self, layout: NetLayout, n: int, dtype: Any):
@@ -169,11 +195,12 @@ class ForwardCache:
         self.x1: Array = np.ones((n, layout.obs_dim + 1), dtype=dtype)
         self.h: list[Array] = []
         self.d: list[Array] = []  # ∂L/∂(pre-activation) per layer, in h's columns (ones columns 0)
-        for width in layout.hidden:
-            h = np.empty((n, 2 * width + 2), dtype=dtype)
+        self.tanh = layout.activation == "tanh"
+        for width, width_vf in zip(layout.hidden, layout.vf_hidden, strict=True):
+            h = np.empty((n, width + width_vf + 2), dtype=dtype)
             h[:, width] = h[:, -1] = 1.0
             self.h.append(h)
-            self.d.append(np.zeros((n, 2 * width + 2), dtype=dtype))
+            self.d.append(np.zeros((n, width + width_vf + 2), dtype=dtype))
         # Views made once (slicing costs as much as a small op): per layer, the policy and value
         # blocks with their ones column (inputs of the next layer) and the units alone.
         w = layout.hidden
@@ -203,17 +230,40 @@ def forward(
     h0_pi, h0_vf = cache.units[0]
     np.matmul(cache.x1, p["l0"][:, :h0], out=h0_pi)
     np.matmul(cache.x1, p["l0"][:, h0:], out=h0_vf)
-    np.maximum(cache.h[0], 0.0, out=cache.h[0])  # the ones columns stay 1
+    _activate(cache, 0)
     for k in range(1, len(layout.hidden)):
         prev_pi, prev_vf = cache.blocks[k - 1]
         h_pi, h_vf = cache.units[k]
         np.matmul(prev_pi, p[f"pi_l{k}"], out=h_pi)
         np.matmul(prev_vf, p[f"vf_l{k}"], out=h_vf)
-        np.maximum(cache.h[k], 0.0, out=cache.h[k])
+        _activate(cache, k)
     last_pi, last_vf = cache.blocks[-1]
     np.matmul(p["pi_out"].T, last_pi.T, out=cache.zt)
     np.matmul(p["vf_out"].T, last_vf.T, out=cache.vt)
     return cache.zt.T, cache.vt[0], cache
+
+
+def _activate(cache: ForwardCache, k: int) -> None:
+    """Layer k's activation in place: ReLU over the whole layer (the ones columns stay 1), tanh
+    over the units alone (tanh(1) is not 1: applied to a ones column it would scale every bias)."""
+    if cache.tanh:
+        for units in cache.units[k]:
+            np.tanh(units, out=units)
+    else:
+        np.maximum(cache.h[k], 0.0, out=cache.h[k])
+
+
+def _activation_grad(cache: ForwardCache, k: int) -> None:
+    """∂L/∂(pre-activation) of layer k from ∂L/∂(activation), in place in ``cache.d[k]``.
+
+    The ones columns of ``d`` are 0 and stay 0 (their h is 1: ReLU's mask keeps 0 · 1, tanh's
+    1 − h² is 0).
+    """
+    d, h = cache.d[k], cache.h[k]
+    if cache.tanh:
+        d *= 1.0 - h * h
+    else:
+        np.multiply(d, h > 0.0, out=d)  # ReLU: a multiply by the mask beats np.where
 
 
 def backward(
@@ -236,8 +286,7 @@ def backward(
     np.matmul(dz, p["pi_out_w"].T, out=d_pi)
     np.multiply(dv_col, p["vf_out_w"][:, 0], out=d_vf)  # an outer product: cheaper than a k=1 GEMM
     for k in range(len(layout.hidden) - 1, 0, -1):
-        d = cache.d[k]
-        np.multiply(d, cache.h[k] > 0.0, out=d)  # ReLU: a multiply by the mask beats np.where
+        _activation_grad(cache, k)
         prev_pi, prev_vf = cache.blocks[k - 1]
         np.matmul(prev_pi.T, d_pi, out=g[f"pi_l{k}"])
         np.matmul(prev_vf.T, d_vf, out=g[f"vf_l{k}"])
@@ -245,8 +294,8 @@ def backward(
         np.matmul(d_pi, p[f"pi_w{k}"].T, out=up_pi)
         np.matmul(d_vf, p[f"vf_w{k}"].T, out=up_vf)
         d_pi, d_vf = up_pi, up_vf
-    d0, h0 = cache.d[0], layout.hidden[0]
-    np.multiply(d0, cache.h[0] > 0.0, out=d0)
+    h0 = layout.hidden[0]
+    _activation_grad(cache, 0)
     np.matmul(cache.x1.T, d_pi, out=g["l0"][:, :h0])
     np.matmul(cache.x1.T, d_vf, out=g["l0"][:, h0:])
 

@@ -6,8 +6,12 @@ A policy folder holds two files and needs neither torch nor the trainer to run:
   observation normalisation (``obs_mean``, ``obs_std``);
 * ``policy.json`` — ``format``, ``station`` (name, n_pumps, step_s), ``obs_names`` (the observation
   layout, one name per input column), ``forecast`` (the forecast rows the policy reads, see
-  :class:`ForecastSpec`; absent for a policy without forecasts), ``act_dim``, ``hidden``,
-  ``obs_clip`` and the training ``config``.
+  :class:`ForecastSpec`; absent for a policy without forecasts), ``act_dim``, the network's
+  layout — ``hidden`` (the policy network's widths), ``hidden_vf`` (the value network's, kept
+  for resuming) and ``activation`` (``relu`` or ``tanh``) — ``obs_clip`` and the training ``config``.
+
+Format 2 records the activation. Format 1 (before it) is read as what it was: ReLU networks
+with one width list for both; any other format is refused with a message.
 
 ``forecast`` is the forecaster → policy contract: which quantiles, how many lead steps, at which
 step. A service selects exactly those rows from its forecaster's output (the forecaster may
@@ -35,10 +39,11 @@ import numpy.typing as npt
 from wetwell.config import Station
 from wetwell.control.base import Observation, PumpCommand
 from wetwell.control.ppo.distribution import beta_mean, beta_params
-from wetwell.control.ppo.network import normalize_obs, policy_forward
+from wetwell.control.ppo.network import ACTIVATIONS, Activation, normalize_obs, policy_forward
 from wetwell.errors import ModelError
 
-POLICY_FORMAT = 1
+POLICY_FORMAT = 2
+READABLE_FORMATS = (1, 2)
 _WEIGHTS, _META = "policy.npz", "policy.json"
 
 Array = npt.NDArray[np.floating]
@@ -131,6 +136,8 @@ class PolicyMeta:
     hidden: tuple[int, ...]
     obs_clip: float
     config: dict[str, Any] = field(default_factory=dict)
+    activation: Activation = "relu"
+    hidden_vf: tuple[int, ...] | None = None  # the value network's widths (None: ``hidden``)
 
     @property
     def obs_dim(self) -> int:
@@ -151,7 +158,7 @@ class PPOPolicy:
     def beta_params(self, obs: Array) -> tuple[Array, Array]:
         """(α, β), each (n, n_pumps), for raw observations (n, obs_dim)."""
         x = normalize_obs(np.atleast_2d(obs), self.obs_mean, self.obs_std, self.meta.obs_clip)
-        return beta_params(policy_forward(self.weights, x))
+        return beta_params(policy_forward(self.weights, x, self.meta.activation))
 
     def act(self, obs: Array) -> Array:
         """Mean action α/(α+β) [-]: (n, n_pumps) for (n, obs_dim), or (n_pumps,) for (obs_dim,)."""
@@ -201,6 +208,8 @@ def save_policy(
         "forecast": None if meta.forecast is None else meta.forecast.to_dict(),
         "act_dim": meta.n_pumps,
         "hidden": list(meta.hidden),
+        "hidden_vf": list(meta.hidden_vf or meta.hidden),
+        "activation": meta.activation,
         "obs_clip": meta.obs_clip,
         "config": meta.config,
     }
@@ -220,6 +229,16 @@ def load_policy(
     try:
         doc = json.loads((d / _META).read_text())
         fmt = doc["format"]
+        if fmt not in READABLE_FORMATS:
+            raise ModelError(
+                f"{d / _META}: policy format {fmt!r}; this wetwell reads formats "
+                f"{', '.join(map(str, READABLE_FORMATS))} — use the wetwell that trained it, or re-train"
+            )
+        activation = doc["activation"] if fmt >= 2 else "relu"  # format 1: ReLU networks only
+        if activation not in ACTIVATIONS:
+            raise ModelError(
+                f"{d / _META}: activation {activation!r}; this wetwell runs {', '.join(ACTIVATIONS)}"
+            )
         meta = PolicyMeta(
             station_name=doc["station"]["name"],
             n_pumps=int(doc["station"]["n_pumps"]),
@@ -228,13 +247,13 @@ def load_policy(
             hidden=tuple(int(h) for h in doc["hidden"]),
             obs_clip=float(doc["obs_clip"]),
             config=dict(doc.get("config", {})),
+            activation=activation,
+            hidden_vf=tuple(int(h) for h in doc["hidden_vf"]) if fmt >= 2 else None,
         )
     except (KeyError, TypeError, ValueError) as err:
         raise ModelError(
             f"{d / _META}: malformed policy description ({err!r}); re-export the policy"
         ) from None
-    if fmt != POLICY_FORMAT:
-        raise ModelError(f"{d / _META}: policy format {fmt}, this wetwell reads format {POLICY_FORMAT}")
     recorded = doc.get("forecast")
     if recorded is not None:  # written since the field exists: it must agree with the layout
         try:
@@ -252,10 +271,17 @@ def load_policy(
     obs_mean, obs_std = arrays.pop("obs_mean"), arrays.pop("obs_std")
     w0 = arrays.get("pi_w0")
     out_w = arrays.get("pi_out_w")
-    if w0 is None or out_w is None or w0.shape[0] != meta.obs_dim or out_w.shape[1] != 2 * meta.n_pumps:
+    widths = [arrays[f"pi_w{k}"].shape[1] for k in range(len(meta.hidden)) if f"pi_w{k}" in arrays]
+    if (
+        w0 is None
+        or out_w is None
+        or w0.shape[0] != meta.obs_dim
+        or out_w.shape[1] != 2 * meta.n_pumps
+        or tuple(widths) != meta.hidden
+    ):
         raise ModelError(
-            f"{d / _WEIGHTS}: weights do not match {_META} (expected {meta.obs_dim} inputs and "
-            f"{2 * meta.n_pumps} outputs); the two files come from different runs"
+            f"{d / _WEIGHTS}: weights do not match {_META} (expected {meta.obs_dim} inputs, hidden "
+            f"{list(meta.hidden)} and {2 * meta.n_pumps} outputs); the two files come from different runs"
         )
     policy = PPOPolicy(arrays, obs_mean, obs_std, meta)
     policy.check_fits(station, obs_names)

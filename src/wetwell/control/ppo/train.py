@@ -48,7 +48,14 @@ from wetwell.control.ppo.distribution import (
 )
 from wetwell.control.ppo.gae import truncated_gae
 from wetwell.control.ppo.loss import Adam, LossStats, Minibatch, ppo_loss_and_grad
-from wetwell.control.ppo.network import ForwardCache, NetLayout, forward, normalize_obs, policy_forward
+from wetwell.control.ppo.network import (
+    Activation,
+    ForwardCache,
+    NetLayout,
+    forward,
+    normalize_obs,
+    policy_forward,
+)
 from wetwell.control.ppo.policy import PolicyMeta, load_policy, save_policy
 from wetwell.control.ppo.protocol import BatchedEnv, EvalEnv, EvalStats
 from wetwell.errors import ConfigError
@@ -76,7 +83,13 @@ class PPOConfig(BaseModel):
     lam: float = Field(0.95, ge=0, le=1, description="GAE λ (the paper's δ)")
     reward_scale: float = Field(600.0, gt=0, description="raw reward is divided by this")
     reward: RewardWeights = RewardWeights()
-    hidden: tuple[int, ...] = Field((64, 64), min_length=1, description="hidden sizes of both nets")
+    hidden: tuple[int, ...] = Field(
+        (64, 64), min_length=1, description="hidden sizes of the policy net (and of the value net by default)"
+    )
+    hidden_vf: tuple[int, ...] | None = Field(
+        None, description="*ours*: the value net's hidden sizes, same depth (None: hidden)"
+    )
+    activation: Activation = Field("relu", description="hidden-layer activation (the paper: ReLU)")
     vf_coef: float = Field(1.0, ge=0, description="*ours*: value-loss weight (baselines PPO1: 1)")
     max_grad_norm: float | None = Field(
         None, gt=0, description="*ours*: global gradient-norm clip; None = off"
@@ -93,6 +106,10 @@ class PPOConfig(BaseModel):
 
     @model_validator(mode="after")
     def _check(self) -> PPOConfig:
+        if self.hidden_vf is not None and len(self.hidden_vf) != len(self.hidden):
+            raise ValueError(
+                f"hidden_vf {list(self.hidden_vf)} must have the depth of hidden {list(self.hidden)}"
+            )
         if self.minibatch_size > self.timesteps_per_update:
             raise ValueError(
                 f"minibatch_size ({self.minibatch_size}) exceeds timesteps_per_update ({self.timesteps_per_update})"
@@ -233,7 +250,13 @@ def train(
     _check_env(env, eval_env, cfg)
     dtype = np.dtype(cfg.dtype)
     n_envs, horizon = cfg.n_envs, cfg.gae_horizon
-    layout = NetLayout(env.obs_dim, env.act_dim, tuple(cfg.hidden))
+    layout = NetLayout(
+        env.obs_dim,
+        env.act_dim,
+        tuple(cfg.hidden),
+        None if cfg.hidden_vf is None else tuple(cfg.hidden_vf),
+        cfg.activation,
+    )
 
     # Three independent streams from one seed: initial weights, the trainer (Beta samples and
     # minibatch order), and the environment (episode choice, initial level).
@@ -291,7 +314,9 @@ def train(
         return normalize_obs(x, obs_scale["mean"], obs_scale["std"], cfg.obs_clip)
 
     def deterministic_policy(x: Array) -> Array:
-        return beta_mean(*beta_params(policy_forward(layout.policy_weights(params), norm(x))))
+        return beta_mean(
+            *beta_params(policy_forward(layout.policy_weights(params), norm(x), layout.activation))
+        )
 
     t_roll = t_upd = t_eval = t_cpu = 0.0
     t_start = time.perf_counter()
@@ -430,6 +455,8 @@ def train(
         hidden=tuple(cfg.hidden),
         obs_clip=cfg.obs_clip if cfg.normalize_obs else math.inf,
         config=cfg.model_dump(mode="json"),
+        activation=layout.activation,
+        hidden_vf=layout.vf_hidden,
     )
     weights = {k: np.array(v, dtype=np.float64) for k, v in layout.policy_weights(params).items()}
     policy_dir = save_policy(out / "policy", weights, mean.astype(np.float64), std.astype(np.float64), meta)
@@ -487,10 +514,10 @@ def _warm_start(
 ) -> None:
     """Copy a saved policy's weights into ``params`` and its normalisation into ``obs_rms``."""
     policy = load_policy(path, station=env.station, obs_names=env.obs_names)
-    if tuple(policy.meta.hidden) != tuple(cfg.hidden):
+    if tuple(policy.meta.hidden) != tuple(cfg.hidden) or policy.meta.activation != cfg.activation:
         raise ConfigError(
-            f"{path}: policy hidden sizes {list(policy.meta.hidden)} differ from the config's "
-            f"{list(cfg.hidden)}; set hidden to the policy's"
+            f"{path}: policy network {list(policy.meta.hidden)} {policy.meta.activation} differs from the "
+            f"config's {list(cfg.hidden)} {cfg.activation}; set hidden and activation to the policy's"
         )
     if math.isfinite(policy.meta.obs_clip) != cfg.normalize_obs:
         raise ConfigError(

@@ -15,7 +15,7 @@ fitted emulator folder, as ``wetwell train`` calls them.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Literal
@@ -27,12 +27,11 @@ import numpy.typing as npt
 from wetwell.alarm import above_alarm, in_band
 from wetwell.config import Station
 from wetwell.control.base import Observation
-from wetwell.control.ppo.policy import PolicyController, load_policy
 from wetwell.control.ppo.protocol import EvalStats, PolicyFn
 from wetwell.emulator.episodes import EpisodeBank, load_bank
 from wetwell.emulator.model import Emulator, load_emulator
 from wetwell.errors import ConfigError
-from wetwell.observation import ObsLayout, ObsSource, variant_of
+from wetwell.observation import ObsLayout, ObsSource
 from wetwell.reward import Reward, RewardWeights, StepOutcome
 
 FloatArray = npt.NDArray[np.float64]
@@ -511,23 +510,3 @@ if ENV_ID not in gym.registry:
         entry_point="wetwell.emulator.env:WetWellEnv",
         vector_entry_point="wetwell.emulator.vector:WetWellVectorEnv",
     )
-
-
-def policy_variant(obs_names: Sequence[str]) -> tuple[str, int]:
-    """The observation variant (``none``/``probabilistic``/``perfect``) and horizon of a layout."""
-    return variant_of(obs_names)
-
-
-def load_policy_controller(path: str | Path, station: Station) -> PolicyController:
-    """A saved policy (its folder, or the run folder holding ``policy/``) as a :class:`Controller`.
-
-    The controller encodes each :class:`Observation` with this environment's encoder, so it
-    sees exactly the layout it was trained on; a policy for another station or layout is
-    refused by :func:`load_policy`.
-    """
-    p = Path(path)
-    if (p / "policy").is_dir():
-        p = p / "policy"
-    policy = load_policy(p, station=station)
-    layout = ObsLayout.for_names(station, policy.meta.obs_names)
-    return PolicyController(policy, layout.encode, layout.names)

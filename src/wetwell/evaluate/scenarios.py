@@ -30,16 +30,16 @@ from wetwell.config import Station
 from wetwell.control.base import Controller, Observation, PumpCommand
 from wetwell.control.mpc import ModelPredictiveController, Uncertainty
 from wetwell.control.optimum import OptimumController, PerfectInformationOptimum, StepModel
-from wetwell.control.ppo.policy import load_policy
+from wetwell.control.ppo.policy import load_policy, load_policy_controller
 from wetwell.control.rules import RuleController
 from wetwell.control.safety import SafetyLimits, SafetySupervisor
 from wetwell.data.episodes import load_episodes
-from wetwell.emulator.env import load_policy_controller, policy_variant
 from wetwell.emulator.episodes import EpisodeBank, load_bank
 from wetwell.emulator.model import Emulator
 from wetwell.emulator.plant import EmulatorPlant, EmulatorStepModel
 from wetwell.errors import ModelError
 from wetwell.evaluate.kpis import EpisodeResult
+from wetwell.observation import variant_of
 from wetwell.plant import Plant
 from wetwell.station.plant import PhysicsStepModel, VirtualStation
 from wetwell.station.simulate import run_closed_loop
@@ -232,7 +232,7 @@ def find_policy_runs(run_dirs: Iterable[str | Path]) -> dict[str, PolicyRun]:
         if not candidates:
             raise ModelError(f"{rd}: no trained policy (expected {rd}/policy/ written by `wetwell train`)")
         for c in candidates:
-            variant, _ = policy_variant(load_policy(c / "policy").meta.obs_names)
+            variant, _ = variant_of(load_policy(c / "policy").meta.obs_names)
             if variant in found:
                 raise ModelError(
                     f"{c}: a second '{variant}' policy (the first is {found[variant].run_dir}); "

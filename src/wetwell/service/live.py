@@ -129,9 +129,9 @@ def run_live(
 
     ``policy`` replaces ``DEMO/runs/probabilistic`` (another run of the same agent).
     """
+    from wetwell.control.ppo.policy import load_policy_controller
     from wetwell.control.rules import RuleController
     from wetwell.control.safety import SafetySupervisor
-    from wetwell.emulator.env import load_policy_controller
     from wetwell.evaluate.kpis import EpisodeResult, figures
     from wetwell.evaluate.scenarios import load_test_episodes
     from wetwell.service.opcua_server import PlantServer

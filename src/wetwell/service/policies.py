@@ -3,7 +3,7 @@
 ``--policy rules`` is today's rule control; ``--policy mpc`` is model-predictive control
 planning on a fitted emulator (``--emulator DIR``); any other value is a policy folder (or the
 run folder training saved it in), wrapped with the observation encoder of the environment that
-trained it (``wetwell.emulator.env.load_policy_controller``). ``--forecaster DIR`` is a model
+trained it (``wetwell.control.ppo.policy.load_policy_controller``). ``--forecaster DIR`` is a model
 saved by ``wetwell forecast fit`` (``wetwell.forecast.forecaster.load_forecaster``).
 """
 
@@ -36,7 +36,7 @@ def load_controller(spec: str, station: Station, emulator: str | Path | None = N
         raise ConfigError(
             f"--policy {spec}: no such file or folder; give a policy folder, its run folder, or 'rules'"
         )
-    from wetwell.emulator.env import load_policy_controller
+    from wetwell.control.ppo.policy import load_policy_controller
 
     return load_policy_controller(path, station)
 

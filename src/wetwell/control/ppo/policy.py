@@ -306,3 +306,21 @@ class PolicyController:
     def act(self, obs: Observation) -> PumpCommand:
         a = self.policy.act(np.asarray(self.encode(obs), dtype=np.float64))
         return PumpCommand(power_frac=np.asarray(a, dtype=np.float64) * obs.online)
+
+
+def load_policy_controller(path: str | Path, station: Station) -> PolicyController:
+    """A saved policy (its folder, or the run folder holding ``policy/``) as a :class:`Controller`.
+
+    The controller encodes each :class:`Observation` with the one observation layout
+    (:class:`wetwell.observation.ObsLayout`) its ``obs_names`` describe, the layout the
+    environments trained it on; a policy for another station or layout is refused by
+    :func:`load_policy`.
+    """
+    from wetwell.observation import ObsLayout
+
+    p = Path(path)
+    if (p / "policy").is_dir():
+        p = p / "policy"
+    policy = load_policy(p, station=station)
+    layout = ObsLayout.for_names(station, policy.meta.obs_names)
+    return PolicyController(policy, layout.encode, layout.names)

@@ -257,7 +257,7 @@ def private_dir(path: Path) -> Path:
     return path
 
 
-def _write_private(path: Path, data: bytes) -> None:
+def write_private(path: Path, data: bytes) -> None:
     """Write ``data`` to a new file created 0600 (never readable by others, even for an instant)."""
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.unlink(missing_ok=True)
@@ -312,7 +312,7 @@ async def ensure_certificate(
             if passphrase
             else serialization.NoEncryption()
         )
-        _write_private(
+        write_private(
             pair.key_pem,
             key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, encryption),
         )
@@ -333,7 +333,7 @@ async def ensure_certificate(
             extended=use,
             days=365,
         )
-        _write_private(pair.cert_der, cert.public_bytes(serialization.Encoding.DER))
+        write_private(pair.cert_der, cert.public_bytes(serialization.Encoding.DER))
     return pair
 
 

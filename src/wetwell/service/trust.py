@@ -27,7 +27,7 @@ from cryptography.hazmat.primitives.serialization import Encoding
 
 from wetwell.errors import ConfigError
 from wetwell.service.log import utc_iso
-from wetwell.service.security import ClientSecurity, _write_private, server_validator
+from wetwell.service.security import ClientSecurity, server_validator, write_private
 
 
 def fingerprint(cert: x509.Certificate) -> str:
@@ -83,7 +83,7 @@ class ServerTrust:
             return f"certificate {fp} matches the pin in {self.pin_file}"
         record = {"sha256": fp, "endpoint": endpoint, "subject": cert.subject.rfc4514_string()}
         record["pinned_utc"] = utc_iso()
-        _write_private(self.pin_file, (json.dumps(record, indent=1) + "\n").encode())
+        write_private(self.pin_file, (json.dumps(record, indent=1) + "\n").encode())
         return f"first use: certificate {fp} pinned in {self.pin_file}"
 
 

@@ -138,12 +138,12 @@ def prepare_station(prepare: dict[str, Any], folder: str | Path, need_forecasts:
     from wetwell.data.ingest import ingest
     from wetwell.emulator.fit import fit_emulator
     from wetwell.station.simulate import simulate_history, write_history
-    from wetwell.sweep.spec import _load_station_with
+    from wetwell.sweep.spec import load_station_with
 
     root = Path(folder)
     note_attempt(root)
     st_cfg, pl = prepare["station"], prepare["pipeline"]
-    station = _load_station_with(Path(st_cfg["path"]), st_cfg["overrides"], str(root))
+    station = load_station_with(Path(st_cfg["path"]), st_cfg["overrides"], str(root))
     data, forecast, model = root / "data", root / "forecast", root / "emulator"
     done = lambda stage: (root / f"{stage}.done").is_file()  # noqa: E731
     mark = lambda stage, info: write_json_atomic(root / f"{stage}.done", info)  # noqa: E731

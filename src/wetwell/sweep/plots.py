@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 
 from wetwell.errors import DataError
-from wetwell.sweep.tables import _as_table, pareto_points
+from wetwell.sweep.tables import as_table, pareto_points
 
 
 def load_reference(
@@ -69,7 +69,7 @@ def pareto_figure(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    table = _as_table(results_table)
+    table = as_table(results_table)
     name = station if station is not None else str(table["station"].iloc[0])
     pts, issues = pareto_points(table, name, metric)
     if pts.empty:

@@ -220,7 +220,7 @@ def _file_sha(path: Path, what: str, source: str) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def _load_station_with(path: Path, overrides: dict[str, Any], source: str) -> Station:
+def load_station_with(path: Path, overrides: dict[str, Any], source: str) -> Station:
     data = yaml.safe_load(path.read_text())
     data = {k: v for k, v in data.items() if not str(k).startswith("_")}
     for dotted, value in overrides.items():
@@ -282,7 +282,7 @@ def resolve_job(flat: dict[str, Any], axes: dict[str, Any], root: Path, source: 
         _resolve_path(js.station, root, "station", source) if js.station else default_station_path()
     )
     station_sha = _file_sha(station_path, "station file", source)
-    station = _load_station_with(station_path, js.station_overrides, source)
+    station = load_station_with(station_path, js.station_overrides, source)
     config: dict[str, Any] = {
         "source": js.source,
         "station": {"path": str(station_path), "sha256": station_sha, "overrides": js.station_overrides},

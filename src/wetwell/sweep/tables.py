@@ -217,7 +217,7 @@ def fleet_summary(quartiles: pd.DataFrame) -> pd.DataFrame:
 def sweep_tables(results: pd.DataFrame | list[dict[str, Any]] | str | Path) -> dict[str, pd.DataFrame]:
     """``jobs``, ``settings`` (quartiles across seeds), ``pareto`` (per station, concatenated)
     and ``fleet`` tables from a results table, a list of results, or a sweep folder / results.csv."""
-    table = _as_table(results)
+    table = as_table(results)
     settings = seed_quartiles(table)
     pareto = []
     for name in table["station"].unique():
@@ -231,7 +231,7 @@ def sweep_tables(results: pd.DataFrame | list[dict[str, Any]] | str | Path) -> d
     }
 
 
-def _as_table(results: pd.DataFrame | list[dict[str, Any]] | str | Path) -> pd.DataFrame:
+def as_table(results: pd.DataFrame | list[dict[str, Any]] | str | Path) -> pd.DataFrame:
     if isinstance(results, pd.DataFrame):
         return results
     if isinstance(results, list):

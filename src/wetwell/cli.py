@@ -6,7 +6,7 @@ import sys
 
 import typer
 
-from wetwell.control.ppo import commands as ppo_commands
+from wetwell import stage_commands
 from wetwell.dashboard import commands as dashboard_commands
 from wetwell.data import commands as data_commands
 from wetwell.emulator import commands as emulator_commands
@@ -29,7 +29,7 @@ for _module in (
     data_commands,
     forecast_commands,
     emulator_commands,
-    ppo_commands,
+    stage_commands,
     service_commands,
     evaluate_commands,
     sweep_commands,

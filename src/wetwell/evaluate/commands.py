@@ -1,4 +1,4 @@
-"""CLI: ``wetwell evaluate`` and ``wetwell demo``."""
+"""CLI: ``wetwell evaluate`` (``wetwell demo`` is in :mod:`wetwell.stage_commands`)."""
 
 from __future__ import annotations
 
@@ -120,35 +120,3 @@ def register(app: typer.Typer) -> None:
         console.print(headline_table(doc, "emulator"))
         console.print(headline_table(doc, "plant"))
         console.print(f"report: {out / 'index.html'} and {out / 'evaluation.json'}")
-
-    @app.command("demo")
-    def demo_cmd(
-        out: Path = typer.Option(
-            Path("demo-out"), "--out", help="output folder (laid out like the stages' own commands)"
-        ),
-        station: Path | None = typer.Option(
-            None, "--station", help="station file (default: the built-in station)"
-        ),
-        days: float | None = typer.Option(
-            None, "--days", help="simulated history [days] (default 150; --full 365)"
-        ),
-        budget: float = typer.Option(
-            1.0, "--budget", min=0.01, help="scales the training steps of each agent"
-        ),
-        seed: int = typer.Option(0, "--seed", help="fixes every random draw of the chain"),
-        full: bool = typer.Option(
-            False, "--full", help="the paper's configuration: 15k iterations per agent, a year of history"
-        ),
-    ) -> None:
-        """Run the whole chain on the built-in station: simulate → ingest → forecast → emulate → train → evaluate."""
-        from wetwell.pipeline import run_demo
-
-        console = Console()
-        try:
-            doc = run_demo(out, station, days=days, budget=budget, seed=seed, full=full, console=console)
-        except WetwellError as err:
-            console.print(f"[red]error:[/red] {err}")
-            raise typer.Exit(2) from None
-        console.print(headline_table(doc, "emulator"))
-        console.print(headline_table(doc, "plant"))
-        console.print(f"report: {out / 'report' / 'index.html'}")

@@ -1,4 +1,8 @@
-"""CLI sub-commands of this stage, registered on the main Typer app by ``wetwell.cli``."""
+"""CLI: ``wetwell train`` and ``wetwell demo``, the commands that run the stage chain.
+
+They sit beside :mod:`wetwell.stages` (above ``control/``, ``emulator/`` and ``evaluate/``),
+so no stage imports back up the layers to reach them.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +13,7 @@ from typing import Any
 
 import typer
 import yaml
+from rich.console import Console
 
 from wetwell.errors import ConfigError, WetwellError
 
@@ -100,3 +105,36 @@ def register(app: typer.Typer) -> None:
         except WetwellError as err:
             typer.echo(f"error: {err}", err=True)
             raise typer.Exit(2) from None
+
+    @app.command("demo")
+    def demo_cmd(
+        out: Path = typer.Option(
+            Path("demo-out"), "--out", help="output folder (laid out like the stages' own commands)"
+        ),
+        station: Path | None = typer.Option(
+            None, "--station", help="station file (default: the built-in station)"
+        ),
+        days: float | None = typer.Option(
+            None, "--days", help="simulated history [days] (default 150; --full 365)"
+        ),
+        budget: float = typer.Option(
+            1.0, "--budget", min=0.01, help="scales the training steps of each agent"
+        ),
+        seed: int = typer.Option(0, "--seed", help="fixes every random draw of the chain"),
+        full: bool = typer.Option(
+            False, "--full", help="the paper's configuration: 15k iterations per agent, a year of history"
+        ),
+    ) -> None:
+        """Run the whole chain on the built-in station: simulate → ingest → forecast → emulate → train → evaluate."""
+        from wetwell.evaluate.commands import headline_table
+        from wetwell.pipeline import run_demo
+
+        console = Console()
+        try:
+            doc = run_demo(out, station, days=days, budget=budget, seed=seed, full=full, console=console)
+        except WetwellError as err:
+            console.print(f"[red]error:[/red] {err}")
+            raise typer.Exit(2) from None
+        console.print(headline_table(doc, "emulator"))
+        console.print(headline_table(doc, "plant"))
+        console.print(f"report: {out / 'report' / 'index.html'}")

@@ -59,12 +59,8 @@ def run_demo(
 ) -> dict[str, Any]:
     """Simulate → ingest → forecast → emulate → train three agents → evaluate; returns evaluation.json."""
     from wetwell.control.ppo.train import PPOConfig, train
-    from wetwell.data.ingest import ingest
-    from wetwell.emulator.fit import fit_emulator
     from wetwell.evaluate.evaluate import evaluate
-    from wetwell.forecast.pipeline import evaluate_suite, fit_suite
-    from wetwell.stages import build_envs
-    from wetwell.station.simulate import simulate_history, write_history
+    from wetwell.stages import build_envs, prepare_station
 
     con = console or Console()
     root = Path(out)
@@ -72,37 +68,30 @@ def run_demo(
     days = days if days is not None else (FULL_DAYS if full else DEMO_DAYS)
     iterations = max(1, int(round((FULL_ITERATIONS if full else DEMO_ITERATIONS) * budget)))
     timings: dict[str, float] = {}
-    if root.exists():
-        for sub in ("data", "forecast", "emulator", "runs", "report"):
+    if root.exists():  # a demo starts afresh (prepare_station clears its own stages)
+        for sub in ("runs", "report"):
             shutil.rmtree(root / sub, ignore_errors=True)
-    root.mkdir(parents=True, exist_ok=True)
 
-    t = _stage(con, f"1/6 virtual station: {days:g} days under today's rules")
-    sim = simulate_history(st, days, seed=seed, show_progress=True)
-    write_history(sim, root / "history.parquet")
-    timings["simulate"] = time.perf_counter() - t
-
-    t = _stage(con, "2/6 ingest")
-    result = ingest(root / "history.parquet", st, root / "data", seed=seed, overwrite=True, progress=con.log)
-    con.log(f"{result.summary['n_episodes']} episodes ({result.summary['n_test']} test)")
-    timings["ingest"] = time.perf_counter() - t
-
-    t = _stage(con, "3/6 intake forecasts")
-    fit_suite(
-        root / "data",
-        root / "forecast",
-        trials=forecast_trials if forecast_trials is not None else (8 if full else 0),
-        # The default budget caps GBT's training rows per lead (a random subsample); --full uses all.
-        max_rows_gbt=None if full else 40_000,
+    con.rule(
+        f"[bold]1–4/6 virtual station ({days:g} days under today's rules) → ingest → forecasts → emulator"
+    )
+    stages = prepare_station(
+        root,
+        st,
+        days=days,
         seed=seed,
+        forecast_options={
+            "trials": forecast_trials if forecast_trials is not None else (8 if full else 0),
+            # The default budget caps GBT's training rows per lead (a random subsample); --full uses all.
+            "max_rows_gbt": None if full else 40_000,
+            "progress": con.log,
+        },
+        forecast_report=True,
+        emulator_options={"progress": con.log},
+        fresh=True,
         progress=con.log,
     )
-    evaluate_suite(root / "data", root / "forecast", root / "forecast", progress=con.log)
-    timings["forecast"] = time.perf_counter() - t
-
-    t = _stage(con, "4/6 learned emulator")
-    fit_emulator(root / "data", st, root / "emulator", progress=con.log)
-    timings["emulator"] = time.perf_counter() - t
+    timings.update({stage: float(info["seconds"]) for stage, info in stages.items()})
 
     t = _stage(con, f"5/6 PPO: three agents × {iterations:,} iterations")
     run_dirs = []

@@ -27,7 +27,8 @@ import numpy as np
 
 from wetwell.config import Station
 from wetwell.control.ppo.train import train
-from wetwell.errors import ConfigError, ModelError, WetwellError
+from wetwell.errors import ConfigError, WetwellError
+from wetwell.stages import write_json_atomic
 from wetwell.sweep.spec import Job
 
 RESULT_JSON = "result.json"
@@ -35,15 +36,6 @@ ATTEMPTS = "attempts.jsonl"
 #: Share of the run whose evaluations give a job's quartiles: the paper reports the last
 #: 5,000 of 15,000 iterations (DIGEST §6).
 TAIL_FRAC = 1.0 / 3.0
-
-
-def write_json_atomic(path: Path, obj: Any) -> Path:
-    """Write ``obj`` as JSON to ``path`` via a temporary file and a rename (never half a file)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(obj, indent=2, default=str) + "\n")
-    os.replace(tmp, path)
-    return path
 
 
 def read_result(job_dir: Path) -> dict[str, Any] | None:
@@ -132,50 +124,28 @@ def prepare_station(prepare: dict[str, Any], folder: str | Path, need_forecasts:
     """Run the pipeline stages of one station into ``folder``; returns its ``data``/``emulator`` paths.
 
     ``prepare``: ``Job.config["prepare"]`` (station file, overrides, :class:`PipelineSpec` fields).
-    Stages already marked done in ``folder`` are skipped. Forecasts are fitted only when
-    ``need_forecasts``: ``wetwell.forecast.pipeline.fit_suite`` writes ``data/forecasts.parquet``.
+    The stages are :func:`wetwell.stages.prepare_station`'s: those marked done in ``folder`` are
+    skipped. Forecasts are fitted only when ``need_forecasts`` (``data/forecasts.parquet``),
+    one core per job unless the spec says otherwise (sweep jobs run side by side on Ray).
     """
-    from wetwell.data.ingest import ingest
-    from wetwell.emulator.fit import fit_emulator
-    from wetwell.station.simulate import simulate_history, write_history
+    from wetwell.stages import prepare_station as run_stages
     from wetwell.sweep.spec import load_station_with
 
     root = Path(folder)
     note_attempt(root)
     st_cfg, pl = prepare["station"], prepare["pipeline"]
     station = load_station_with(Path(st_cfg["path"]), st_cfg["overrides"], str(root))
-    data, forecast, model = root / "data", root / "forecast", root / "emulator"
-    done = lambda stage: (root / f"{stage}.done").is_file()  # noqa: E731
-    mark = lambda stage, info: write_json_atomic(root / f"{stage}.done", info)  # noqa: E731
-
-    history = Path(pl["history"]) if pl.get("history") else root / "history.parquet"
-    if not pl.get("history") and not done("simulate"):
-        t0 = time.perf_counter()
-        sim = simulate_history(station, days=float(pl["days"]), seed=int(pl["sim_seed"]))
-        write_history(sim, history)
-        mark("simulate", {"seconds": time.perf_counter() - t0, "summary": sim.summary})
-    if not done("ingest"):
-        t0 = time.perf_counter()
-        ingest(history, station, data, overwrite=True, **pl["ingest"])
-        mark("ingest", {"seconds": time.perf_counter() - t0, "history": str(history)})
-    if need_forecasts and not done("forecast"):
-        try:
-            from wetwell.forecast.pipeline import fit_suite
-        except ImportError as err:
-            raise ModelError(
-                f"the forecast stage is not available (wetwell.forecast.pipeline.fit_suite: {err}); "
-                "use forecasts: none or perfect for pipeline jobs until it is"
-            ) from None
-        t0 = time.perf_counter()
-        # Sweep jobs run side by side on Ray: one core each unless the spec says otherwise.
-        suite = fit_suite(data, forecast, **{"n_jobs": 1, **pl["forecast"]})
-        mark("forecast", {"seconds": time.perf_counter() - t0, "n_lags": suite.get("n_lags")})
-    if not done("emulator"):
-        t0 = time.perf_counter()
-        fit = fit_emulator(data, station, model, **pl["emulator"])
-        keep = ("outflow_mae_m3h", "outflow_nmae", "level_mae_cm")
-        mark("emulator", {"seconds": time.perf_counter() - t0, **{k: fit.scores.get(k) for k in keep}})
-    return {"data": str(data), "emulator": str(model), "station": station.name}
+    run_stages(
+        root,
+        station,
+        days=float(pl["days"]),
+        seed=int(pl["sim_seed"]),
+        history=pl.get("history") or None,
+        ingest_options={"seed": 0, **pl["ingest"]},
+        forecast_options={"n_jobs": 1, **pl["forecast"]} if need_forecasts else None,
+        emulator_options=pl["emulator"],
+    )
+    return {"data": str(root / "data"), "emulator": str(root / "emulator"), "station": station.name}
 
 
 # ---------------------------------------------------------------- one job

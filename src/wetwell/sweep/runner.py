@@ -26,7 +26,8 @@ from pathlib import Path
 from typing import Any
 
 from wetwell.errors import ConfigError, WetwellError
-from wetwell.sweep.job import count_attempts, prepare_station, read_result, run_job, write_json_atomic
+from wetwell.stages import write_json_atomic
+from wetwell.sweep.job import count_attempts, prepare_station, read_result, run_job
 from wetwell.sweep.spec import Job, SweepSpec, expand
 
 #: Object store of the embedded Ray [MB]: jobs pass only small dicts; results go to disk.

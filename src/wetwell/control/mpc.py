@@ -27,6 +27,13 @@ Uncertainty (``uncertainty``), for an observation with several forecast rows (q2
   mean over the rows of stage cost plus that row's cost-to-go (a two-stage stochastic
   programme in which later moves may adapt to the scenario).
 
+**Under the supervisor** (how it is deployed) the plan's ceiling is the supervisor's high-level
+guard, not the alarm level: the guard hands the pumps to the rules at ``guard_m`` (0.2 m below
+the alarm by default) and keeps them there until the level has fallen ``guard_release_m``,
+so a plan that rides the top of the band just under the alarm — where the head is highest and
+the energy per m³ lowest — would be taken over again and again. :func:`supervised_margin_m`
+gives the planning margin that puts the ceiling one grid step below the guard.
+
 ``docs/mpc.md`` compares them on the evaluation's test days. The DP needs no warm start: its
 cost is fixed by the grid (levels × actions × horizon), and the outflow/power tables per
 pattern of pumps online are computed once and reused at every step.
@@ -43,11 +50,18 @@ import numpy.typing as npt
 from wetwell.config import Station
 from wetwell.control.base import Observation, PumpCommand
 from wetwell.control.optimum import PerfectInformationOptimum, StepModel, assign_online
+from wetwell.control.safety import SafetyLimits
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 Uncertainty = Literal["median", "upper", "scenarios"]
 UNCERTAINTIES: tuple[Uncertainty, ...] = ("median", "upper", "scenarios")
+
+
+def supervised_margin_m(station: Station, limits: SafetyLimits, level_step_m: float = 0.05) -> float:
+    """The planning margin [m] below the alarm level that keeps plans one grid step under the
+    supervisor's high-level guard (``limits.guard_m``)."""
+    return float(station.levels.alarm_m - limits.guard_m(station) + level_step_m)
 
 
 class ModelPredictiveController:

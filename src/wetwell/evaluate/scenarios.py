@@ -28,7 +28,7 @@ import pandas as pd
 
 from wetwell.config import Station
 from wetwell.control.base import Controller, Observation, PumpCommand
-from wetwell.control.mpc import ModelPredictiveController, Uncertainty
+from wetwell.control.mpc import ModelPredictiveController, Uncertainty, supervised_margin_m
 from wetwell.control.optimum import OptimumController, PerfectInformationOptimum, StepModel
 from wetwell.control.ppo.policy import load_policy, load_policy_controller
 from wetwell.control.rules import RuleController
@@ -68,6 +68,7 @@ class MpcSettings:
     def to_dict(self) -> dict[str, object]:
         return {
             "model": "the learned emulator (EmulatorStepModel), on both sides",
+            "ceiling": "one 5 cm grid step below the supervisor's high-level guard",
             "variants": list(self.variants),
             "skipped": self.skipped,
             "uncertainty": self.uncertainty,
@@ -293,6 +294,7 @@ def scenario_controllers(
         for variant in mpc.variants:
             ctl = ModelPredictiveController(
                 planner,
+                alarm_margin_m=supervised_margin_m(station, lim),
                 uncertainty=mpc.uncertainty,
                 replan_every_steps=mpc.replan_every_steps,
                 start_cost_kwh=mpc.start_cost_kwh,

@@ -14,6 +14,7 @@ from pathlib import Path
 from wetwell.config import Station
 from wetwell.control.base import Controller
 from wetwell.control.ppo.policy import ForecastSpec
+from wetwell.control.safety import SafetyLimits
 from wetwell.errors import ConfigError, ModelError
 from wetwell.service.forecasting import Forecaster
 
@@ -23,14 +24,17 @@ MPC = "mpc"
 MPC_QUANTILES = (0.25, 0.5, 0.75)
 
 
-def load_controller(spec: str, station: Station, emulator: str | Path | None = None) -> Controller:
-    """The controller named by ``--policy``: ``rules``, ``mpc`` (on ``emulator``) or a saved policy."""
+def load_controller(
+    spec: str, station: Station, emulator: str | Path | None = None, limits: SafetyLimits | None = None
+) -> Controller:
+    """The controller named by ``--policy``: ``rules``, ``mpc`` (on ``emulator``, planning under
+    the supervisor's ``limits``) or a saved policy."""
     if spec == RULES:
         from wetwell.control.rules import RuleController
 
         return RuleController()
     if spec == MPC:
-        return load_mpc(station, emulator)
+        return load_mpc(station, emulator, limits or SafetyLimits())
     path = Path(spec)
     if not path.exists():
         raise ConfigError(
@@ -41,8 +45,11 @@ def load_controller(spec: str, station: Station, emulator: str | Path | None = N
     return load_policy_controller(path, station)
 
 
-def load_mpc(station: Station, emulator: str | Path | None, uncertainty: str = "upper") -> Controller:
-    """MPC planning on the emulator in ``emulator`` (fitted for ``station``'s pumps)."""
+def load_mpc(
+    station: Station, emulator: str | Path | None, limits: SafetyLimits, uncertainty: str = "upper"
+) -> Controller:
+    """MPC planning on the emulator in ``emulator`` (fitted for ``station``'s pumps), its ceiling
+    below the supervisor's high-level guard of ``limits``."""
     if emulator is None:
         raise ConfigError(
             "--policy mpc plans on a model of the station: give --emulator DIR (the folder `wetwell emulator fit` wrote)"
@@ -50,7 +57,7 @@ def load_mpc(station: Station, emulator: str | Path | None, uncertainty: str = "
     path = Path(emulator)
     if not path.is_dir():
         raise ConfigError(f"--emulator {path}: no such folder; give the folder `wetwell emulator fit` wrote")
-    from wetwell.control.mpc import UNCERTAINTIES, ModelPredictiveController
+    from wetwell.control.mpc import UNCERTAINTIES, ModelPredictiveController, supervised_margin_m
     from wetwell.emulator.model import load_emulator
     from wetwell.emulator.plant import EmulatorStepModel
 
@@ -62,7 +69,11 @@ def load_mpc(station: Station, emulator: str | Path | None, uncertainty: str = "
         )
     if uncertainty not in UNCERTAINTIES:
         raise ConfigError(f"MPC uncertainty {uncertainty!r}: give one of {', '.join(UNCERTAINTIES)}")
-    return ModelPredictiveController(EmulatorStepModel(model), uncertainty=uncertainty)  # type: ignore[arg-type]
+    return ModelPredictiveController(
+        EmulatorStepModel(model),
+        uncertainty=uncertainty,  # type: ignore[arg-type]
+        alarm_margin_m=supervised_margin_m(station, limits),
+    )
 
 
 def load_forecaster(model_dir: str | Path) -> Forecaster:

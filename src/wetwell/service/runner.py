@@ -65,7 +65,7 @@ def build_service(
     tagmap.check_against(station)
     if isinstance(policy, str):
         name = policy
-        controller = load_controller(policy, station, emulator)
+        controller = load_controller(policy, station, emulator, tagmap.safety)
         if reward is None and policy not in (RULES, MPC):
             reward = load_reward(policy, station)
     else:

@@ -138,8 +138,8 @@ def prepare_station(prepare: dict[str, Any], folder: str | Path, need_forecasts:
     run_stages(
         root,
         station,
-        days=float(pl["days"]),
-        seed=int(pl["sim_seed"]),
+        days=float(pl.get("days") or 0.0),  # unused when a history is given
+        seed=int(pl.get("sim_seed") or 0),
         history=pl.get("history") or None,
         ingest_options={"seed": 0, **pl["ingest"]},
         forecast_options={"n_jobs": 1, **pl["forecast"]} if need_forecasts else None,

@@ -15,6 +15,7 @@ from wetwell.station.hydraulics import (
     pump_flow_m3s,
     pump_head_m,
     shaft_power_kw,
+    speed_at_power_kw,
 )
 
 
@@ -121,3 +122,59 @@ def test_energy_sensitivity_to_level_matches_paper(station, pumps):
     e6, e65 = kwh_per_m3(6.0), kwh_per_m3(6.5)
     assert 0.018 <= e6 <= 0.028
     assert -0.14 < (e65 - e6) / e6 < -0.07
+
+
+def _power_at(speed, head, pumps):
+    q = pump_flow_m3s(head, speed, pumps.shutoff_head_m, pumps.k_s2_m5)
+    return electrical_power_kw(q, head, speed, pumps)
+
+
+@pytest.mark.parametrize("name", ["default", "tunnel"])
+def test_speed_at_power_inverts_the_power_curve(name):
+    """The speed found draws the power asked for at that head, to 1e-9 — below shut-off, near it,
+    around the best-efficiency point and past the run-out floor alike; brentq agrees."""
+    from wetwell.config import default_station_path, load_station
+
+    pumps = PumpSet.from_station(load_station(default_station_path().parent / f"{name}.yaml"))
+    rng = np.random.default_rng(7)
+    n, n_p = 2000, pumps.rated_power_kw.size
+    head = rng.uniform(0.5, 1.2, (n, 1)) * pumps.shutoff_head_m.min()
+    target = rng.uniform(0.0, 1.4, (n, n_p)) * pumps.rated_power_kw
+    target[:40] = 1e-3 * pumps.rated_power_kw  # deadheaded: no flow, power linear in speed
+    target[40:80] = 8.0 * pumps.rated_power_kw  # far past the run-out floor
+    s = speed_at_power_kw(target, head, pumps)
+    assert np.all(np.isfinite(s)) and np.all(s > 0)
+    np.testing.assert_allclose(_power_at(s, head, pumps), target, rtol=1e-9)
+    regimes = pump_flow_m3s(head, s, pumps.shutoff_head_m, pumps.k_s2_m5) / (pumps.bep_flow_m3s * s)
+    assert (regimes == 0).any() and ((regimes > 0.5) & (regimes < 1.5)).mean() > 0.3
+    # Run-out (x > 1.75) exists only for curves that reach it before H0 − k q² hits zero.
+    reach = pumps.shutoff_head_m / (pumps.k_s2_m5 * pumps.bep_flow_m3s**2) > 1.75**2
+    assert (regimes[:, reach] > 1.75).any() or not reach.any()
+    for r, c in [(100, 0), (500, n_p - 1), (7, 1)]:
+        ref = brentq(
+            lambda x, r=r, c=c: _power_at(np.full(n_p, x), head[r], pumps)[c] - target[r, c],
+            1e-6,
+            20.0,
+            xtol=1e-14,
+        )
+        assert s[r, c] == pytest.approx(ref, rel=1e-9)
+
+
+def test_speed_at_power_without_head_is_infinite(pumps):
+    """Where the tank stands above the discharge (no head) no speed draws a positive power."""
+    assert np.all(np.isinf(speed_at_power_kw(np.full(5, 50.0), -0.5, pumps)))
+
+
+def test_operating_point_start_does_not_change_the_answer(pumps):
+    """The lumped-pump start (no guess) and a guess at either end of the bracket give one root."""
+    rng = np.random.default_rng(11)
+    speeds = rng.uniform(0.65, 1.0, size=(256, 5)) * (rng.random((256, 5)) < 0.7)
+    levels = rng.uniform(0.5, 8.0, size=256)
+    static = pumps.discharge_elevation_m - levels
+    h_none, q_none = operating_point(speeds, levels, pumps)
+    for guess in (static, np.full(256, pumps.shutoff_head_m.max())):
+        h, q = operating_point(speeds, levels, pumps, guess)
+        np.testing.assert_allclose(h, h_none, atol=1e-7)
+        np.testing.assert_allclose(q, q_none, atol=1e-7)
+    one = [float(operating_point(speeds[b], levels[b], pumps)[0]) for b in range(256)]
+    np.testing.assert_allclose(one, h_none, atol=1e-7)

@@ -333,6 +333,6 @@ class PhysicsPowerModel:
         # As the virtual station's drives: meet the set-point at the static head, then at the
         # head those speeds produce; the power drawn is at the second speeds' operating point.
         speed = speed_from_power(f1, on1, head, self.drives, self.pumps)
-        head, _ = operating_point(speed, h1, self.pumps, head)
+        head, _ = operating_point(speed, h1, self.pumps)
         speed = speed_from_power(f1, on1, head, self.drives, self.pumps)
         return self.power_at_speed(speed[None, :] if one else speed, h, head)

@@ -19,7 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from wetwell.config import Station
-from wetwell.station.hydraulics import PumpSet, electrical_power_kw, pump_flow_m3s
+from wetwell.station.hydraulics import PumpSet, speed_at_power_kw
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -65,33 +65,20 @@ def speed_from_power(
     head_m: npt.ArrayLike,
     drives: DriveSet,
     pumps: PumpSet,
-    n_grid: int = 33,
 ) -> FloatArray:
     """Speed ratio [-] whose electrical power at ``head_m`` meets ``power_frac`` of rated.
 
     ``power_frac`` has shape ``(..., n_pumps)``, ``head_m`` shape ``(...)`` (the common head
     of the rising main). Below ``power_stop_frac`` the pump stops; a fixed-speed pump runs
-    at rated speed for any set-point ≥ 0.5. Power rises monotonically with speed at a fixed
-    head, so it is tabulated on ``n_grid`` speeds across each drive's range and inverted by
-    linear interpolation (relative speed error ~1e-4), clipped to the range.
+    at rated speed for any set-point ≥ 0.5. A VFD's speed is the exact inverse of the power
+    curve at that head (:func:`wetwell.station.hydraulics.speed_at_power_kw`), clipped to the
+    drive's range.
     """
     p = np.clip(np.asarray(power_frac, dtype=float), 0.0, 1.0)
     on = np.asarray(online, dtype=bool)
-    target_kw = p * pumps.rated_power_kw
-    h = np.asarray(head_m, dtype=float)[..., None, None]
-    w = np.linspace(0.0, 1.0, n_grid)[:, None]
-    grid = drives.min_speed_ratio + (drives.max_speed_ratio - drives.min_speed_ratio) * w  # (G, P)
-    q = pump_flow_m3s(h, grid, pumps.shutoff_head_m, pumps.k_s2_m5)
-    power = electrical_power_kw(q, h, grid, pumps)  # (..., G, P) [kW]
-    below = (power < target_kw[..., None, :]).sum(axis=-2)
-    i = np.clip(below, 1, n_grid - 1)[..., None, :]
-    p_lo = np.take_along_axis(power, i - 1, -2)[..., 0, :]
-    p_hi = np.take_along_axis(power, i, -2)[..., 0, :]
-    g_lo = np.take_along_axis(np.broadcast_to(grid, power.shape), i - 1, -2)[..., 0, :]
-    frac = np.clip((target_kw - p_lo) / np.maximum(p_hi - p_lo, 1e-12), 0.0, 1.0)
-    s_vfd = g_lo + frac * (grid[1] - grid[0])
-    s_vfd = np.where(
-        below == 0, drives.min_speed_ratio, np.where(below == n_grid, drives.max_speed_ratio, s_vfd)
+    h = np.asarray(head_m, dtype=float)[..., None]
+    s_vfd = np.clip(
+        speed_at_power_kw(p * pumps.rated_power_kw, h, pumps), drives.min_speed_ratio, drives.max_speed_ratio
     )
     run_vfd = on & drives.is_vfd & (p >= drives.power_stop_frac)
     run_fixed = on & ~drives.is_vfd & (p >= 0.5)

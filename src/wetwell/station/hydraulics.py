@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Final
 
 import numpy as np
 import numpy.typing as npt
@@ -115,32 +116,47 @@ def operating_point(
     hi = np.max(h_shut, axis=-1)
     none_flows = hi <= lo
     hi = np.maximum(hi, lo)
-    head = 0.5 * (lo + hi) if head_guess_m is None else np.clip(np.asarray(head_guess_m, dtype=float), lo, hi)
-    k = pumps.k_s2_m5
+    inv_k = 1.0 / pumps.k_s2_m5
     f = pumps.friction_s2_m5
+    if head_guess_m is None:
+        head = np.clip(_equivalent_pump_head(h_shut, static, pumps), lo, hi)
+    else:
+        head = np.clip(np.asarray(head_guess_m, dtype=float), lo, hi)
     for _ in range(n_iter):
         surplus = h_shut - head[..., None]
-        active = surplus > 0.0
-        q = np.sqrt(np.where(active, surplus, 0.0) / k)
+        q = np.sqrt(np.maximum(surplus, 0.0) * inv_k)
         total = q.sum(axis=-1)
         g = static + f * total**2 - head
-        if np.all(np.abs(g) < tol_m):
-            break
         # Bracket update, then Newton; fall back to bisection when Newton leaves the bracket.
-        lo = np.where(g > 0.0, head, lo)
-        hi = np.where(g <= 0.0, head, hi)
-        dq = np.where(active, -0.5 / (k * np.maximum(q, 1e-12)), 0.0).sum(axis=-1)
-        dg = 2.0 * f * total * dq - 1.0
-        newton = head - g / dg
-        inside = (newton >= lo) & (newton <= hi)
-        new_head = np.where(inside, newton, 0.5 * (lo + hi))
-        if np.all(np.abs(new_head - head) < tol_m):
-            head = new_head
-            break
+        pos = g > 0.0
+        lo = np.where(pos, head, lo)
+        hi = np.where(pos, hi, head)
+        dq = np.where(surplus > 0.0, inv_k / np.maximum(q, 1e-12), 0.0).sum(axis=-1)
+        newton = head + g / (f * total * dq + 1.0)
+        new_head = np.where((newton >= lo) & (newton <= hi), newton, 0.5 * (lo + hi))
+        done = new_head.size == 0 or np.abs(new_head - head).max() < tol_m
         head = new_head
+        if done:
+            break
     head = np.where(none_flows, static, head)
-    flows = pump_flow_m3s(head[..., None], s, pumps.shutoff_head_m, k)
+    flows = pump_flow_m3s(head[..., None], s, pumps.shutoff_head_m, pumps.k_s2_m5)
     return head, flows
+
+
+def _equivalent_pump_head(h_shut_m: FloatArray, static_m: npt.ArrayLike, pumps: PumpSet) -> FloatArray:
+    """A start for the operating point's Newton: the running pumps lumped into one [m].
+
+    Pumps of shut-off heads ``a_i`` and curve coefficients ``k_i`` in parallel deliver about
+    ``sqrt((ā − H) / k̄)`` with ``1/sqrt(k̄) = Σ 1/sqrt(k_i)`` and ``ā`` the mean of ``a_i``
+    weighted by ``1/sqrt(k_i)``; against the system curve that is the closed form
+    ``H = (k̄ H_static + f ā) / (k̄ + f)`` — exact for identical pumps at one speed.
+    """
+    w = np.where(h_shut_m > 0.0, 1.0 / np.sqrt(pumps.k_s2_m5), 0.0)
+    w_sum = w.sum(axis=-1)
+    a_bar = (w * h_shut_m).sum(axis=-1) / np.maximum(w_sum, 1e-300)
+    k_bar = 1.0 / np.maximum(w_sum, 1e-150) ** 2
+    f = pumps.friction_s2_m5
+    return np.asarray((k_bar * static_m + f * a_bar) / (k_bar + f), dtype=float)
 
 
 def _operating_head_one(
@@ -164,7 +180,15 @@ def _operating_head_one(
     lo, hi = static, max(shut)
     if hi <= lo:
         return static
-    head = 0.5 * (lo + hi) if head_guess_m is None else min(max(float(np.asarray(head_guess_m)), lo), hi)
+    if head_guess_m is None:  # the running pumps lumped into one (_equivalent_pump_head)
+        w = [1.0 / math.sqrt(k) if a > 0.0 else 0.0 for a, k in zip(shut, ks, strict=True)]
+        w_sum = max(sum(w), 1e-150)
+        a_bar = sum(wi * a for wi, a in zip(w, shut, strict=True)) / w_sum
+        k_bar = 1.0 / (w_sum * w_sum)
+        head = (k_bar * static + f * a_bar) / (k_bar + f)
+    else:
+        head = float(np.asarray(head_guess_m))
+    head = min(max(head, lo), hi)
     for _ in range(n_iter):
         total = dq = 0.0
         for a, k in zip(shut, ks, strict=True):
@@ -214,6 +238,94 @@ def electrical_power_kw(
 ) -> FloatArray:
     """Wire-to-water electrical power [kW] per pump: shaft power over motor+drive efficiency."""
     return shaft_power_kw(flow_m3s, head_m, speed_ratio, pumps) / pumps.motor_drive_efficiency
+
+
+def speed_at_power_kw(
+    power_kw: npt.ArrayLike, head_m: npt.ArrayLike, pumps: PumpSet, tol: float = 1e-6, n_iter: int = 40
+) -> FloatArray:
+    """Speed ratio [-] at which each pump draws ``power_kw`` (..., P) [kW] at ``head_m`` (..., 1 or P) [m].
+
+    The inverse of :func:`electrical_power_kw` at a fixed head (power rises with speed there),
+    without the drives' speed limits. With ``x = q / (q_bep s)``, ``K = k q_bep²`` and
+    ``A = ρ g H q_bep / (η_bep η_md)`` the power is ``P = A s / max(2 − x, 0.25)`` and the
+    pump curve gives ``s² = H / (H0 − K x²)``, so the set-point's ``x`` is the root of the quartic
+
+        F(x) = (2 − x)² (H0 − K x²) − A² H / P² = 0,
+
+    strictly decreasing on ``0 ≤ x ≤ min(1.75, sqrt(H0 / K))``; then ``s = P (2 − x) / A``.
+    Below shut-off (``F(0) ≤ 0``: no flow) ``s = 2 P / A``; past the run-out floor (``F(1.75)
+    > 0``) ``s = 0.25 P / A``. The root: Newton's method safeguarded by bisection, every element
+    at once, from a start tabulated per pump (:func:`_x_table`; two or three Newton steps to
+    ``tol`` in ``x``). Where the head is not positive no speed draws the
+    power: ``inf``.
+    """
+    target = np.asarray(power_kw, dtype=float)
+    h = np.asarray(head_m, dtype=float)
+    h0, big_k = pumps.shutoff_head_m, pumps.k_s2_m5 * pumps.bep_flow_m3s**2
+    a = (
+        (WATER_DENSITY_KG_M3 * GRAVITY_M_S2 / 1000.0)
+        * h
+        * (pumps.bep_flow_m3s / (pumps.bep_efficiency * pumps.motor_drive_efficiency))
+    )
+    a, target = np.broadcast_arrays(a, target)
+    x_run = 2.0 - _RUNOUT_FLOOR
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        c0 = a * a * h / (target * target)  # A² H / P² [m]
+        # F(x) = Σ c_j x^j with c4 = −K, c3 = 4K, c2 = H0 − 4K, c1 = −4 H0, c0 = 4 H0 − A² H / P²
+        c0 = 4.0 * h0 - c0
+        c1, c2, c3, c4 = -4.0 * h0, h0 - 4.0 * big_k, 4.0 * big_k, -big_k
+        hi = np.broadcast_to(np.minimum(x_run, np.sqrt(h0 / big_k)), a.shape)
+        f_hi = (((c4 * hi + c3) * hi + c2) * hi + c1) * hi + c0
+        runout = (hi >= x_run) & (f_hi > 0.0)
+        inner = (c0 > 0.0) & ~runout & (a > 0.0)
+        # Start: the root tabulated per pump (F depends on the pump only through K / H0).
+        t_lo, dt, table = _x_table(h0, big_k)
+        u = (np.sqrt(np.where(inner, 4.0 * h0 - c0, 4.0 * h0) / h0) - t_lo) / dt
+        i = np.clip(u.astype(np.int64), 0, _X_TABLE_POINTS - 2)
+        flat = i * h0.size + np.arange(h0.size)
+        w = np.clip(u - i, 0.0, 1.0)
+        x = np.where(inner, np.clip(table[flat] * (1.0 - w) + table[flat + h0.size] * w, 0.0, hi), 0.0)
+        lo = np.zeros_like(x)
+        hi = np.where(inner, hi, 0.0)
+        for _ in range(n_iter):
+            fx = (((c4 * x + c3) * x + c2) * x + c1) * x + c0
+            pos = fx > 0.0
+            lo = np.where(pos, x, lo)
+            hi = np.where(pos, hi, x)
+            newton = x - fx / (((4.0 * c4 * x + 3.0 * c3) * x + 2.0 * c2) * x + c1)
+            new_x = np.where((newton >= lo) & (newton <= hi), newton, 0.5 * (lo + hi))
+            done = new_x.size == 0 or np.abs(new_x - x).max() < tol
+            x = new_x
+            if done:
+                break
+        s = np.where(runout, _RUNOUT_FLOOR * target / a, target * (2.0 - x) / a)
+        s = np.where(c0 <= 0.0, 2.0 * target / a, s)
+    return np.where(a > 0.0, s, np.inf)
+
+
+_X_TABLE_POINTS: Final = 65
+_X_TABLES: dict[bytes, tuple[FloatArray, FloatArray, FloatArray]] = {}
+
+
+def _x_table(shutoff_head_m: FloatArray, big_k: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The root of :func:`speed_at_power_kw`'s quartic tabulated per pump on a uniform grid.
+
+    ``F(x) = 0`` reads ``t = (2 − x) sqrt(1 − κ x²)`` with ``t = sqrt(A² H / P² / H0)`` and
+    ``κ = K / H0``: one curve per pump. Returns the grid's first ``t`` and step (P,) and ``x``
+    at the grid points, flattened (G·P,) with the pump as the fast axis, so the start of every
+    element is a linear interpolation without a search. Remembered per set of pump curves.
+    """
+    key = shutoff_head_m.tobytes() + big_k.tobytes()
+    if key not in _X_TABLES:
+        kappa = big_k / shutoff_head_m
+        x_top = np.minimum(2.0 - _RUNOUT_FLOOR, 1.0 / np.sqrt(kappa))
+        xs = np.linspace(0.0, 1.0, 4097)[:, None] * x_top  # (4097, P), t falls along it
+        ts = (2.0 - xs) * np.sqrt(np.maximum(1.0 - kappa * xs**2, 0.0))
+        t_lo = ts[-1]
+        grid = t_lo + np.linspace(0.0, 1.0, _X_TABLE_POINTS)[:, None] * (2.0 - t_lo)
+        table = np.column_stack([np.interp(grid[:, j], ts[::-1, j], xs[::-1, j]) for j in range(xs.shape[1])])
+        _X_TABLES[key] = (t_lo, (2.0 - t_lo) / (_X_TABLE_POINTS - 1), table.ravel())
+    return _X_TABLES[key]
 
 
 def hydraulic_power_kw(flow_m3s: npt.ArrayLike, head_m: npt.ArrayLike) -> FloatArray:

@@ -32,7 +32,9 @@ def rows(name: str, rng: np.random.Generator) -> dict[str, np.ndarray]:
     frac = rng.uniform(0.0, 1.0, (N_ROWS, n_p)) * (rng.random((N_ROWS, n_p)) > 0.2)
     online = rng.random((N_ROWS, n_p)) > 0.1
     speed = np.where(
-        rng.random((N_ROWS, n_p)) > 0.3, rng.uniform(drives.min_speed_ratio, drives.max_speed_ratio, (N_ROWS, n_p)), 0.0
+        rng.random((N_ROWS, n_p)) > 0.3,
+        rng.uniform(drives.min_speed_ratio, drives.max_speed_ratio, (N_ROWS, n_p)),
+        0.0,
     )
     static = pumps.discharge_elevation_m - level
     head, flows = operating_point(speed, level, pumps)

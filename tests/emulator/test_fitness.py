@@ -105,6 +105,9 @@ def test_one_leaf_booster_trips():
     assert one_leaf(booster)
     assert _failed(fitness({"outflow_booster_one_leaf": True})) == {"outflow_booster"}
     assert fitness({})["fit"]  # nothing measured: nothing fails
+    console = Console(record=True, width=120)
+    assert not print_fitness({"fitness": fitness({"outflow_booster_one_leaf": True})}, console)
+    assert "outflow_booster = one leaf" in console.export_text()
 
 
 def test_cli_warning_and_train_refuses_an_unfit_emulator(fitted, tmp_path):

@@ -11,7 +11,6 @@
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
 
@@ -19,12 +18,14 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
-from wetwell.config import Station
 from wetwell.control.base import PumpCommand
 from wetwell.control.rules import RuleController
+from wetwell.emulator.envelope import Envelope as Envelope  # re-exported: the fitness checks use it
+from wetwell.emulator.envelope import frame_freqs, shares
 from wetwell.emulator.episodes import EpisodeBank
 from wetwell.emulator.model import Emulator
 from wetwell.emulator.plant import EmulatorPlant
+from wetwell.emulator.power import speed_for_power
 from wetwell.errors import ModelError
 from wetwell.station.plant import VirtualStation
 from wetwell.station.simulate import run_closed_loop
@@ -127,68 +128,112 @@ FITNESS_THRESHOLDS: Final[dict[str, float]] = {
 }
 
 
-@dataclass(frozen=True)
-class Envelope:
-    """What the training steps covered: outflow and level ranges [m³/h, m], per pump speed range [Hz], combinations."""
+def envelope_masks(
+    emulator: Emulator,
+    level_m: npt.ArrayLike,
+    power_kw: npt.ArrayLike,
+    outflow_m3h: npt.ArrayLike | None = None,
+    freq_hz: npt.ArrayLike | None = None,
+) -> dict[str, npt.NDArray[np.bool_]]:
+    """Per visited step (n,): whether each input lies outside ``emulator``'s training envelope, and ``any``.
 
-    outflow_m3h: tuple[float, float]
-    level_m: tuple[float, float]
-    freq_hz: list[tuple[float, float]]
-    combinations: list[str]
-
-    @classmethod
-    def of(cls, frame: pd.DataFrame, station: Station) -> Envelope:
-        """The envelope of a grid frame's steps (canonical columns)."""
-        f = _freqs(frame, station)
-        run = f > 0
-        freq = [
-            (float(f[run[:, i], i].min()), float(f[run[:, i], i].max())) if run[:, i].any() else (0.0, 0.0)
-            for i in range(station.n_pumps)
-        ]
-        q = frame["outflow_m3h"].to_numpy(dtype=float)
-        h = frame["level_m"].to_numpy(dtype=float)
-        return cls(
-            outflow_m3h=(float(np.nanmin(q)), float(np.nanmax(q))),
-            level_m=(float(np.nanmin(h)), float(np.nanmax(h))),
-            freq_hz=freq,
-            combinations=sorted(set(_combos(run))),
+    A step is the emulator's input state: the level at its start ``level_m`` (n,) [m], the
+    power each pump drew ``power_kw`` (n, n_pumps) [kW], the outflow ``outflow_m3h`` (n,)
+    [m³/h] (default: the emulator's own for that power and level) and the frequencies
+    ``freq_hz`` (n, n_pumps) [Hz] (default: the speed at which the emulator's power model
+    draws that power). Raises :class:`ModelError` for an emulator saved without an envelope.
+    """
+    env = emulator.envelope
+    if env is None:
+        raise ModelError(
+            f"emulator of {emulator.station.name!r} has no training envelope (fitted before issue 15); "
+            "refit it with `wetwell emulator fit`"
         )
-
-    def outside(self, frame: pd.DataFrame, station: Station) -> dict[str, float]:
-        """Share of ``frame``'s steps outside the envelope, per input and any of them [-]."""
-        f = _freqs(frame, station)
-        run = f > 0
-        q = frame["outflow_m3h"].to_numpy(dtype=float)
-        h = frame["level_m"].to_numpy(dtype=float)
-        lo = np.array([a for a, _ in self.freq_hz])
-        hi = np.array([b for _, b in self.freq_hz])
-        out = {
-            "outflow": (q < self.outflow_m3h[0]) | (q > self.outflow_m3h[1]),
-            "level": (h < self.level_m[0]) | (h > self.level_m[1]),
-            "speed": np.any(run & ((f < lo - 0.5) | (f > hi + 0.5)), axis=1),
-            "combination": ~np.isin(np.asarray(_combos(run)), self.combinations),
-        }
-        share = {k: float(v.mean()) if len(v) else 0.0 for k, v in out.items()}
-        share["any"] = float(np.logical_or.reduce(list(out.values())).mean()) if len(q) else 0.0
-        return share
-
-    def to_json(self) -> dict[str, Any]:
-        return {
-            "outflow_m3h": list(self.outflow_m3h),
-            "level_m": list(self.level_m),
-            "freq_hz": [list(r) for r in self.freq_hz],
-            "combinations": self.combinations,
-        }
+    h = np.asarray(level_m, dtype=float).reshape(-1)
+    p = np.asarray(power_kw, dtype=float).reshape(h.size, -1)
+    q = emulator.outflow_m3h(p, h) if outflow_m3h is None else np.asarray(outflow_m3h, dtype=float)
+    if freq_hz is None:
+        f = speed_for_power(emulator.power, p, h) * emulator.power.drives.rated_freq_hz
+    else:
+        f = np.asarray(freq_hz, dtype=float)
+    return env.masks(f, h, q)
 
 
-def _freqs(frame: pd.DataFrame, station: Station) -> FloatArray:
-    cols = [station.pump_columns(i)[1] for i in range(station.n_pumps)]
-    return np.nan_to_num(frame[cols].to_numpy(dtype=float))
+def envelope_share(
+    emulator: Emulator,
+    level_m: npt.ArrayLike,
+    power_kw: npt.ArrayLike,
+    outflow_m3h: npt.ArrayLike | None = None,
+    freq_hz: npt.ArrayLike | None = None,
+) -> dict[str, float]:
+    """Share [-] of the steps an emulator run visited outside its training envelope: per input, ``any``, ``steps``.
+
+    Arguments as :func:`envelope_masks`. For a ``run_closed_loop`` frame on the emulator use
+    :func:`run_envelope_share`; for training, :class:`EnvelopeWatch`.
+    """
+    return shares(envelope_masks(emulator, level_m, power_kw, outflow_m3h, freq_hz))
 
 
-def _combos(run: npt.NDArray[np.bool_]) -> list[str]:
-    """Each row's running pumps as a string of 0/1 (pump order of the station file)."""
-    return ["".join("1" if r else "0" for r in row) for row in run]
+def run_envelope_share(emulator: Emulator, frame: pd.DataFrame, initial_level_m: float) -> dict[str, float]:
+    """:func:`envelope_share` of one ``run_closed_loop`` frame on ``emulator`` (an evaluation scenario's episode).
+
+    The frame's rows hold the end-of-step level, so a step's level is the row before's (the
+    first step's: ``initial_level_m``); power, frequency and outflow are the step's own.
+    """
+    st = emulator.station
+    level_end = frame["level_m"].to_numpy(dtype=float)
+    level = np.concatenate([[float(initial_level_m)], level_end[:-1]])
+    power = frame[[st.pump_columns(i)[0] for i in range(st.n_pumps)]].to_numpy(dtype=float)
+    return envelope_share(
+        emulator, level, power, frame["outflow_m3h"].to_numpy(dtype=float), frame_freqs(frame, st)
+    )
+
+
+class EnvelopeWatch:
+    """A batched training environment that also counts the steps it visits outside the emulator's envelope.
+
+    Wraps a :class:`wetwell.emulator.env.BatchedWetWellEnv` (same ``BatchedEnv`` contract:
+    every call and attribute is the wrapped env's) and, every ``every``-th step, checks each
+    slot's step — the level at its start, the power drawn, the outflow — against the
+    training envelope (:func:`envelope_masks`; the speeds cost one inversion of the power
+    loop, hence the sampling). :meth:`share` gives the shares so far: what ``wetwell train``
+    reports for the training episodes.
+    """
+
+    def __init__(self, env: Any, every: int = 10) -> None:
+        if every < 1:
+            raise ValueError(f"every must be at least 1, got {every}")
+        self.env, self.every = env, every
+        self.emulator: Emulator = env.core.emulator
+        self._counts: dict[str, int] = {}
+        self._steps = self._checked = 0
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.env, name)
+
+    def step(self, action: npt.NDArray[np.floating]) -> Any:
+        check = self._steps % self.every == 0
+        level = self.env.core.level_m.copy() if check else None
+        out = self.env.step(action)
+        self._steps += 1
+        if level is not None:
+            info = out[4]
+            # The power drawn this step, from the observation reached before any auto-reset
+            # (a restarted slot's set-points are cleared in the core).
+            setpoint = np.asarray(info["final_obs"], dtype=float)[:, self.env.layout.slices["setpoint"]]
+            power = setpoint * self.emulator.rated_kw
+            m = envelope_masks(self.emulator, level, power, info["outflow_m3h"])
+            for k, v in m.items():
+                self._counts[k] = self._counts.get(k, 0) + int(np.count_nonzero(v))
+            self._checked += len(level)
+        return out
+
+    def share(self) -> dict[str, float]:
+        """Share [-] of the checked slot-steps outside the envelope, per input and ``any``; ``steps`` checked."""
+        n = self._checked
+        out: dict[str, float] = {k: (c / n if n else 0.0) for k, c in self._counts.items()}
+        out["steps"] = n
+        return out
 
 
 def fitness(scores: dict[str, Any], thresholds: dict[str, float] | None = None) -> dict[str, Any]:

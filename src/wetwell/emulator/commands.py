@@ -63,8 +63,9 @@ def scores_table(scores: dict[str, Any]) -> Table:
         rv_k = row.get("rules_vs_record") or {}
         gap = f", rules energy {rv_k['energy_gap_frac']:+.1%}" if "energy_gap_frac" in rv_k else ""
         above = row.get("outflow_nmae_above_train_max")
+        leaf = " — its booster collapsed to one leaf" if row.get("outflow_booster_one_leaf") else ""
         table.add_row(
-            f"compare {kind}: NMAE (above training max){gap}",
+            f"compare {kind}: NMAE (above training max){gap}{leaf}",
             f"{row['outflow_nmae']:.4f}" + (f" ({above:.4f})" if above is not None else ""),
             "-",
             "",

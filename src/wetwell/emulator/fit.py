@@ -25,6 +25,7 @@ Figures: ``outflow_vs_power.png``, outflow against total power at four tank leve
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -37,7 +38,8 @@ import pandas as pd
 
 from wetwell.config import Station
 from wetwell.data.episodes import load_episodes, load_view
-from wetwell.emulator.checks import Envelope, fitness, open_loop_drift, rules_vs_record
+from wetwell.emulator.checks import fitness, open_loop_drift, rules_vs_record
+from wetwell.emulator.envelope import Envelope
 from wetwell.emulator.episodes import load_bank
 from wetwell.emulator.identify import (
     RESIDUALS_PNG,
@@ -272,6 +274,8 @@ def fit_emulator(
     scores["monotonicity_violations"] = check_monotone(emulator, power_kw[train_rows])
     scores["level_coef"] = dict(zip(LEVEL_TERMS, level.coef.tolist(), strict=True))
     envelope = Envelope.of(train_frame, station)
+    emulator = dataclasses.replace(emulator, envelope=envelope)
+    built = {k: dataclasses.replace(e, envelope=envelope) for k, e in built.items()}
     scores["envelope"] = envelope.to_json()
     scores["outside_envelope"] = envelope.outside(test_frame, station)
 
@@ -288,6 +292,7 @@ def fit_emulator(
             row = _outflow_scores(
                 other.outflow_m3h(power_kw[held], level_m[held]), outflow[held], max_in, above
             )
+            row["outflow_booster_one_leaf"] = one_leaf(other.booster)
             if bank is not None:
                 row["rules_vs_record"] = (
                     scores["rules_vs_record"] if k == kind else rules_vs_record(other, bank)

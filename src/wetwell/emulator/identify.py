@@ -316,7 +316,16 @@ def identify(
         q_i = np.sqrt(np.maximum(surplus, 0.0) / k[ptype]) * run
         return np.asarray((q_i.sum(axis=-1) - q_meas) / scale_q)
 
-    hyd = least_squares(resid, x0, loss="soft_l1", f_scale=2.0, max_nfev=500)
+    # A narrow history (few combinations, a short range of flows) leaves the static head, the
+    # friction and the shut-off heads nearly collinear, and the fit can stall far from the data
+    # (the tunnel station with its storms cut, docs/emulator.md). So it also starts from the
+    # data's start with the friction a tenth and ten times as large, and keeps the best fit.
+    fits = []
+    for df in (0.0, np.log(0.1), np.log(10.0)):
+        start = x0.copy()
+        start[1] += df
+        fits.append(least_squares(resid, start, loss="soft_l1", f_scale=2.0, max_nfev=500))
+    hyd = min(fits, key=lambda r: float(r.cost))
     z, f, h0, k = unpack(hyd.x)
     se_x = _se(hyd)
     # Back to natural units by the delta method.
@@ -342,7 +351,7 @@ def identify(
         r, c = np.nonzero(run[:, cols])
         c = cols[c]
         q_i, s_i, h_i, p_i = flows[r, c], steps.speed[r, c], head[r], steps.power_kw[r, c]
-        q_typ = float(np.median(q_i / s_i))
+        q_typ = max(float(np.median(q_i / s_i)), 1e-3 * float(np.median(q_meas)), 1e-6)
         scale_p = max(0.02 * float(np.median(p_i)), 0.1)
         md = base.motor_drive_efficiency[c]
 
@@ -359,7 +368,13 @@ def identify(
             )
             return np.asarray((electrical_power_kw(q_i, h_i, s_i, ps) - p_i) / scale_p)
 
-        eff = least_squares(resid_p, np.log([q_typ, 0.7]), loss="soft_l1", f_scale=2.0, max_nfev=200)
+        # Bounded: with the floor of the efficiency parabola only q_bep / η is seen, and the two
+        # would drift together (an efficiency of 0 or 3); η within [0.2, 0.95], q_bep within
+        # 1/5 … 5 times the pumps' typical flow at rated speed.
+        bounds = (np.log([0.2 * q_typ, 0.2]), np.log([5.0 * q_typ, 0.95]))
+        eff = least_squares(
+            resid_p, np.log([q_typ, 0.7]), loss="soft_l1", f_scale=2.0, max_nfev=200, bounds=bounds
+        )
         qbep[t], eta[t] = np.exp(eff.x)
         se_e = _se(eff)
         se_q.append(float(qbep[t] * se_e[0]))

@@ -12,7 +12,9 @@ so they cannot disagree.
 On disk (``MODEL_DIR``): ``outflow.lgb.txt`` (LightGBM text model), ``model.json`` (format,
 station name, pump count, step, feature order, level and power coefficients),
 ``station.json`` (the station file the emulator was fitted for, so the environment can be
-built from the folder alone) and ``emulator.json`` (the out-of-sample scores).
+built from the folder alone) and ``emulator.json`` (the out-of-sample scores). ``model.json``
+also keeps the training envelope (``wetwell.emulator.envelope``), so every run of a loaded
+emulator can say which of its steps lie outside what it was trained on.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ import numpy as np
 import numpy.typing as npt
 
 from wetwell.config import Station, station_from_dict
+from wetwell.emulator.envelope import Envelope
 from wetwell.emulator.identify import Identified, physics_outflow_m3h
 from wetwell.emulator.level import LEVEL_TERMS, LevelModel
 from wetwell.emulator.outflow import (
@@ -62,6 +65,8 @@ class Emulator:
     level: LevelModel
     power: PowerModel | PhysicsPowerModel
     identified: Identified | None = None
+    #: What the training steps covered (``wetwell.emulator.envelope``); None for folders fitted before it.
+    envelope: Envelope | None = None
 
     @property
     def kind(self) -> str:
@@ -75,6 +80,7 @@ class Emulator:
         level: LevelModel,
         power: PowerModel | PhysicsPowerModel,
         identified: Identified | None = None,
+        envelope: Envelope | None = None,
     ) -> Emulator:
         n_feat = len(outflow_feature_names(station.n_pumps)) if identified is None else len(RESIDUAL_FEATURES)
         if booster.num_feature() != n_feat:
@@ -86,7 +92,7 @@ class Emulator:
             raise ModelError(
                 "a physics+gbt emulator needs the physics power model, a pure GBT the regression"
             )
-        return cls(station, booster, tree_arrays(booster), level, power, identified)
+        return cls(station, booster, tree_arrays(booster), level, power, identified, envelope)
 
     def physics_outflow_m3h(self, power_kw: npt.ArrayLike, level_m: npt.ArrayLike) -> FloatArray:
         """The identified physics' outflow [m³/h] (n,) alone; only for ``kind == "physics+gbt"``."""
@@ -170,6 +176,8 @@ def save_emulator(emulator: Emulator, model_dir: str | Path) -> Path:
         "level_coef": emulator.level.coef.tolist(),
         "power_terms": list(POWER_TERMS),
     }
+    if emulator.envelope is not None:
+        meta["envelope"] = emulator.envelope.to_json()
     if isinstance(emulator.power, PowerModel):
         meta["power_coef"] = emulator.power.coef.tolist()
     else:
@@ -215,8 +223,22 @@ def load_emulator(model_dir: str | Path, station: Station | None = None) -> Emul
         raise ModelError(f"{meta_path}: level/power terms differ from this version's; refit the emulator")
     booster = lgb.Booster(model_file=str(root / OUTFLOW_FILE))
     level = LevelModel(coef=np.asarray(meta["level_coef"], dtype=float))
+    envelope = _saved_envelope(meta, root)
     if kind == "gbt":
-        return Emulator.build(st, booster, level, PowerModel.from_coef(st, meta["power_coef"]))
+        return Emulator.build(
+            st, booster, level, PowerModel.from_coef(st, meta["power_coef"]), None, envelope
+        )
     identified = Identified.from_json(meta["identified"])
     power = PhysicsPowerModel.build(identified.station(st), meta["min_speed_ratio"])
-    return Emulator.build(st, booster, level, power, identified)
+    return Emulator.build(st, booster, level, power, identified, envelope)
+
+
+def _saved_envelope(meta: dict[str, Any], root: Path) -> Envelope | None:
+    """The training envelope in ``model.json``, else (folders fitted before it was kept there) ``emulator.json``'s."""
+    saved = meta.get("envelope")
+    if saved is None and (root / SCORES_JSON).is_file():
+        try:
+            saved = json.loads((root / SCORES_JSON).read_text()).get("envelope")
+        except json.JSONDecodeError:
+            saved = None
+    return Envelope.from_json(saved) if saved else None

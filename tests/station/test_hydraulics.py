@@ -160,6 +160,16 @@ def test_speed_at_power_inverts_the_power_curve(name):
         assert s[r, c] == pytest.approx(ref, rel=1e-9)
 
 
+def test_speed_at_power_one_station_equals_the_batch(pumps):
+    """The plain-float path of one station (one head) gives the vectorised answer."""
+    rng = np.random.default_rng(5)
+    head = rng.uniform(2.0, 12.0, 300)
+    target = rng.uniform(0.0, 1.5, (300, 5)) * pumps.rated_power_kw
+    batch = speed_at_power_kw(target, head[:, None], pumps)
+    one = np.array([speed_at_power_kw(target[r], head[r], pumps) for r in range(300)])
+    np.testing.assert_allclose(one, batch, rtol=1e-10, atol=1e-12)
+
+
 def test_speed_at_power_without_head_is_infinite(pumps):
     """Where the tank stands above the discharge (no head) no speed draws a positive power."""
     assert np.all(np.isinf(speed_at_power_kw(np.full(5, 50.0), -0.5, pumps)))

@@ -261,6 +261,8 @@ def speed_at_power_kw(
     """
     target = np.asarray(power_kw, dtype=float)
     h = np.asarray(head_m, dtype=float)
+    if target.ndim == 1 and h.size == 1:
+        return np.array(_speed_at_power_one(target.tolist(), float(h.reshape(())), pumps, tol, n_iter))
     h0, big_k = pumps.shutoff_head_m, pumps.k_s2_m5 * pumps.bep_flow_m3s**2
     a = (
         (WATER_DENSITY_KG_M3 * GRAVITY_M_S2 / 1000.0)
@@ -301,6 +303,57 @@ def speed_at_power_kw(
         s = np.where(runout, _RUNOUT_FLOOR * target / a, target * (2.0 - x) / a)
         s = np.where(c0 <= 0.0, 2.0 * target / a, s)
     return np.where(a > 0.0, s, np.inf)
+
+
+def _speed_at_power_one(
+    targets_kw: list[float], head_m: float, pumps: PumpSet, tol: float, n_iter: int
+) -> list[float]:
+    """:func:`speed_at_power_kw` for one station (one head), in plain floats.
+
+    As :func:`_operating_head_one`: a single plant's step calls this a few times, and on a
+    handful of pumps numpy's per-call overhead would dominate. Same quartic, same start,
+    same safeguarded Newton; equality with the vectorised path is tested
+    (tests/station/test_hydraulics.py).
+    """
+    h0s, ks = pumps.shutoff_head_m, pumps.k_s2_m5 * pumps.bep_flow_m3s**2
+    t_lo, dt, table = _x_table(h0s, ks)
+    factor = (WATER_DENSITY_KG_M3 * GRAVITY_M_S2 / 1000.0) * head_m
+    coef = (pumps.bep_flow_m3s / (pumps.bep_efficiency * pumps.motor_drive_efficiency)).tolist()
+    n_p, x_run = len(targets_kw), 2.0 - _RUNOUT_FLOOR
+    out = []
+    for j, (target, h0, big_k) in enumerate(zip(targets_kw, h0s.tolist(), ks.tolist(), strict=True)):
+        a = factor * coef[j]
+        if a <= 0.0:
+            out.append(math.inf)
+            continue
+        if target <= 0.0 or 4.0 * h0 - a * a * head_m / (target * target) <= 0.0:
+            out.append(2.0 * target / a)  # below shut-off: no flow
+            continue
+        c0 = 4.0 * h0 - a * a * head_m / (target * target)
+        c1, c2, c3, c4 = -4.0 * h0, h0 - 4.0 * big_k, 4.0 * big_k, -big_k
+        hi = min(x_run, math.sqrt(h0 / big_k))
+        if hi >= x_run and (((c4 * hi + c3) * hi + c2) * hi + c1) * hi + c0 > 0.0:
+            out.append(_RUNOUT_FLOOR * target / a)
+            continue
+        u = (math.sqrt((4.0 * h0 - c0) / h0) - float(t_lo[j])) / float(dt[j])
+        i = min(max(int(u), 0), _X_TABLE_POINTS - 2)
+        w = min(max(u - i, 0.0), 1.0)
+        x = min(max(float(table[i * n_p + j]) * (1.0 - w) + float(table[(i + 1) * n_p + j]) * w, 0.0), hi)
+        lo = 0.0
+        for _ in range(n_iter):
+            fx = (((c4 * x + c3) * x + c2) * x + c1) * x + c0
+            if fx > 0.0:
+                lo = x
+            else:
+                hi = x
+            newton = x - fx / (((4.0 * c4 * x + 3.0 * c3) * x + 2.0 * c2) * x + c1)
+            new_x = newton if lo <= newton <= hi else 0.5 * (lo + hi)
+            done = abs(new_x - x) < tol
+            x = new_x
+            if done:
+                break
+        out.append(target * (2.0 - x) / a)
+    return out
 
 
 _X_TABLE_POINTS: Final = 65

@@ -81,7 +81,8 @@ from wetwell.station.tank import TankGeometry
 FloatArray = npt.NDArray[np.float64]
 FIGURE = "outflow_vs_power.png"
 #: Falls of the physics+gbt outflow smaller than this share of the flow are numerical (the
-#: drives' power loop is inverted on a 33-point speed table, exact to ~1e-4), not violations.
+#: physics' outflow meets each pump's power in three rounds against the operating point, which
+#: leaves ~1e-4 of the flow), not violations.
 PHYSICS_MONOTONE_REL_TOL = 2e-4
 
 

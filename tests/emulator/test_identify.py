@@ -60,6 +60,24 @@ def test_identification_recovers_the_virtual_station(fitted):
     assert np.all(ident.power_mae_kw < 2.0)
 
 
+@pytest.mark.parametrize("scale", [0.1, 10.0])
+def test_identified_efficiency_stays_physical_on_inconsistent_power(fitted, scale):
+    """Power records a tenth (an apparent efficiency of ~7) or ten times the truth: the efficiency
+    fit is bounded to [0.2, 0.95] instead of reporting an impossible pump; the hydraulics, fitted
+    from flows alone, do not move."""
+    st = fitted.station
+    ep = load_episodes(fitted.data_dir, st)
+    train = ep.loc[ep["split"] == "train"]
+    cols = [st.pump_columns(i)[0] for i in range(st.n_pumps)]
+    ident = identify(train.assign(**{c: train[c] * scale for c in cols}), st)
+    assert np.all((ident.bep_efficiency >= 0.2 - 1e-9) & (ident.bep_efficiency <= 0.95 + 1e-9))
+    assert np.all(ident.bep_flow_m3s > 0)
+    base = fitted.fit.emulator.identified
+    np.testing.assert_allclose(ident.shutoff_head_m, base.shutoff_head_m, rtol=1e-6)
+    # Neither drifts to the run-out floor's degenerate ratio (q_bep → 0 with η free).
+    assert np.all(ident.bep_flow_m3s > 0.1 * base.bep_flow_m3s)
+
+
 def test_station_section_is_a_valid_station_file_part(fitted, tmp_path):
     ident, st = fitted.fit.emulator.identified, fitted.station
     text = (fitted.model_dir / "identified.yaml").read_text()

@@ -209,6 +209,8 @@ class EnvelopeWatch:
         self._steps = self._checked = 0
 
     def __getattr__(self, name: str) -> Any:
+        if name == "env" or name.startswith("__"):  # not yet set (unpickling): no recursion
+            raise AttributeError(name)
         return getattr(self.env, name)
 
     def step(self, action: npt.NDArray[np.floating]) -> Any:

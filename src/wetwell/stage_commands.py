@@ -126,7 +126,7 @@ def register(app: typer.Typer) -> None:
         ),
     ) -> None:
         """Run the whole chain on the built-in station: simulate → ingest → forecast → emulate → train → evaluate."""
-        from wetwell.evaluate.commands import headline_table
+        from wetwell.evaluate.commands import headline_table, print_warnings
         from wetwell.pipeline import run_demo
 
         console = Console()
@@ -137,4 +137,5 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(2) from None
         console.print(headline_table(doc, "emulator"))
         console.print(headline_table(doc, "plant"))
+        print_warnings(console, doc)
         console.print(f"report: {out / 'report' / 'index.html'}")

@@ -246,3 +246,50 @@ def test_same_commands_on_a_three_pump_station_with_15_minute_steps(tmp_path):
     doc = json.loads((tmp_path / "rep" / "evaluation.json").read_text())
     assert doc["station"] == "small"
     assert np.isfinite(doc["scenarios"]["ppo_perfect"]["plant"]["energy_mwh"])
+
+
+def test_an_unfit_emulator_and_runs_outside_its_envelope_carry_a_banner(pipeline, tmp_path):
+    """The report says where its figures stand outside the data: JSON warnings and an HTML banner."""
+    from wetwell.evaluate.report import write_report
+    from wetwell.evaluate.scenarios import history_result, load_test_episodes
+
+    d, doc = pipeline
+    for name in SCENARIOS - {"history"}:
+        share = doc["scenarios"][name]["emulator"]["outside_envelope_share"]
+        assert 0.0 <= share <= 1.0, name
+    st = load_station(default_station_path())
+    episodes = load_test_episodes(d / "data", st, [])[:1]
+    results = {
+        "history": {"plant": [history_result(episodes[0], st)]},
+        "rules": {"emulator": [history_result(episodes[0], st)]},
+    }
+    n = episodes[0].level_m.size - 1
+    unfit = {
+        "fit": False,
+        "checks": [{"check": "energy_gap_frac", "value": 0.31, "threshold": 0.05, "ok": False}],
+    }
+    out = write_report(
+        tmp_path / "rep",
+        st,
+        episodes,
+        results,
+        {},
+        {"emulator": 0.0, "plant": 0.0},
+        outside_envelope={"rules": [(0.5, n)]},
+        emulator_fitness=unfit,
+    )
+    assert len(out["warnings"]) == 2
+    assert "not fit" in out["warnings"][0] and "50% of its emulator steps" in out["warnings"][1]
+    page = (tmp_path / "rep" / "index.html").read_text()
+    assert 'class="warnings"' in page and "Read with care" in page
+    fine = write_report(
+        tmp_path / "ok",
+        st,
+        episodes,
+        results,
+        {},
+        {"emulator": 0.0, "plant": 0.0},
+        outside_envelope={"rules": [(0.01, n)]},
+        emulator_fitness={"fit": True},
+    )
+    assert fine["warnings"] == [] and 'class="warnings"' not in (tmp_path / "ok" / "index.html").read_text()

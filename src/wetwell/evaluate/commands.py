@@ -50,6 +50,12 @@ def headline_table(doc: dict, side: str = "emulator") -> Table:
     return table
 
 
+def print_warnings(console: Console, doc: dict) -> None:
+    """The report's warnings (an unfit emulator, runs outside its envelope), in red."""
+    for w in doc.get("warnings", []):
+        console.print(f"[bold red]warning:[/bold red] {w}")
+
+
 def _uncertainty(value: str) -> Uncertainty:
     if value not in UNCERTAINTIES:
         raise typer.BadParameter(f"--mpc-uncertainty {value!r}: give one of {', '.join(UNCERTAINTIES)}")
@@ -119,4 +125,5 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(2) from None
         console.print(headline_table(doc, "emulator"))
         console.print(headline_table(doc, "plant"))
+        print_warnings(console, doc)
         console.print(f"report: {out / 'index.html'} and {out / 'evaluation.json'}")

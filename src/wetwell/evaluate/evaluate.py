@@ -83,7 +83,20 @@ def evaluate(
         safety,
         None if settings is None else settings.to_dict(),
         done.solve_cpu_s,
+        done.outside_envelope,
+        _fitness(emulator_dir),
     )
+
+
+def _fitness(emulator_dir: str | Path) -> dict[str, Any] | None:
+    """``emulator.json → fitness`` (None for an emulator fitted before the checks existed)."""
+    import json
+
+    path = Path(emulator_dir) / "emulator.json"
+    try:
+        return json.loads(path.read_text()).get("fitness") if path.is_file() else None
+    except (OSError, ValueError):
+        return None
 
 
 def deployed_limits(station: Station, tags: str | Path | None = None) -> tuple[SafetyLimits, str]:

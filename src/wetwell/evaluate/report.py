@@ -24,6 +24,7 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from wetwell.config import Station  # noqa: E402
+from wetwell.emulator.checks import FITNESS_THRESHOLDS, unfit_message  # noqa: E402
 from wetwell.evaluate.kpis import FIGURES, EpisodeResult, figures, quartiles, saving_captured  # noqa: E402
 from wetwell.evaluate.scenarios import TestEpisode  # noqa: E402
 
@@ -288,6 +289,16 @@ def headline_markdown(figs: dict[str, dict[str, dict[str, Any]]], side: str) -> 
     return "\n".join(lines)
 
 
+def _banner(warnings: Sequence[str]) -> str:
+    if not warnings:
+        return ""
+    items = "".join(f"<li>{html.escape(w)}</li>" for w in warnings)
+    return (
+        '<div class="warnings" style="border:2px solid #b00;background:#fee;padding:0.5em 1em;margin:1em 0">'
+        f"<strong>Read with care:</strong><ul>{items}</ul></div>"
+    )
+
+
 def _table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
     head = "".join(f"<th>{html.escape(h)}</th>" for h in headers)
     body = "".join("<tr>" + "".join(f"<td>{_fmt(c)}</td>" for c in r) + "</tr>" for r in rows)
@@ -326,11 +337,17 @@ def write_report(
     safety: dict[str, Any] | None = None,
     mpc: dict[str, Any] | None = None,
     solve_cpu_s: dict[str, dict[str, list[float]]] | None = None,
+    outside_envelope: dict[str, list[tuple[float, int]]] | None = None,
+    emulator_fitness: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Write ``evaluation.json``, ``index.html`` and the figures (PNG) into ``out_dir``.
 
     ``mpc``: the MPC scenarios' settings; ``solve_cpu_s[scenario][side]``: their plans' CPU
-    times [s], reported as p50/p99 per scenario and side.
+    times [s], reported as p50/p99 per scenario and side. ``outside_envelope[scenario]``:
+    (share, steps) per episode on the emulator, reported as ``outside_envelope_share``;
+    ``emulator_fitness``: ``emulator.json → fitness``. An unfit emulator, or a scenario whose
+    emulator run leaves the training envelope on more steps than the fitness threshold, puts a
+    banner at the top of the page and ``warnings`` in the JSON.
 
     With ``sweep_dir`` (a folder written by ``wetwell sweep``), the alarms–energy trade-off of
     that sweep is added: its Pareto figure with this report's rules and optimum marked, and
@@ -346,8 +363,23 @@ def write_report(
                 figs[name][side]["solve_cpu_ms_p50"] = float(np.percentile(ms, 50))
                 figs[name][side]["solve_cpu_ms_p99"] = float(np.percentile(ms, 99))
                 figs[name][side]["plans"] = int(ms.size)
+    warnings: list[str] = []
+    if emulator_fitness is not None and not emulator_fitness.get("fit", True):
+        warnings.append(f"the emulator is not fit to train on: {unfit_message(emulator_fitness)}")
+    limit = FITNESS_THRESHOLDS["outside_envelope_frac"]
+    for name, per_episode in (outside_envelope or {}).items():
+        steps = sum(n for _, n in per_episode)
+        if steps and "emulator" in figs.get(name, {}):
+            share = sum(a * n for a, n in per_episode) / steps
+            figs[name]["emulator"]["outside_envelope_share"] = share
+            if share > limit:
+                warnings.append(
+                    f"{SCENARIO_LABELS.get(name, name)}: {share:.0%} of its emulator steps lie outside the "
+                    f"emulator's training envelope (threshold {limit:.0%}); its emulator figures stand outside the data"
+                )
     doc: dict[str, Any] = {
         "station": station.name,
+        "warnings": warnings,
         "test_episodes": len(episodes),
         "test_steps": int(sum(ep.level_m.size for ep in episodes)),
         "test_days": float(sum(ep.level_m.size for ep in episodes) * station.step_s / 86400.0),
@@ -449,6 +481,7 @@ def write_report(
 <style>body{{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;color:#222}}table{{border-collapse:collapse;margin:0.5em 0 1.5em}}
 td,th{{border:1px solid #ccc;padding:3px 8px;text-align:right}}th{{background:#f2f2f2}}td:first-child{{text-align:left}}img{{max-width:100%}}</style></head><body>
 <h1>Evaluation of station “{html.escape(station.name)}”</h1>
+{_banner(warnings)}
 <p>{len(episodes)} test episodes, {doc["test_days"]:.1f} days, full length from their recorded initial levels; every scenario
 on the learned emulator and on the virtual station's physics (closed loop, same intake and pump availability).
 The optimum is solved on the model it runs on; its estimated discretisation error is

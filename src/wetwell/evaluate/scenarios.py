@@ -34,6 +34,7 @@ from wetwell.control.ppo.policy import load_policy, load_policy_controller
 from wetwell.control.rules import RuleController
 from wetwell.control.safety import SafetyLimits, SafetySupervisor
 from wetwell.data.episodes import load_episodes
+from wetwell.emulator.checks import envelope_share
 from wetwell.emulator.episodes import EpisodeBank, load_bank
 from wetwell.emulator.model import Emulator
 from wetwell.emulator.plant import EmulatorPlant, EmulatorStepModel
@@ -327,7 +328,11 @@ def run_scenarios(
             for ep in episodes:
                 plant: Plant = EmulatorPlant(emulator) if side == "emulator" else VirtualStation(station)
                 ctl = make(ep, side)
-                rs.append(run_episode(plant, ctl, ep, variant, estimates_spill=side == "plant"))
+                res = run_episode(plant, ctl, ep, variant, estimates_spill=side == "plant")
+                rs.append(res)
+                if side == "emulator" and emulator.envelope is not None:
+                    share = envelope_share(emulator, res.level_m[:-1], res.power_kw, res.outflow_m3h)
+                    out.outside_envelope.setdefault(name, []).append((share["any"], int(share["steps"])))
                 if isinstance(ctl, OptimumController) and ctl.plan is not None:
                     out.discretisation_kwh[side] += ctl.plan.discretisation_kwh
                 primary = ctl.supervisor.primary if isinstance(ctl, Supervised) else ctl
@@ -345,9 +350,13 @@ class ScenarioRuns:
 
     ``results[scenario][side]``: one :class:`EpisodeResult` per test episode;
     ``discretisation_kwh[side]``: the optimum's estimated discretisation error;
-    ``solve_cpu_s[scenario][side]``: CPU time of every plan an MPC scenario made [s].
+    ``solve_cpu_s[scenario][side]``: CPU time of every plan an MPC scenario made [s];
+    ``outside_envelope[scenario]``: per test episode on the emulator, the share of its steps
+    with an input outside the emulator's training envelope and the number of steps
+    (:func:`wetwell.emulator.checks.envelope_share`; empty for an emulator without an envelope).
     """
 
     results: dict[str, dict[str, list[EpisodeResult]]]
     discretisation_kwh: dict[str, float] = field(default_factory=lambda: {side: 0.0 for side in SIDES})
     solve_cpu_s: dict[str, dict[str, list[float]]] = field(default_factory=dict)
+    outside_envelope: dict[str, list[tuple[float, int]]] = field(default_factory=dict)

@@ -88,6 +88,12 @@ def register(app: typer.Typer) -> None:
                 env, eval_env = build_envs(
                     cfg, toy=toy, data_dir=data, emulator_dir=emulator, forecasts=variant
                 )
+                watch = None
+                if not toy and getattr(getattr(env, "core", None), "emulator", None) is not None:
+                    from wetwell.emulator.checks import EnvelopeWatch
+
+                    # the training episodes' share of steps outside the emulator's envelope
+                    watch = env = EnvelopeWatch(env)  # type: ignore[assignment]
                 result = train(env, eval_env, cfg, run_dir, progress=progress, resume=resume)
                 fe = result.final_eval
                 summary = {
@@ -101,6 +107,8 @@ def register(app: typer.Typer) -> None:
                     if fe is None
                     else {"reward": fe.reward, "alarms": fe.alarms, "energy_kwh": fe.energy_kwh},
                 }
+                if watch is not None and watch.emulator.envelope is not None:
+                    summary["outside_envelope"] = watch.share()
                 typer.echo(json.dumps(summary))
         except WetwellError as err:
             typer.echo(f"error: {err}", err=True)

@@ -415,7 +415,7 @@ def test_sigterm_while_writing_removes_the_temporary_folder(tmp_path, monkeypatc
     def _killed(*_args: Any, **_kw: Any) -> None:
         os.kill(os.getpid(), signal.SIGTERM)
 
-    monkeypatch.setattr(ingest_module, "_to_parquet", _killed)
+    monkeypatch.setattr(ingest_module, "write_table", _killed)
     src = tmp_path / "scada.csv"
     _records().to_csv(src, index=False)
     st = load_station(default_station_path())

@@ -380,6 +380,7 @@ def test_row_order_and_exact_duplicates_never_change_the_output(
         _run(src, station, root / "c", split="random", seed=1)
         for name in OUTPUT_FILES:
             assert (root / "b" / name).read_bytes() == (root / "c" / name).read_bytes(), name
-    pd.testing.assert_frame_equal(clean.grid, first.grid)
-    pd.testing.assert_frame_equal(clean.view, first.view)
+        # The frames are read from the folders written (IngestResult reads them when asked).
+        pd.testing.assert_frame_equal(clean.grid, first.grid)
+        pd.testing.assert_frame_equal(clean.view, first.view)
     assert first.quality["records_dropped"]["duplicate_exact"] == len(messy) - len(rec)

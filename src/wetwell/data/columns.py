@@ -125,7 +125,11 @@ def _flow_factor(name: str, unit: str) -> tuple[float, float | None]:
 
 
 def map_columns(
-    frame: pd.DataFrame, station: Station, source: Source, units_row: list[str] | None = None
+    frame: pd.DataFrame,
+    station: Station,
+    source: Source,
+    units_row: list[str] | None = None,
+    consume: bool = False,
 ) -> MappedSignals:
     """Map an export's columns to the canonical signals of ``station`` (file order kept).
 
@@ -133,7 +137,8 @@ def map_columns(
     not a record; a unit written there is used where the map gives none, and must agree with
     the map where it gives one. Raises ConfigError for a column map that names unknown
     signals or units or disagrees with the units row, DataError for a required signal that is
-    absent or a column that is mostly text.
+    absent or a column that is mostly text. ``consume``: drop each column from ``frame`` once
+    it is parsed (a large export then holds one copy of its values, not two).
     """
     canonical = station.canonical_columns
     unknown = sorted(set(station.scada.columns) - set(canonical))
@@ -147,6 +152,12 @@ def map_columns(
     mapped = MappedSignals(values={}, unparsable={}, present=[], sources={})
     position = {str(c): i for i, c in enumerate(frame.columns)}
     decimal = file_decimal_mark(frame, mapped_export_columns(frame, station), source.delimiter)
+    readers: dict[str, int] = {}  # export column → signals still to read it (for ``consume``)
+    for name in canonical:
+        spec = station.scada.columns.get(name)
+        found = find_column(frame, spec.column if spec is not None else name)
+        if found is not None:
+            readers[found] = readers.get(found, 0) + 1
     for name in canonical:
         kind = signal_kind(name)
         spec = station.scada.columns.get(name)
@@ -214,10 +225,16 @@ def map_columns(
                 fmt = number_format(text, column, decimal, source)
                 mapped.formats[name] = {"decimal": fmt.decimal, "thousands": fmt.thousands}
             values, bad = parse_numeric(frame[column], fmt)
-            values = values * factor
+            if factor != 1.0:
+                values = values * factor
             if per_record is not None:
                 mapped.per_record_m3[name] = per_record
+        if not values.flags.writeable:  # a view of the frame's (copy-on-write) buffer
+            values = values.copy()
         _check_text_share(name, column, frame[column], bad, source)
+        readers[column] -= 1
+        if consume and readers[column] == 0:
+            del frame[column]
         mapped.values[name] = values
         mapped.unparsable[name] = bad
         mapped.present.append(name)

@@ -10,7 +10,7 @@ from rich.console import Console
 from rich.table import Table
 
 from wetwell.config import default_station_path, load_station
-from wetwell.data.episodes import DEFAULT_SPLIT, MIN_STEPS, TEST_FRAC
+from wetwell.data.episodes import DEFAULT_SPLIT, MIN_EPISODE_S, MIN_EPISODE_STEPS, MIN_STEPS, TEST_FRAC
 from wetwell.errors import WetwellError
 
 
@@ -88,7 +88,12 @@ def register(app: typer.Typer) -> None:
         ),
         station: Path = typer.Option(default_station_path(), "--station", help="station file (YAML)"),
         out: Path = typer.Option(..., "--out", help="output folder (grid, view, episodes, quality.json)"),
-        min_steps: int = typer.Option(MIN_STEPS, "--min-steps", help="shortest episode, in grid steps"),
+        min_steps: int | None = typer.Option(
+            None,
+            "--min-steps",
+            help=f"shortest episode, in grid steps [default: {MIN_STEPS} at a 2-min step, the same "
+            f"{MIN_EPISODE_S / 3600:.3g} h at the station's step, at least {MIN_EPISODE_STEPS}]",
+        ),
         split: str = typer.Option(
             DEFAULT_SPLIT, "--split", help="chronological (test after train) or random"
         ),

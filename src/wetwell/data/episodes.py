@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import re
+from collections.abc import Callable
 from pathlib import Path
 from typing import Final, Literal
 
@@ -32,9 +33,22 @@ from wetwell.errors import DataError
 
 SplitMethod = Literal["chronological", "random"]
 
-#: Defaults of the paper (DIGEST §5).
+#: Defaults of the paper (DIGEST §5): episodes of at least 200 steps of its 2-min grid.
 MIN_STEPS: Final = 200
 TEST_FRAC: Final = 0.2
+#: The paper's shortest episode as a duration: 200 steps × 120 s = 6 h 40 min [s].
+MIN_EPISODE_S: Final = MIN_STEPS * 120.0
+#: ... and never fewer steps than this: longer than the paper's 20-step forecast horizon
+#: (DIGEST §3), and a day at an hourly step.
+MIN_EPISODE_STEPS: Final = 24
+
+
+def min_steps_for(step_s: float) -> int:
+    """Shortest episode [grid steps] at a grid step of ``step_s`` [s]: the paper's 6 h 40 min
+    (200 steps at 2 min; 27 at 15 min), at least :data:`MIN_EPISODE_STEPS` (24 at 1 h)."""
+    return max(MIN_EPISODE_STEPS, int(np.ceil(MIN_EPISODE_S / step_s - 1e-9)))
+
+
 DEFAULT_SPLIT: Final[SplitMethod] = "chronological"
 
 GRID_FILE: Final = "grid.parquet"
@@ -134,8 +148,22 @@ def split_warnings(
     when a pump runs only in the test episodes (the models never saw it run), and when the
     test episodes hold intake more than 10 % above the highest in training (extrapolation).
     """
-    out: list[str] = []
     test = (episodes["split"] == "test").to_numpy()
+    return split_warnings_of(
+        test, lambda name: episodes[name].to_numpy(), station, test_frac, share_tolerance
+    )
+
+
+def split_warnings_of(
+    test: npt.NDArray[np.bool_],
+    column: Callable[[str], npt.NDArray[np.float64]],
+    station: Station,
+    test_frac: float,
+    share_tolerance: float = 0.1,
+) -> list[str]:
+    """:func:`split_warnings` on the episode steps: ``test`` (steps,) marks the test steps and
+    ``column(name)`` gives a canonical signal on the same steps (read one at a time)."""
+    out: list[str] = []
     if not test.any() or test.all():
         return out
     share = float(test.mean())
@@ -145,13 +173,14 @@ def split_warnings(
             f"the history has few, long episodes"
         )
     for i, pump in enumerate(station.pumps):
-        power = episodes[station.pump_columns(i)[0]].to_numpy()
+        power = column(station.pump_columns(i)[0])
         runs_train = bool((power[~test] > 0).any())
         runs_test = bool((power[test] > 0).any())
         if runs_test and not runs_train:
             out.append(f"pump {pump.name} runs only in the test episodes: the models never saw it run")
-    q_train = float(np.nanmax(episodes["inflow_m3h"].to_numpy()[~test], initial=0.0))
-    q_test = float(np.nanmax(episodes["inflow_m3h"].to_numpy()[test], initial=0.0))
+    inflow = column("inflow_m3h")
+    q_train = float(np.nanmax(inflow[~test], initial=0.0))
+    q_test = float(np.nanmax(inflow[test], initial=0.0))
     if q_test > 1.1 * q_train:
         out.append(
             f"the test episodes hold intake up to {q_test:,.0f} m3/h, training only up to "
@@ -162,16 +191,24 @@ def split_warnings(
 
 def episodes_summary(episodes: pd.DataFrame) -> dict[str, int | float]:
     """The figures of ``episodes.json``; ``test_steps_frac`` = test steps / all steps."""
-    lengths = episodes.groupby("episode_id").size()
-    per_split = episodes.drop_duplicates("episode_id")["split"].value_counts()
+    first = episodes.drop_duplicates("episode_id")
+    lengths = episodes.groupby("episode_id").size().to_numpy()
+    return episodes_summary_of(lengths, first["split"].to_numpy())
+
+
+def episodes_summary_of(lengths: npt.ArrayLike, labels: npt.ArrayLike) -> dict[str, int | float]:
+    """:func:`episodes_summary` from each episode's length [steps] and label (``train``/``test``)."""
+    n = np.asarray(lengths, dtype=np.int64)
+    test = np.asarray(labels) == "test"
+    total = int(n.sum())
     return {
-        "n_episodes": int(lengths.size),
-        "n_train": int(per_split.get("train", 0)),
-        "n_test": int(per_split.get("test", 0)),
-        "steps_total": int(lengths.sum()),
-        "steps_min": int(lengths.min()) if lengths.size else 0,
-        "steps_max": int(lengths.max()) if lengths.size else 0,
-        "test_steps_frac": float((episodes["split"] == "test").mean()) if len(episodes) else 0.0,
+        "n_episodes": int(n.size),
+        "n_train": int((~test).sum()),
+        "n_test": int(test.sum()),
+        "steps_total": total,
+        "steps_min": int(n.min()) if n.size else 0,
+        "steps_max": int(n.max()) if n.size else 0,
+        "test_steps_frac": float(n[test].sum()) / total if total else 0.0,
     }
 
 

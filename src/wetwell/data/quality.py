@@ -191,7 +191,9 @@ def _stuck(
             if station.pump_columns(i)[0] in raw
         ]
         if powers:
-            all_off = np.all(np.stack(powers) == 0.0, axis=0)
+            all_off = powers[0] == 0.0
+            for p in powers[1:]:
+                all_off &= p == 0.0
             limit |= near_limits(v, [0.0], tol) & all_off
     flat = flat_runs(times_s, v, rule, tol)
     stuck = flat & ~limit
@@ -208,23 +210,30 @@ def quality_mask(
     sources: dict[str, tuple[str | None, str]],
     station: Station,
     rules: QualityRules = QualityRules(),
+    in_place: bool = False,
 ) -> tuple[dict[str, FloatArray], dict[str, SignalQuality]]:
     """Mask bad records of each signal (NaN) and count them by reason.
 
     ``times_s`` are sorted record times [s]; ``values`` canonical signals on those records.
-    Returns the cleaned signals and a :class:`SignalQuality` per signal.
+    Returns the cleaned signals and a :class:`SignalQuality` per signal (in the order of
+    ``values``). ``in_place``: mask ``values`` themselves (no copy; a large export).
     """
     ranges = physical_ranges(station, rules)
     cleaned: dict[str, FloatArray] = {}
     report: dict[str, SignalQuality] = {}
-    for name, raw in values.items():
+    # The stuck rule reads other signals as recorded: the intake's meter check the level and
+    # the outflow, the outflow's "every pump off" the powers. Masking the intake first, then
+    # the level and flows, then the pumps, keeps those reads unmasked when masking in place.
+    first = [k for k in ("inflow_m3h", "level_m", "outflow_m3h") if k in values]
+    for name in first + [k for k in values if k not in first]:
+        raw = values[name]
         kind = signal_kind(name)
         low, high = ranges[name]
         column, unit = sources[name]
         q = SignalQuality(
             source_column=column, unit=unit, records=int(raw.size), range_low=low, range_high=high
         )
-        v = raw.copy()
+        v = raw if in_place else raw.copy()
         bad_text = unparsable.get(name, np.zeros(v.shape, dtype=bool))
         empty = np.isnan(v) & ~bad_text
         q.missing = int(empty.sum())
@@ -248,7 +257,7 @@ def quality_mask(
         assert q.missing + q.unparsable + q.out_of_range + q.stuck + q.spikes + q.valid == q.records
         cleaned[name] = v
         report[name] = q
-    return cleaned, report
+    return {k: cleaned[k] for k in values}, {k: report[k] for k in values}
 
 
 def clip_zero_offsets(values: dict[str, FloatArray], station: Station, offset_frac: float) -> dict[str, int]:

@@ -64,34 +64,38 @@ def grid_edges_ns(first_ns: int, last_ns: int, step_s: float) -> IntArray:
 class HoldLayout:
     """What every signal on the same records and grid shares, computed once.
 
-    ``dt`` (n-1,) record intervals [s]; ``held`` (n-1,) 1.0 where an interval is within the
+    ``dt`` (n-1,) record intervals [s]; ``held`` (n-1,) True where an interval is within the
     gap tolerance; ``cum_covered`` (n,) cumulative held time [s]; for each edge, ``j`` the
     record interval it falls in (clipped to the records) and ``lead`` [s] from that
     interval's start.
     """
 
     dt: FloatArray
-    held: FloatArray
+    held: BoolArray
     cum_covered: FloatArray
     j: IntArray
     lead: FloatArray
 
 
+def _cumsum0(x: FloatArray) -> FloatArray:
+    """``[0, x0, x0 + x1, …]`` (n + 1,) without an intermediate copy."""
+    out = np.empty(x.size + 1)
+    out[0] = 0.0
+    np.cumsum(x, out=out[1:])
+    return out
+
+
 def hold_layout(times_s: FloatArray, edges_s: FloatArray, gap_tolerance_s: float) -> HoldLayout:
     """The shared part of :func:`hold_integrals` for ``times_s`` (sorted, ≥ 2 records)."""
     dt = np.diff(times_s)
-    held = (dt <= gap_tolerance_s).astype(float)
+    held = dt <= gap_tolerance_s
     # Edges outside the records are clipped to them: nothing is held before the first record
     # or after the last, so the cumulative integrals are flat there.
     clipped = np.clip(edges_s, times_s[0], times_s[-1])
-    j = np.clip(np.searchsorted(times_s, clipped, side="right") - 1, 0, times_s.size - 2)
-    return HoldLayout(
-        dt=dt,
-        held=held,
-        cum_covered=np.concatenate([[0.0], np.cumsum(held * dt)]),
-        j=j,
-        lead=clipped - times_s[j],
-    )
+    j = np.searchsorted(times_s, clipped, side="right") - 1
+    np.clip(j, 0, times_s.size - 2, out=j)
+    clipped -= times_s[j]
+    return HoldLayout(dt=dt, held=held, cum_covered=_cumsum0(np.where(held, dt, 0.0)), j=j, lead=clipped)
 
 
 def hold_integrals(
@@ -113,24 +117,90 @@ def hold_integrals(
     if n < 2:
         return np.zeros(edges_s.size - 1), np.zeros(edges_s.size - 1)
     lay = layout if layout is not None else hold_layout(times_s, edges_s, gap_tolerance_s)
+    return _integrals(times_s, values, gap_tolerance_s, lay)
+
+
+def _integrals(
+    times_s: FloatArray, values: FloatArray, gap_tolerance_s: float, lay: HoldLayout
+) -> tuple[FloatArray, FloatArray]:
+    """:func:`hold_integrals` on a layout (≥ 2 records)."""
+    n = times_s.size
     finite = np.isfinite(values)
     if finite.all():
         held, cum_c = lay.held, lay.cum_covered
-        rate = values[:-1] * held
+        rate = np.where(held, values[:-1], 0.0)
     else:
         # For record interval i = [t[i], t[i+1]): the last finite record at or before i and
         # the first finite record after i; the hold spans from the one to the other.
-        pos = np.arange(n)
-        last = np.maximum.accumulate(np.where(finite, pos, -1))[:-1]
-        nxt = np.minimum.accumulate(np.where(finite, pos, n)[::-1])[::-1][1:]
-        span = times_s[np.minimum(nxt, n - 1)] - times_s[np.maximum(last, 0)]
-        held = ((last >= 0) & (nxt < n) & (span <= gap_tolerance_s)).astype(float)
-        cum_c = np.concatenate([[0.0], np.cumsum(held * lay.dt)])
-        rate = np.where(held > 0, values[np.maximum(last, 0)], 0.0)
-    cum_f = np.concatenate([[0.0], np.cumsum(rate * lay.dt)])
-    f_edge = cum_f[lay.j] + rate[lay.j] * lay.lead
-    c_edge = cum_c[lay.j] + held[lay.j] * lay.lead
+        last = np.where(finite[:-1], np.arange(n - 1), -1)
+        np.maximum.accumulate(last, out=last)
+        nxt = np.where(finite, np.arange(n), n)[::-1]
+        np.minimum.accumulate(nxt, out=nxt)
+        nxt = nxt[::-1][1:]
+        span = times_s[np.minimum(nxt, n - 1)]
+        span -= times_s[np.maximum(last, 0)]
+        held = (last >= 0) & (nxt < n) & (span <= gap_tolerance_s)
+        del nxt, span
+        cum_c = _cumsum0(np.where(held, lay.dt, 0.0))
+        rate = np.where(held, values[np.maximum(last, 0)], 0.0)
+        del last
+    rate_j = rate[lay.j]
+    f_edge = _cumsum0(rate * lay.dt)[lay.j]
+    f_edge += rate_j * lay.lead
+    del rate, rate_j
+    c_edge = cum_c[lay.j] + np.where(held[lay.j], lay.lead, 0.0)
     return np.diff(f_edge), np.diff(c_edge)
+
+
+class HoldGrid:
+    """One uniform grid over one set of records: resample signal after signal on it.
+
+    ``times_ns`` sorted, unique record times [ns, UTC]; ``step_s`` [s] the grid step;
+    ``gap_tolerance_s`` [s] the longest hold bridged; the grid spans the records unless
+    ``edges_ns`` is given. The layout (:func:`hold_layout`) is computed once, so each signal
+    costs a few passes over its records and no more memory than its own result.
+    """
+
+    def __init__(
+        self,
+        times_ns: IntArray,
+        step_s: float,
+        gap_tolerance_s: float,
+        edges_ns: IntArray | None = None,
+    ) -> None:
+        if times_ns.size == 0:
+            raise ValueError("no records to resample")
+        if edges_ns is None:
+            edges_ns = grid_edges_ns(int(times_ns[0]), int(times_ns[-1]), step_s)
+        self.step_s = float(step_s)
+        self.gap_tolerance_s = float(gap_tolerance_s)
+        self.timestamps_ns: IntArray = edges_ns[:-1].copy()
+        origin = int(edges_ns[0])
+        # Seconds from the grid origin keep float64 exact to well below a microsecond.
+        self._t_s = (times_ns - origin) / _NS
+        edges_s = (edges_ns - origin) / _NS
+        self._layout = hold_layout(self._t_s, edges_s, gap_tolerance_s) if times_ns.size >= 2 else None
+
+    def __len__(self) -> int:
+        return int(self.timestamps_ns.size)
+
+    def integrals(self, values: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """``(integral [unit·s], covered [s])`` of one signal on the records, per step."""
+        if self._layout is None:
+            return np.zeros(len(self)), np.zeros(len(self))
+        return _integrals(self._t_s, values, self.gap_tolerance_s, self._layout)
+
+    def mean(self, values: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """``(mean over the covered part (NaN where none), covered [s])`` per step."""
+        integral, cov = self.integrals(values)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            integral /= cov
+        integral[cov <= 0] = np.nan
+        return integral, cov
+
+    def full(self, covered_s: FloatArray) -> BoolArray:
+        """Steps fully covered, from a signal's covered time [s]."""
+        return np.asarray(covered_s >= self.step_s - _COVER_EPS_S, dtype=bool)
 
 
 def resample_time_weighted(
@@ -143,26 +213,14 @@ def resample_time_weighted(
     """Resample irregular records (sorted, unique ``times_ns`` [ns, UTC]) to a uniform grid.
 
     ``step_s`` [s] is the grid step; ``gap_tolerance_s`` [s] the longest hold bridged. The grid
-    spans the records unless ``edges_ns`` is given.
+    spans the records unless ``edges_ns`` is given (:class:`HoldGrid`, signal by signal).
     """
-    if times_ns.size == 0:
-        raise ValueError("no records to resample")
-    if edges_ns is None:
-        edges_ns = grid_edges_ns(int(times_ns[0]), int(times_ns[-1]), step_s)
-    origin = int(edges_ns[0])
-    # Seconds from the grid origin keep float64 exact to well below a microsecond.
-    t_s = (times_ns - origin) / _NS
-    e_s = (edges_ns - origin) / _NS
-    layout = hold_layout(t_s, e_s, gap_tolerance_s) if t_s.size >= 2 else None
+    grid = HoldGrid(times_ns, step_s, gap_tolerance_s, edges_ns)
     means: dict[str, FloatArray] = {}
     covered: dict[str, FloatArray] = {}
     for name, values in signals.items():
-        integral, cov = hold_integrals(t_s, values, e_s, gap_tolerance_s, layout)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            mean = np.where(cov > 0, integral / np.where(cov > 0, cov, 1.0), np.nan)
-        means[name] = mean
-        covered[name] = cov
-    return Resampled(timestamps_ns=edges_ns[:-1].copy(), means=means, covered_s=covered, step_s=step_s)
+        means[name], covered[name] = grid.mean(values)
+    return Resampled(timestamps_ns=grid.timestamps_ns, means=means, covered_s=covered, step_s=step_s)
 
 
 def grid_frame(

@@ -117,40 +117,46 @@ def flat_runs(
     """
     v_all = np.asarray(values, dtype=float)
     mask = np.zeros(v_all.shape, dtype=bool)
-    idx = np.flatnonzero(np.isfinite(v_all))
+    finite = np.isfinite(v_all)
+    idx = np.flatnonzero(finite)
     if idx.size < 2:
         return mask
     tol = rule.noise_frac * noise_sigma(v_all) if tolerance is None else float(tolerance)
-    v, t = v_all[idx], np.asarray(times_s, dtype=float)[idx]
+    all_finite = idx.size == v_all.size
+    v = v_all if all_finite else v_all[idx]
+    t = np.asarray(times_s, dtype=float)
+    t = t if all_finite else t[idx]
     n = v.size
     # Record i continues a run when it repeats record i-1, or record i-2 (two alternating values).
-    same1 = np.zeros(n, dtype=bool)
-    same1[1:] = np.abs(v[1:] - v[:-1]) <= tol
-    same2 = np.zeros(n, dtype=bool)
-    same2[2:] = np.abs(v[2:] - v[:-2]) <= tol
-    cont = same1 | same2
-    # A run: a record that does not continue, then every record that does.
-    start_flag = ~cont
-    start_flag[0] = True
-    run_id = np.cumsum(start_flag) - 1
-    starts = np.flatnonzero(start_flag)
-    ends = np.concatenate([starts[1:] - 1, [n - 1]])
-    # A run of alternation begins one record early (its first record repeats nothing).
-    # Check the run is really flat: one value, or two interleaved values, within tol.
-    lo = np.minimum.reduceat(v, starts)
-    hi = np.maximum.reduceat(v, starts)
-    flat_one = (hi - lo) <= 2 * tol + 1e-12 * np.maximum(1.0, np.abs(hi))
-    pos = np.arange(n) - starts[run_id]
-    even = np.where(pos % 2 == 0, v, np.nan)
-    odd = np.where(pos % 2 == 1, v, np.nan)
-    spread_even = np.fmax.reduceat(even, starts) - np.fmin.reduceat(even, starts)
-    with np.errstate(invalid="ignore"):
-        spread_odd = np.fmax.reduceat(odd, starts) - np.fmin.reduceat(odd, starts)
-    spread_odd = np.where(np.isnan(spread_odd), 0.0, spread_odd)
-    flat_two = (spread_even <= 2 * tol + 1e-12) & (spread_odd <= 2 * tol + 1e-12)
-    long = ((t[ends] - t[starts]) >= rule.min_s) & ((ends - starts + 1) >= rule.min_records)
-    stuck_run = long & (flat_one | flat_two)
-    mask[idx] = stuck_run[run_id]
+    cont = np.zeros(n, dtype=bool)
+    np.less_equal(np.abs(np.diff(v)), tol, out=cont[1:])
+    cont[2:] |= np.abs(v[2:] - v[:-2]) <= tol
+    # A run: a record that does not continue (record 0 never does), then every record that does.
+    starts = np.flatnonzero(~cont)
+    del cont
+    lengths = np.diff(np.append(starts, n))
+    ends = starts + lengths - 1
+    long = (lengths >= rule.min_records) & ((t[ends] - t[starts]) >= rule.min_s)
+    # Only the runs long enough are checked in full (a noisy signal has ~n runs of 1-2 records).
+    starts, lengths = starts[long], lengths[long]
+    if starts.size:
+        first = np.cumsum(lengths) - lengths  # each run's offset among the candidates' records
+        pos = np.arange(int(lengths.sum())) - np.repeat(first, lengths)
+        rows = np.repeat(starts, lengths) + pos
+        vv = v[rows]
+        # A run is really flat: one value, or two interleaved values, within tol.
+        lo = np.minimum.reduceat(vv, first)
+        hi = np.maximum.reduceat(vv, first)
+        flat_one = (hi - lo) <= 2 * tol + 1e-12 * np.maximum(1.0, np.abs(hi))
+        even = np.where(pos % 2 == 0, vv, np.nan)
+        odd = np.where(pos % 2 == 1, vv, np.nan)
+        spread_even = np.fmax.reduceat(even, first) - np.fmin.reduceat(even, first)
+        with np.errstate(invalid="ignore"):
+            spread_odd = np.fmax.reduceat(odd, first) - np.fmin.reduceat(odd, first)
+        spread_odd = np.where(np.isnan(spread_odd), 0.0, spread_odd)
+        flat_two = (spread_even <= 2 * tol + 1e-12) & (spread_odd <= 2 * tol + 1e-12)
+        stuck_rows = rows[np.repeat(flat_one | flat_two, lengths)]
+        mask[stuck_rows if all_finite else idx[stuck_rows]] = True
     if at_limit is not None:
         mask &= ~np.asarray(at_limit, dtype=bool)
     return mask

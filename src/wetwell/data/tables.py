@@ -16,6 +16,7 @@ import csv
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -133,29 +134,74 @@ def _read_excel(p: Path, name: str, sheet: str | int | None) -> Table:
     return Table(frame=frame, source=Source(name=name, kind="xlsx", sheet=label))
 
 
+def _count_lines(p: Path) -> int:
+    """Line breaks in the file (+1 for a last line without one): at least its number of rows + 1."""
+    count, last = 0, b"\n"
+    with p.open("rb") as fh:
+        while chunk := fh.read(1 << 24):
+            count += chunk.count(b"\n")
+            last = chunk[-1:]
+    return count + (last != b"\n")
+
+
 def _read_csv_arrow(p: Path, delimiter: str, header: list[str], wanted: list[str]) -> pd.DataFrame | None:
-    """The columns of ``header`` that ``wanted`` names, read by pyarrow; None if it cannot."""
+    """The columns of ``header`` that ``wanted`` names, read by pyarrow; None if it cannot.
+
+    The file is streamed block by block and each column gathered as one NumPy array: value
+    columns as float64 (declared, so a column of zeros in the first block cannot be typed
+    int64 and then fail), the timestamp as arrow infers it (ISO text becomes typed times).
+    Peak memory is one copy of the mapped columns plus a block; arrow's pool (which keeps
+    what it frees) never holds the whole file. Text in a value column, or a timestamp that
+    changes form, returns None: the pandas path then reads the file and counts every cell.
+    """
     import pyarrow as pa
     import pyarrow.csv as pcsv
 
     folded = {w.strip().lower() for w in wanted}
     keep = [c for c in header if c in wanted or c.strip().lower() in folded]
-    if len(set(keep)) != len(keep) or wanted[0].strip().lower() not in {c.strip().lower() for c in keep}:
+    time_column = wanted[0].strip().lower()
+    times = [c for c in keep if c.strip().lower() == time_column]
+    if len(set(keep)) != len(keep) or len(times) != 1:
         return None  # a missing timestamp: the pandas path reads every column for the message
+    types = {c: pa.float64() for c in keep if c != times[0]}
+    # Each column is filled into one array sized by the file's line count (an upper bound on
+    # its records): no list of per-block pieces that the allocator would keep after joining.
+    n_max = _count_lines(p)
+    data: dict[str, Any] = {c: np.empty(n_max) for c in types}
+    time_type: pa.DataType | None = None
+    n = 0
     try:
-        table = pcsv.read_csv(
+        reader = pcsv.open_csv(
             p,
             parse_options=pcsv.ParseOptions(delimiter=delimiter),
-            convert_options=pcsv.ConvertOptions(include_columns=keep, strings_can_be_null=True),
+            convert_options=pcsv.ConvertOptions(
+                include_columns=keep, column_types=types, strings_can_be_null=True
+            ),
         )
+        for batch in reader:
+            rows = slice(n, n + batch.num_rows)
+            for name, column in zip(batch.schema.names, batch.columns, strict=True):
+                if name != times[0]:
+                    data[name][rows] = column.to_numpy(zero_copy_only=False)
+                    continue
+                if time_type is None:
+                    time_type = column.type
+                    if not pa.types.is_timestamp(time_type) and not pa.types.is_date(time_type):
+                        return None  # not ISO times: the pandas path parses them (scada.timestamp.format)
+                    data[name] = np.empty(n_max, dtype=column.to_numpy(zero_copy_only=False).dtype)
+                data[name][rows] = column.to_numpy(zero_copy_only=False)
+            n += batch.num_rows
     except (pa.ArrowInvalid, pa.ArrowNotImplementedError, UnicodeError):
         return None
-    time_column = wanted[0].strip().lower()
-    for field_ in table.schema:
-        text = pa.types.is_string(field_.type) or pa.types.is_large_string(field_.type)
-        if text and field_.name.strip().lower() != time_column:
-            return None  # text in a value column: the pandas path parses and counts it cell by cell
-    frame = table.to_pandas()
+    if time_type is None:
+        return None
+    for name in keep:
+        data[name] = data[name][:n]
+    stamps = pd.DatetimeIndex(data[times[0]])
+    tz = getattr(time_type, "tz", None)
+    data[times[0]] = stamps.tz_localize("UTC").tz_convert(tz) if tz else stamps
+    del stamps
+    frame = pd.DataFrame(data, copy=False)  # one block per column: the ingest frees each once parsed
     frame.attrs["header"] = list(header)  # every column of the file, for messages
     return frame
 
@@ -258,7 +304,7 @@ def strip_header_rows(table: Table, scada: ScadaMap, ts_column: str, value_colum
             n += 1
         how = "detected" if n else "none"
     rows = [[escape(str(v)) for v in frame.iloc[i].tolist()] for i in range(min(n, len(frame)))]
-    body = frame.iloc[n:].reset_index(drop=True)
+    body = frame.iloc[n:].reset_index(drop=True) if n else frame
     if n:
         # The header rows made every column text; give numbers back their type where they are numbers.
         body = body.infer_objects()

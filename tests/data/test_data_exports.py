@@ -154,11 +154,48 @@ def test_units_row_that_disagrees_with_the_map_is_refused(tmp_path, tunnel, tunn
     assert _nothing_left(tmp_path / "out")
 
 
-def test_old_xls_workbook_is_refused_with_the_fix(tmp_path):
+def _write_xls(history: pd.DataFrame, station: Any, path: Path) -> Path:
+    """The utility's export as an Excel 97-2003 workbook: date cells, a units row, the sheet."""
+    import xlwt
+
+    frame, units = export_frame(history, station)
+    book = xlwt.Workbook()
+    sheet = book.add_sheet(str(station.scada.sheet))
+    when = xlwt.easyxf(num_format_str="DD/MM/YYYY HH:MM")
+    for c, (name, unit) in enumerate(zip(frame.columns, units, strict=True)):
+        sheet.write(0, c, str(name))
+        sheet.write(1, c, unit)
+    for r, row in enumerate(frame.itertuples(index=False), start=2):
+        sheet.write(r, 0, row[0].to_pydatetime(), when)
+        for c, v in enumerate(row[1:], start=1):
+            sheet.write(r, c, float(v))
+    book.save(str(path))
+    return path
+
+
+def test_old_xls_workbook_reads_as_its_xlsx(tmp_path, tunnel, tunnel_history):
+    """An Excel 97-2003 export (written by xlwt) gives the grid its .xlsx twin gives."""
+    xls = _write_xls(tunnel_history, tunnel, tmp_path / "tunnel.xls")
+    assert xls.read_bytes()[:8] == b"\xd0\xcf\x11\xe0\xa1\xb1\x1a\xe1"  # an OLE2 file, not a zip
+    code, text, q = _ingest(xls, TUNNEL, tmp_path / "a")
+    assert code == 0, text
+    assert q is not None and q["format"] == "xls" and q["sheet"] == "Historico"
+    assert q["header_rows"]["count"] == 1 and q["header_rows"]["rows"][0][2] == "m3/15 min"
+    assert q["records_read"] == len(tunnel_history)
+    xlsx = write_export(tunnel_history, tunnel, tmp_path / "tunnel.xlsx")
+    code, text, _ = _ingest(xlsx, TUNNEL, tmp_path / "b")
+    assert code == 0, text
+    grid = pd.read_parquet(tmp_path / "a" / "grid.parquet")
+    pd.testing.assert_frame_equal(grid, pd.read_parquet(tmp_path / "b" / "grid.parquet"))
+    assert grid["inflow_m3h"].mean() == pytest.approx(tunnel_history["inflow_m3h"].mean(), rel=0.01)
+
+
+def test_damaged_xls_workbook_is_refused_with_the_fix(tmp_path):
     src = tmp_path / "old.xls"
     src.write_bytes(b"\xd0\xcf\x11\xe0\xa1\xb1\x1a\xe1" + b"\x00" * 600)
     code, text, _ = _ingest(src, default_station_path(), tmp_path / "out")
-    assert code == 2 and ".xls" in text and "save it as .xlsx" in text
+    assert code == 2 and "old.xls" in text and "not a readable Excel workbook" in text
+    assert "save it again as .xlsx or CSV" in text
     assert _nothing_left(tmp_path / "out")
 
 

@@ -84,7 +84,7 @@ def register(app: typer.Typer) -> None:
     @app.command("ingest")
     def ingest_command(
         scada_file: Path = typer.Argument(
-            ..., help="SCADA export: Excel .xlsx, CSV (, ; tab |; UTF-8/16, decimal comma) or Parquet"
+            ..., help="SCADA export: Excel .xlsx or .xls, CSV (, ; tab |; UTF-8/16, decimal comma) or Parquet"
         ),
         station: Path = typer.Option(default_station_path(), "--station", help="station file (YAML)"),
         out: Path = typer.Option(..., "--out", help="output folder (grid, view, episodes, quality.json)"),

@@ -28,7 +28,7 @@ class Source:
     """A SCADA export being read: its display name and how its records are numbered."""
 
     name: str
-    kind: str  # "csv", "xlsx" or "parquet"
+    kind: str  # "csv", "xlsx", "xls" or "parquet"
     delimiter: str | None = None
     sheet: str | None = None
     skipped: int = 0  # rows under the header that are not records (a units row)
@@ -36,7 +36,7 @@ class Source:
     @property
     def _first(self) -> int:
         # The header is line / row 1 of a CSV file or a sheet; Parquet rows count from 1.
-        return (2 if self.kind in ("csv", "xlsx") else 1) + self.skipped
+        return (2 if self.kind in ("csv", "xlsx", "xls") else 1) + self.skipped
 
     @property
     def _word(self) -> str:

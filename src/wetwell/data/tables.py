@@ -1,6 +1,7 @@
 """Reading a utility's export as a table: Excel, CSV in its local dialects, Parquet.
 
-* Excel ``.xlsx``/``.xlsm`` (pandas with openpyxl), the sheet ``scada.sheet`` (name or index).
+* Excel ``.xlsx``/``.xlsm`` and Excel 97-2003 ``.xls`` (pandas with calamine), the sheet
+  ``scada.sheet`` (name or index).
 * CSV with ``, ; tab |`` between fields, UTF-8 (with or without BOM), UTF-16 (with BOM),
   Windows/Latin-1; CRLF or LF. A file not delimited by ``,`` is read as text and its numbers
   parsed here, so ``6.374`` in a decimal-comma file is not taken for 6.374 by the reader.
@@ -27,7 +28,9 @@ from wetwell.errors import ConfigError, DataError
 
 _SNIFF_BYTES = 64 * 1024
 _DELIMITERS = ",;\t|"
-_EXCEL_SUFFIXES = (".xlsx", ".xlsm")
+_EXCEL_SUFFIXES = (".xlsx", ".xlsm", ".xls")
+#: The first bytes of an OLE2 compound file: an Excel 97-2003 workbook (.xls).
+_OLE2_MAGIC = b"\xd0\xcf\x11\xe0\xa1\xb1\x1a\xe1"
 
 #: One separator between digit groups: ``6.374``, ``-12,5``, ``1.234.567,8`` (sign, groups, fraction).
 _NUMBER = re.compile(r"^[+-]?\d[\d.,]*$")
@@ -82,12 +85,8 @@ def read_export(path: str | Path, scada: ScadaMap, wanted: list[str] | None = No
     suffix = p.suffix.lower()
     if head[:4] == b"PAR1" or suffix in (".parquet", ".pq"):
         table = _read_parquet(p, name)
-    elif head[:4] == b"PK\x03\x04" or suffix in _EXCEL_SUFFIXES:
-        table = _read_excel(p, name, scada.sheet)
-    elif head[:8] == b"\xd0\xcf\x11\xe0\xa1\xb1\x1a\xe1" or suffix == ".xls":
-        raise DataError(
-            f"{name}: an old Excel 97-2003 workbook (.xls); open it and save it as .xlsx (or CSV UTF-8)"
-        )
+    elif head[:4] == b"PK\x03\x04" or head[:8] == _OLE2_MAGIC or suffix in _EXCEL_SUFFIXES:
+        table = _read_excel(p, name, scada.sheet, "xls" if head[:8] == _OLE2_MAGIC else "xlsx")
     else:
         table = _read_csv(p, name, head, wanted)
     if len(table.frame) == 0:
@@ -109,9 +108,10 @@ def _read_parquet(p: Path, name: str) -> Table:
     return Table(frame=frame, source=Source(name=name, kind="parquet"))
 
 
-def _read_excel(p: Path, name: str, sheet: str | int | None) -> Table:
+def _read_excel(p: Path, name: str, sheet: str | int | None, kind: str) -> Table:
+    """A workbook's sheet, read by calamine (Rust; .xlsx, .xlsm and Excel 97-2003 .xls alike)."""
     try:
-        book = pd.ExcelFile(p, engine="openpyxl")
+        book = pd.ExcelFile(p, engine="calamine")
     except Exception as err:  # a zip that is not a workbook, a damaged or encrypted file
         raise DataError(
             f"{name}: not a readable Excel workbook ({escape(str(err))}); save it again as .xlsx or CSV"
@@ -131,7 +131,7 @@ def _read_excel(p: Path, name: str, sheet: str | int | None) -> Table:
             )
         frame = pd.read_excel(book, sheet_name=wanted)
     label = sheets[wanted] if isinstance(wanted, int) else wanted
-    return Table(frame=frame, source=Source(name=name, kind="xlsx", sheet=label))
+    return Table(frame=frame, source=Source(name=name, kind=kind, sheet=label))
 
 
 def _count_lines(p: Path) -> int:

@@ -171,7 +171,7 @@ def test_tunnel_station_is_plausible():
     st = load_station(REPO / "stations" / "tunnel.yaml")
     assert st.n_pumps == 8 and st.step_s == 900 and st.available.tolist() == [True] * 7 + [False]
     assert sorted({p.rated_power_kw for p in st.pumps}) == [185, 350]
-    assert st.control.physics_substeps == 15 and st.scada.gap_tolerance_s == 1800
+    assert st.control.physics_substeps == 15 and st.scada.gap_tolerance_s == 2250
     # Every available pump lifts at the alarm level even at its minimum frequency ...
     from wetwell.station.hydraulics import PumpSet, operating_point
 

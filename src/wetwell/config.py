@@ -319,7 +319,7 @@ class ScadaMap(_Strict):
     gap_tolerance_s: float = Field(
         600.0,
         gt=0,
-        description="longest gap bridged by resampling [s]; if not given, max(600 s, 2 control steps)",
+        description="longest gap bridged by resampling [s]; if not given, max(600 s, 2.5 control steps)",
     )
     sheet: str | int | None = Field(
         None, description="Excel sheet (name or 0-based index); None = the first sheet"
@@ -446,7 +446,8 @@ class Station(_Strict):
     @classmethod
     def _derived_gap_tolerance(cls, data: Any) -> Any:
         # The gap bridged by resampling follows the control step: one missing record of a
-        # 15-min export (a 30-min interval) is bridged, a longer hole is a gap.
+        # 15-min export (a 30-min interval) is bridged, two (45 min) are a gap. Midway between
+        # them, so a historian's clock jitter (a few seconds) cannot tip one missing record over.
         if not isinstance(data, dict):
             return data
         scada = data.get("scada") or {}
@@ -454,7 +455,7 @@ class Station(_Strict):
         if isinstance(scada, dict) and isinstance(control, dict) and "gap_tolerance_s" not in scada:
             step = control.get("step_s", 120.0)
             if isinstance(step, int | float) and math.isfinite(step) and step > 0:
-                data = {**data, "scada": {**scada, "gap_tolerance_s": max(600.0, 2.0 * float(step))}}
+                data = {**data, "scada": {**scada, "gap_tolerance_s": max(600.0, 2.5 * float(step))}}
         return data
 
     @model_validator(mode="after")

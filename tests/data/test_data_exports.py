@@ -392,7 +392,7 @@ def test_hourly_station_needs_no_extra_fields(tmp_path):
     path = tmp_path / "hourly.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     st = load_station(path)
-    assert st.control.physics_substeps == 60 and st.scada.gap_tolerance_s == 7200
+    assert st.control.physics_substeps == 60 and st.scada.gap_tolerance_s == 9000
     rec = _records(24 * 12, dt_s=300.0)
     src = tmp_path / "scada.csv"
     rec.to_csv(src, index=False)

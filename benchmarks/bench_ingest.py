@@ -10,8 +10,9 @@ temp folder, then times
 Peak memory is measured in a fresh interpreter (the high-water RSS ``VmHWM``, and the
 ``tracemalloc`` peak of Python/NumPy allocations), so the synthesis does not count.
 A second, large export (``--large``, 5 M records, ≈ 550 MB of CSV; issue 14) is ingested
-once in a fresh interpreter: its wall time and peak RSS against the targets ≤ 60 s and
-≤ 2 GB. Writes ``benchmarks/results/ingest.md``.
+once in a fresh interpreter: its wall time, CPU time and peak RSS against the targets ≤ 60 s
+and ≤ 2 GB. The exports are written as a historian prints them (values to 3 decimals, ISO
+times with their UTC offset; :func:`write_csv`). Writes ``benchmarks/results/ingest.md``.
 
     .venv/bin/python benchmarks/bench_ingest.py [--records 470962] [--large 5000000]
 """
@@ -31,6 +32,8 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.csv as pcsv
 from common import cpu_model, median_time
 
 from wetwell.config import default_station_path, load_station
@@ -63,12 +66,27 @@ base = high_water_mb()
 trace = sys.argv[3] == "trace"
 if trace:
     tracemalloc.start()
-t0 = time.perf_counter()
+t0, c0 = time.perf_counter(), resource.getrusage(resource.RUSAGE_SELF)
 ingest(sys.argv[1], station, sys.argv[2], overwrite=True)
 wall = time.perf_counter() - t0
+c1 = resource.getrusage(resource.RUSAGE_SELF)
+cpu = (c1.ru_utime - c0.ru_utime) + (c1.ru_stime - c0.ru_stime)
 traced = tracemalloc.get_traced_memory()[1] / 2**20 if trace else 0.0
-print(json.dumps({"base_mb": base, "peak_mb": high_water_mb(), "traced_mb": traced, "wall_s": wall}))
+print(json.dumps({"base_mb": base, "peak_mb": high_water_mb(), "traced_mb": traced, "wall_s": wall,
+                  "cpu_s": cpu, "sys_s": c1.ru_stime - c0.ru_stime}))
 """
+
+
+def write_csv(history: pd.DataFrame, path: Path) -> None:
+    """``history`` as a historian exports it: 3 decimals, ISO times with offset, ``,`` between fields."""
+    frame = history.copy()
+    for c in frame.columns[1:]:
+        if frame[c].dtype.kind == "f":
+            frame[c] = frame[c].round(3)
+    frame["timestamp"] = frame["timestamp"].dt.strftime("%Y-%m-%d %H:%M:%S+00:00")
+    pcsv.write_csv(
+        pa.Table.from_pandas(frame, preserve_index=False), path, pcsv.WriteOptions(quoting_style="none")
+    )
 
 
 def plain_script(path: Path, step: str) -> pd.DataFrame:
@@ -102,7 +120,7 @@ def main() -> None:
         history = synthetic_history(station, args.records, np.random.default_rng(args.seed), outages=40)
         csv_path = root / "scada.csv"
         pq_path = root / "scada.parquet"
-        history.to_csv(csv_path, index=False)
+        write_csv(history, csv_path)
         history.to_parquet(pq_path, index=False)
         synth_s = time.perf_counter() - t0
         size_mb = csv_path.stat().st_size / 2**20
@@ -149,23 +167,27 @@ def main() -> None:
         step_err = np.abs(peer_q[full] - exact.means["q"][full]) / exact.means["q"][full]
 
     large_lines: list[str] = []
+    load_large = os.getloadavg()[0]
     if args.large:
         with tempfile.TemporaryDirectory(prefix="bench-ingest-large-") as tmp:
             root = Path(tmp)
             big = synthetic_history(station, args.large, np.random.default_rng(args.seed + 1), outages=200)
             big_csv = root / "large.csv"
-            big.to_csv(big_csv, index=False)
+            write_csv(big, big_csv)
             del big
             big_mb = big_csv.stat().st_size / 2**20
             large = memory(big_csv, root / "out", "rss")
-        ok = large["wall_s"] <= LARGE_TARGET_S and large["peak_mb"] <= LARGE_TARGET_MB
+        time_ok = large["wall_s"] <= LARGE_TARGET_S
+        mem_ok = large["peak_mb"] <= LARGE_TARGET_MB
         large_lines = [
-            f"## Large export: {'PASS' if ok else 'FAIL'} (targets ≤ {LARGE_TARGET_S:g} s, "
-            f"≤ {LARGE_TARGET_MB / 1024:g} GB peak RSS)",
+            f"## Large export: memory {'PASS' if mem_ok else 'FAIL'} (≤ {LARGE_TARGET_MB / 1024:g} GB "
+            f"peak RSS), time {'PASS' if time_ok else 'FAIL'} (≤ {LARGE_TARGET_S:g} s wall)",
             "",
             f"{args.large:,} records, CSV {big_mb:.0f} MB, one ingest in a fresh interpreter: "
-            f"**{large['wall_s']:.1f} s**, peak RSS **{large['peak_mb']:.0f} MB** (after imports "
-            f"{large['base_mb']:.0f} MB).",
+            f"**{large['wall_s']:.1f} s** wall, {large['cpu_s']:.1f} s of CPU (of which "
+            f"{large['sys_s']:.1f} s in the kernel), peak RSS **{large['peak_mb']:.0f} MB** (after "
+            f"imports {large['base_mb']:.0f} MB); load average (1 min) {load_large:.1f} before, "
+            f"{os.getloadavg()[0]:.1f} after.",
             "",
         ]
 
@@ -187,7 +209,7 @@ def main() -> None:
         "Versions: " + ", ".join(f"{k} {v}" for k, v in versions.items()) + "  ",
         f"Load average (1 min) before / after: {load_before:.1f} / {os.getloadavg()[0]:.1f} "
         "(a shared machine: other jobs slow every row alike)  ",
-        "Command: `.venv/bin/python benchmarks/bench_ingest.py`",
+        "Command: `nice -n 10 .venv/bin/python benchmarks/bench_ingest.py`",
         "",
         f"Input: {args.records:,} synthetic records (`wetwell.data.synthetic`, seed {args.seed}), "
         f"canonical columns, {station.n_pumps} pumps, CSV {size_mb:.0f} MB; sampling "

@@ -346,6 +346,13 @@ class ScadaMap(_Strict):
         "counted (beyond it they are out of range)",
     )
     stuck: StuckCheck = StuckCheck()
+    spike_z: float = Field(
+        8.0,
+        gt=0,
+        description="a record that jumps out and straight back, both rates of change this many robust "
+        "standard deviations from the typical rate, is a spike (the score is of the signal's own rates "
+        "at its sampling, so it needs no scaling with the step)",
+    )
 
 
 class RainSource(_Strict):

@@ -97,3 +97,16 @@ def test_a_few_equal_sentinels_are_left_to_the_range_check(station):
 def test_a_level_declared_in_cm_that_is_in_metres_stops(station):
     with pytest.raises(DataError, match="is the column in m"):
         check_level_unit(_noisy(100) * 0.01, np.arange(100), station, SRC, "cm", QualityRules())
+
+
+def test_spike_size_is_set_in_the_station_file(station, station_with):
+    t = np.arange(300) * 120.0
+    v = _noisy(300)
+    v[150] += 0.5  # 50 σ of the noise: out and straight back
+    sources = {"level_m": ("L", "m")}
+    _, default = quality_mask(t, {"level_m": v}, {}, sources, station)
+    assert default["level_m"].spikes == 1
+    lenient = station_with({"spike_z": 1000.0})
+    assert QualityRules.from_station(lenient).spike_z == 1000.0
+    _, report = quality_mask(t, {"level_m": v}, {}, sources, lenient)
+    assert report["level_m"].spikes == 0

@@ -113,3 +113,38 @@ def test_ingest_quality_counts_limits_apart_from_stuck(station) -> None:
     assert report["inflow_m3h"].at_limit == 50 and np.isfinite(cleaned["inflow_m3h"][100:150]).all()
     assert report["outflow_m3h"].at_limit == 50 and 40 <= report["outflow_m3h"].stuck <= 41
     assert report["pump1_power_kw"].stuck == 0 and report["pump1_power_kw"].at_limit == 50
+
+
+def _flat_runs_by_loop(t: np.ndarray, v: np.ndarray, rule: StuckRule, tol: float) -> np.ndarray:
+    """The rule read literally, record by record: the reference for the vectorised one."""
+    idx = [i for i in range(v.size) if np.isfinite(v[i])]
+    out = np.zeros(v.size, dtype=bool)
+    k = 0
+    while k < len(idx):
+        end = k
+        while end + 1 < len(idx) and (
+            abs(v[idx[end + 1]] - v[idx[end]]) <= tol
+            or (end >= k + 1 and abs(v[idx[end + 1]] - v[idx[end - 1]]) <= tol)
+            or (end == k and k >= 1 and abs(v[idx[end + 1]] - v[idx[k - 1]]) <= tol)
+        ):
+            end += 1
+        run = [idx[j] for j in range(k, end + 1)]
+        vals = v[run]
+        one = vals.max() - vals.min() <= 2 * tol + 1e-12 * max(1.0, abs(vals.max()))
+        two = all((lambda x: x.size == 0 or x.max() - x.min() <= 2 * tol + 1e-12)(vals[p::2]) for p in (0, 1))
+        if t[run[-1]] - t[run[0]] >= rule.min_s and len(run) >= rule.min_records and (one or two):
+            out[run] = True
+        k = end + 1
+    return out
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_flat_runs_agrees_with_the_rule_read_record_by_record(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2, 120))
+    v = rng.choice([5.0, 5.01, 5.02, 6.0], size=n) + np.where(rng.random(n) < 0.5, 0.0, rng.random(n))
+    v[rng.random(n) < 0.1] = np.nan
+    t = np.cumsum(rng.choice([60.0, 120.0, 600.0], size=n))
+    rule = StuckRule(min_s=600.0, min_records=int(rng.integers(2, 6)), noise_frac=0.1)
+    tol = float(rng.choice([0.0, 0.005, 0.02]))
+    np.testing.assert_array_equal(flat_runs(t, v, rule, tol), _flat_runs_by_loop(t, v, rule, tol))

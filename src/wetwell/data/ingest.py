@@ -281,7 +281,7 @@ def ingest(
     seed: int = 0,
     test_frac: float = TEST_FRAC,
     view_step_s: float | None = None,
-    rules: QualityRules = QualityRules(),
+    rules: QualityRules | None = None,
     overwrite: bool = False,
     progress: Callable[[str], None] | None = None,
     station_file: str | Path | None = None,
@@ -293,10 +293,12 @@ def ingest(
     ``"chronological"`` (test after train, the default) or ``"random"`` (seeded by ``seed``);
     ``test_frac``: share of the steps put in test (whole episodes, docs/ingest.md §6);
     ``view_step_s`` [s]: step of the smoothed view for the outflow model (default: 240 s, or
-    the control step when that is coarser).
+    the control step when that is coarser); ``rules``: the quality thresholds (default
+    :meth:`wetwell.data.quality.QualityRules.from_station`).
     Raises DataError (bad file) or ConfigError (bad column map); writes nothing then.
     """
     say = progress or (lambda _msg: None)
+    rules = QualityRules.from_station(station) if rules is None else rules
     if min_steps is None:
         min_steps = min_steps_for(station.step_s)
     if view_step_s is None:

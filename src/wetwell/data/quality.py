@@ -60,6 +60,11 @@ class QualityRules:
     idle_report_s: float = 3 * 86400.0
     """A pump that draws no power for this long [s] is reported as possibly out of service."""
 
+    @classmethod
+    def from_station(cls, station: Station) -> QualityRules:
+        """The rules with the thresholds the station file sets (``scada.spike_z``)."""
+        return cls(spike_z=station.scada.spike_z)
+
 
 @dataclass
 class SignalQuality:
@@ -209,15 +214,17 @@ def quality_mask(
     unparsable: dict[str, BoolArray],
     sources: dict[str, tuple[str | None, str]],
     station: Station,
-    rules: QualityRules = QualityRules(),
+    rules: QualityRules | None = None,
     in_place: bool = False,
 ) -> tuple[dict[str, FloatArray], dict[str, SignalQuality]]:
     """Mask bad records of each signal (NaN) and count them by reason.
 
     ``times_s`` are sorted record times [s]; ``values`` canonical signals on those records.
     Returns the cleaned signals and a :class:`SignalQuality` per signal (in the order of
-    ``values``). ``in_place``: mask ``values`` themselves (no copy; a large export).
+    ``values``). ``rules``: default :meth:`QualityRules.from_station`. ``in_place``: mask
+    ``values`` themselves (no copy; a large export).
     """
+    rules = QualityRules.from_station(station) if rules is None else rules
     ranges = physical_ranges(station, rules)
     cleaned: dict[str, FloatArray] = {}
     report: dict[str, SignalQuality] = {}

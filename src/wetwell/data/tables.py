@@ -4,7 +4,9 @@
   ``scada.sheet`` (name or index).
 * CSV with ``, ; tab |`` between fields, UTF-8 (with or without BOM), UTF-16 (with BOM),
   Windows/Latin-1; CRLF or LF. A file not delimited by ``,`` is read as text and its numbers
-  parsed here, so ``6.374`` in a decimal-comma file is not taken for 6.374 by the reader.
+  parsed here, so ``6.374`` in a decimal-comma file is not taken for 6.374 by the reader. A
+  ``,``-delimited UTF-8 file is streamed by pyarrow, the mapped columns only, into one float64
+  array each (:func:`_read_csv_arrow`): a 5 M-record export is held once.
 * Rows under the header that are not records (a units row, tag names): ``scada.header_rows``,
   or detected (the timestamp cell is not a time and the numeric columns hold text) and reported.
 * Number formats per column (:func:`number_format`): decimal mark and thousands separator from

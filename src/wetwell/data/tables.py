@@ -1,9 +1,12 @@
 """Reading a utility's export as a table: Excel, CSV in its local dialects, Parquet.
 
-* Excel ``.xlsx``/``.xlsm`` (pandas with openpyxl), the sheet ``scada.sheet`` (name or index).
+* Excel ``.xlsx``/``.xlsm`` and Excel 97-2003 ``.xls`` (pandas with calamine), the sheet
+  ``scada.sheet`` (name or index).
 * CSV with ``, ; tab |`` between fields, UTF-8 (with or without BOM), UTF-16 (with BOM),
   Windows/Latin-1; CRLF or LF. A file not delimited by ``,`` is read as text and its numbers
-  parsed here, so ``6.374`` in a decimal-comma file is not taken for 6.374 by the reader.
+  parsed here, so ``6.374`` in a decimal-comma file is not taken for 6.374 by the reader. A
+  ``,``-delimited UTF-8 file is streamed by pyarrow, the mapped columns only, into one float64
+  array each (:func:`_read_csv_arrow`): a 5 M-record export is held once.
 * Rows under the header that are not records (a units row, tag names): ``scada.header_rows``,
   or detected (the timestamp cell is not a time and the numeric columns hold text) and reported.
 * Number formats per column (:func:`number_format`): decimal mark and thousands separator from
@@ -16,6 +19,7 @@ import csv
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -26,7 +30,9 @@ from wetwell.errors import ConfigError, DataError
 
 _SNIFF_BYTES = 64 * 1024
 _DELIMITERS = ",;\t|"
-_EXCEL_SUFFIXES = (".xlsx", ".xlsm")
+_EXCEL_SUFFIXES = (".xlsx", ".xlsm", ".xls")
+#: The first bytes of an OLE2 compound file: an Excel 97-2003 workbook (.xls).
+_OLE2_MAGIC = b"\xd0\xcf\x11\xe0\xa1\xb1\x1a\xe1"
 
 #: One separator between digit groups: ``6.374``, ``-12,5``, ``1.234.567,8`` (sign, groups, fraction).
 _NUMBER = re.compile(r"^[+-]?\d[\d.,]*$")
@@ -81,12 +87,8 @@ def read_export(path: str | Path, scada: ScadaMap, wanted: list[str] | None = No
     suffix = p.suffix.lower()
     if head[:4] == b"PAR1" or suffix in (".parquet", ".pq"):
         table = _read_parquet(p, name)
-    elif head[:4] == b"PK\x03\x04" or suffix in _EXCEL_SUFFIXES:
-        table = _read_excel(p, name, scada.sheet)
-    elif head[:8] == b"\xd0\xcf\x11\xe0\xa1\xb1\x1a\xe1" or suffix == ".xls":
-        raise DataError(
-            f"{name}: an old Excel 97-2003 workbook (.xls); open it and save it as .xlsx (or CSV UTF-8)"
-        )
+    elif head[:4] == b"PK\x03\x04" or head[:8] == _OLE2_MAGIC or suffix in _EXCEL_SUFFIXES:
+        table = _read_excel(p, name, scada.sheet, "xls" if head[:8] == _OLE2_MAGIC else "xlsx")
     else:
         table = _read_csv(p, name, head, wanted)
     if len(table.frame) == 0:
@@ -108,9 +110,10 @@ def _read_parquet(p: Path, name: str) -> Table:
     return Table(frame=frame, source=Source(name=name, kind="parquet"))
 
 
-def _read_excel(p: Path, name: str, sheet: str | int | None) -> Table:
+def _read_excel(p: Path, name: str, sheet: str | int | None, kind: str) -> Table:
+    """A workbook's sheet, read by calamine (Rust; .xlsx, .xlsm and Excel 97-2003 .xls alike)."""
     try:
-        book = pd.ExcelFile(p, engine="openpyxl")
+        book = pd.ExcelFile(p, engine="calamine")
     except Exception as err:  # a zip that is not a workbook, a damaged or encrypted file
         raise DataError(
             f"{name}: not a readable Excel workbook ({escape(str(err))}); save it again as .xlsx or CSV"
@@ -130,32 +133,77 @@ def _read_excel(p: Path, name: str, sheet: str | int | None) -> Table:
             )
         frame = pd.read_excel(book, sheet_name=wanted)
     label = sheets[wanted] if isinstance(wanted, int) else wanted
-    return Table(frame=frame, source=Source(name=name, kind="xlsx", sheet=label))
+    return Table(frame=frame, source=Source(name=name, kind=kind, sheet=label))
+
+
+def _count_lines(p: Path) -> int:
+    """Line breaks in the file (+1 for a last line without one): at least its number of rows + 1."""
+    count, last = 0, b"\n"
+    with p.open("rb") as fh:
+        while chunk := fh.read(1 << 24):
+            count += chunk.count(b"\n")
+            last = chunk[-1:]
+    return count + (last != b"\n")
 
 
 def _read_csv_arrow(p: Path, delimiter: str, header: list[str], wanted: list[str]) -> pd.DataFrame | None:
-    """The columns of ``header`` that ``wanted`` names, read by pyarrow; None if it cannot."""
+    """The columns of ``header`` that ``wanted`` names, read by pyarrow; None if it cannot.
+
+    The file is streamed block by block and each column gathered as one NumPy array: value
+    columns as float64 (declared, so a column of zeros in the first block cannot be typed
+    int64 and then fail), the timestamp as arrow infers it (ISO text becomes typed times).
+    Peak memory is one copy of the mapped columns plus a block; arrow's pool (which keeps
+    what it frees) never holds the whole file. Text in a value column, or a timestamp that
+    changes form, returns None: the pandas path then reads the file and counts every cell.
+    """
     import pyarrow as pa
     import pyarrow.csv as pcsv
 
     folded = {w.strip().lower() for w in wanted}
     keep = [c for c in header if c in wanted or c.strip().lower() in folded]
-    if len(set(keep)) != len(keep) or wanted[0].strip().lower() not in {c.strip().lower() for c in keep}:
+    time_column = wanted[0].strip().lower()
+    times = [c for c in keep if c.strip().lower() == time_column]
+    if len(set(keep)) != len(keep) or len(times) != 1:
         return None  # a missing timestamp: the pandas path reads every column for the message
+    types = {c: pa.float64() for c in keep if c != times[0]}
+    # Each column is filled into one array sized by the file's line count (an upper bound on
+    # its records): no list of per-block pieces that the allocator would keep after joining.
+    n_max = _count_lines(p)
+    data: dict[str, Any] = {c: np.empty(n_max) for c in types}
+    time_type: pa.DataType | None = None
+    n = 0
     try:
-        table = pcsv.read_csv(
+        reader = pcsv.open_csv(
             p,
             parse_options=pcsv.ParseOptions(delimiter=delimiter),
-            convert_options=pcsv.ConvertOptions(include_columns=keep, strings_can_be_null=True),
+            convert_options=pcsv.ConvertOptions(
+                include_columns=keep, column_types=types, strings_can_be_null=True
+            ),
         )
+        for batch in reader:
+            rows = slice(n, n + batch.num_rows)
+            for name, column in zip(batch.schema.names, batch.columns, strict=True):
+                if name != times[0]:
+                    data[name][rows] = column.to_numpy(zero_copy_only=False)
+                    continue
+                if time_type is None:
+                    time_type = column.type
+                    if not pa.types.is_timestamp(time_type) and not pa.types.is_date(time_type):
+                        return None  # not ISO times: the pandas path parses them (scada.timestamp.format)
+                    data[name] = np.empty(n_max, dtype=column.to_numpy(zero_copy_only=False).dtype)
+                data[name][rows] = column.to_numpy(zero_copy_only=False)
+            n += batch.num_rows
     except (pa.ArrowInvalid, pa.ArrowNotImplementedError, UnicodeError):
         return None
-    time_column = wanted[0].strip().lower()
-    for field_ in table.schema:
-        text = pa.types.is_string(field_.type) or pa.types.is_large_string(field_.type)
-        if text and field_.name.strip().lower() != time_column:
-            return None  # text in a value column: the pandas path parses and counts it cell by cell
-    frame = table.to_pandas()
+    if time_type is None:
+        return None
+    for name in keep:
+        data[name] = data[name][:n]
+    stamps = pd.DatetimeIndex(data[times[0]])
+    tz = getattr(time_type, "tz", None)
+    data[times[0]] = stamps.tz_localize("UTC").tz_convert(tz) if tz else stamps
+    del stamps
+    frame = pd.DataFrame(data, copy=False)  # one block per column: the ingest frees each once parsed
     frame.attrs["header"] = list(header)  # every column of the file, for messages
     return frame
 
@@ -258,7 +306,7 @@ def strip_header_rows(table: Table, scada: ScadaMap, ts_column: str, value_colum
             n += 1
         how = "detected" if n else "none"
     rows = [[escape(str(v)) for v in frame.iloc[i].tolist()] for i in range(min(n, len(frame)))]
-    body = frame.iloc[n:].reset_index(drop=True)
+    body = frame.iloc[n:].reset_index(drop=True) if n else frame
     if n:
         # The header rows made every column text; give numbers back their type where they are numbers.
         body = body.infer_objects()

@@ -104,10 +104,10 @@ def test_report_shape(pipeline):
     for name in SCENARIOS - {"history"}:
         assert set(doc["scenarios"][name]) == {"emulator", "plant"}
         for side in ("emulator", "plant"):
-            plan_times = (
-                {"solve_cpu_ms_p50", "solve_cpu_ms_p99", "plans"} if name.startswith("mpc_") else set()
-            )
-            assert set(doc["scenarios"][name][side]) == set(FIGURES) | plan_times
+            extra = {"solve_cpu_ms_p50", "solve_cpu_ms_p99", "plans"} if name.startswith("mpc_") else set()
+            if side == "emulator":
+                extra.add("outside_envelope_share")
+            assert set(doc["scenarios"][name][side]) == set(FIGURES) | extra
     html = (d / "report" / "index.html").read_text()
     assert html.count("data:image/png;base64,") >= 3 and "Model versus plant" in html
     assert doc["training_quartiles"]["ppo_none"]["evaluations"] >= 1

@@ -29,6 +29,7 @@ import json
 import os
 import platform
 import subprocess
+import sys
 import time
 from datetime import UTC, datetime
 from pathlib import Path
@@ -211,11 +212,14 @@ def peer(
     params: dict,
     work: Path,
     days: float | None,
-    n_issue: int = 300,
+    n_issue: int | None = 300,
     timezone: str = "UTC",
     ours_kinds: tuple[str, ...] = ("gbt",),
     calibration_frac: float = 0.0,
     n_boot: int = 1000,
+    issue_stride: int | None = None,
+    track_rates: tuple[float, ...] = (),
+    peer_configs: tuple[int, ...] = (0,),
 ) -> dict:
     """Ours and skforecast's ForecasterDirect + LGBMRegressor(objective="quantile") on the same data.
 
@@ -250,13 +254,14 @@ def peer(
     n_p = len(w) - day  # rows the peer sees: day .. end
     fit_rows = int(0.7 * n_p)
     lead = np.arange(1, horizon + 1)
-    candidates = np.arange(fit_rows, n_p - horizon, horizon)
+    candidates = np.arange(fit_rows, n_p - horizon, horizon if issue_stride is None else issue_stride)
     pos = day + candidates
     window_ok = np.array(
         [np.isfinite(w[i - max(n_lags, day) + 1 : i + horizon + 1]).all() for i in pos], dtype=bool
     )
     all_issues = candidates[window_ok]
-    pick = np.unique(np.linspace(0, len(all_issues) - 1, min(n_issue, len(all_issues))).round().astype(int))
+    n_pick = len(all_issues) if n_issue is None else min(n_issue, len(all_issues))
+    pick = np.unique(np.linspace(0, len(all_issues) - 1, n_pick).round().astype(int))
     issues = all_issues[pick]
     feats = (*ft.CALENDAR, *ft.lag_names(n_lags), "day_lag")
     exog_names = [*ft.CALENDAR, "day_lag"]
@@ -308,12 +313,22 @@ def peer(
             params=params,
             timezone=timezone,
             calibration_frac=calibration_frac if kind != "auto" else max(calibration_frac, 0.2),
+            adapt_rate=max(track_rates, default=0.0) if calibration_frac > 0 or kind == "auto" else 0.0,
         )
         t, c = time.perf_counter(), time.process_time()
         f.fit(s.iloc[: day + fit_rows], rows)
         fit = {"fit_s": time.perf_counter() - t, "fit_cpu_s": time.process_time() - c}
-        _, q, n_missing = f.predict_array(s, at)
+        _, q, n_missing = f.predict_array(s, at, adapt=False)
         assert n_missing == 0
+        # The same fitted model with tracked shifts (conformal.track_offsets), one entry per rate:
+        # the steps scale with the rate, so one fit serves every rate.
+        steps = f.adapt_step_m3h.copy()
+        for rate in track_rates if steps.any() else ():
+            f.adapt_step_m3h = steps * rate / f.adapt_rate
+            _, q_t, _ = f.predict_array(s, at, adapt=True)
+            ours[f"{kind}+track{rate:g}"] = {"adapt_rate": rate, **score(q_t)}
+            ours_rows[f"{kind}+track{rate:g}"] = rows_crps(q_t)
+        f.adapt_step_m3h = steps
         lat, cpu = [], []
         for i in day + issues[:200]:
             t, c = time.perf_counter(), time.thread_time()
@@ -326,6 +341,9 @@ def peer(
             fit["weight_gbt_per_lead"] = [e.get("weight_gbt") for e in f.calibration["per_lead"]]
         ours[kind] = {**fit, **score(q)}
         ours_rows[kind] = rows_crps(q)
+        for rate in track_rates:  # the study's table reads the fit's timings under every label
+            if f"{kind}+track{rate:g}" in ours:
+                ours[f"{kind}+track{rate:g}"].update(fit)
     # persistence on the same rows: CRPS of a point forecast = its absolute error
     pers = np.abs(obs - w[day + issues][:, None])
     boot_rng = np.random.default_rng(0)
@@ -360,7 +378,7 @@ def peer(
         "lgbm_params": lgbm_sklearn_params(params),
         "fit_rows": fit_rows,
         "issues": issues.tolist(),
-        "configs": PEER_CONFIGS[:1],
+        "configs": [PEER_CONFIGS[j] for j in peer_configs],
     }
     (folder / "spec.json").write_text(json.dumps(spec, indent=1))
     for old in folder.glob("peer_*"):
@@ -729,11 +747,11 @@ def study_markdown(
     lines = [
         "# Forecast study (issue 21): calibration, per-lead choice, rain, the peer",
         "",
-        f"Produced by `benchmarks/bench_forecast.py --study --study-days {args.study_days}` "
-        f"{'--year-fit ' if year else ''}on a shared 2-core machine (load average at start "
+        f"Produced by `benchmarks/bench_forecast.py {' '.join(sys.argv[1:])}` on a shared 2-core machine (load average at start "
         f"{results[0]['load']}). Each series: virtual-station intake generator, meter noise 1.5 %, "
-        "8 gaps of 3 h (NaN); first 70 % in sample (the latest 20 % of it calibrates), issue times every H "
-        "steps in the last 30 % scored when their inputs and all H targets are valid. Intervals: 95 % "
+        "8 gaps of 3 h (NaN); first 70 % in sample (the latest 20 % of it calibrates), "
+        + ("every issue row" if args.every_row else "issue times every H steps")
+        + " in the last 30 % scored when its inputs and all H targets are valid. Intervals: 95 % "
         "day-block bootstrap (1000 resamples of whole days). Ratios < 1 favour the first named.",
         "",
     ]
@@ -749,21 +767,45 @@ def study_markdown(
             f"lags {r['n_lags']}; GBT `{json.dumps(info['params'])}` on both sides; "
             f"auto's GBT weight per lead: {cmp['ours']['auto'].get('weight_gbt_per_lead')}.",
             "",
-            "| lead | worst calibration gbt / auto / skforecast (points) | CRPS / persistence MAE, gbt | "
-            "auto | CRPS gbt / skforecast | auto / skforecast |",
-            "|---|---|---|---|---|---|",
+            "Summary over leads (worst calibration: the largest |empirical − nominal| of any quantile at "
+            "any lead; ratios: the largest over leads, with the upper end of its 95 % interval):",
+            "",
+            "| model | worst calibration (points) | max CRPS / persistence MAE [upper] | "
+            "max CRPS / skforecast [upper] |",
+            "|---|---|---|---|",
+        ]
+        p = cmp["peer"][0] if cmp["peer"] else None
+        for name, o in cmp["ours"].items():
+            ratio = o.get("crps_over_persistence_mae")
+            vs = p["ours_over_peer"].get(name) if p else None
+            lines.append(
+                f"| {name} | {max(o['worst_calibration_points_per_lead']):.1f} | "
+                + (f"{max(ratio['ratio']):.3f} [{max(ratio['high']):.3f}]" if ratio else "–")
+                + " | "
+                + (f"{max(vs['ratio']):.3f} [{max(vs['high']):.3f}]" if vs else "–")
+                + " |"
+            )
+        if p:
+            lines.append(f"| skforecast | {max(p['worst_calibration_points_per_lead']):.1f} | – | 1 |")
+        head = args.headline if args.headline in cmp["ours"] else "auto"
+        h = cmp["ours"][head]
+        lines += [
+            "",
+            f"Per lead, `{head}` (the model `wetwell forecast fit` saves) beside the GBT with a fixed shift:",
+            "",
+            f"| lead | worst calibration gbt / {head} / skforecast (points) | CRPS / persistence MAE, {head} | "
+            f"CRPS {head} / skforecast | gbt / skforecast |",
+            "|---|---|---|---|---|",
         ]
         g, au = cmp["ours"]["gbt"], cmp["ours"]["auto"]
-        p = cmp["peer"][0] if cmp["peer"] else None
         for a in range(c["horizon"]):
             peer_cal = f"{p['worst_calibration_points_per_lead'][a]:.1f}" if p else "–"
             vs_g = _interval(p["ours_over_peer"]["gbt"], a) if p else "–"
-            vs_a = _interval(p["ours_over_peer"]["auto"], a) if p else "–"
+            vs_h = _interval(p["ours_over_peer"][head], a) if p else "–"
             lines.append(
                 f"| {a + 1} | {g['worst_calibration_points_per_lead'][a]:.1f} / "
-                f"{au['worst_calibration_points_per_lead'][a]:.1f} / {peer_cal} | "
-                f"{_interval(g['crps_over_persistence_mae'], a)} | {_interval(au['crps_over_persistence_mae'], a)} | "
-                f"{vs_g} | {vs_a} |"
+                f"{h['worst_calibration_points_per_lead'][a]:.1f} / {peer_cal} | "
+                f"{_interval(h['crps_over_persistence_mae'], a)} | {vs_h} | {vs_g} |"
             )
         lines += [
             "",
@@ -831,20 +873,25 @@ def run_study(args: argparse.Namespace) -> None:
     quantiles = [0.05, 0.1, 0.25, 0.5, 0.75, 0.9, 0.95]
     results: list[dict] = []
     rain_res = None
-    out = ROOT / "benchmarks" / "results" / "forecast_study.md"
+    out = args.study_out
 
     def write(results: list[dict], rain_res: dict | None, year: dict | None) -> None:
-        out.write_text(study_markdown(results, rain_res, year, args))
-        out.with_suffix(".json").write_text(
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.with_suffix(".json").write_text(  # first: a table that fails to render keeps its figures
             json.dumps({"results": results, "rain": rain_res, "year": year}, indent=1, default=str)
         )
+        out.write_text(study_markdown(results, rain_res, year, args))
         print(f"wrote {out}", flush=True)
 
     for j, case in enumerate(STUDY_CASES):
         if args.study_only and case["label"] not in args.study_only:
             continue
         model = base_model.model_copy(update=case["intake"])
-        days = args.study_days * {120.0: 1, 900.0: 3, 3600.0: 6}[case["step_s"]]
+        days = {
+            120.0: args.study_days,
+            900.0: args.study_days_15min or 3 * args.study_days,
+            3600.0: args.study_days_1h or 6 * args.study_days,
+        }[case["step_s"]]
         s, rain = virtual_intake_and_rain(
             model,
             "2023-01-01",
@@ -867,10 +914,15 @@ def run_study(args: argparse.Namespace) -> None:
             params,
             args.work / f"study{j}",
             None,
-            args.peer_issues,
+            None if args.every_row else args.peer_issues,
             timezone=case["tz"],
             ours_kinds=("gbt", "auto"),
             calibration_frac=0.2,
+            issue_stride=1 if args.every_row else None,
+            track_rates=tuple(args.track_rates),
+            # single-thread LightGBM on the peer side: skforecast's default threads spin in
+            # OpenMP on a shared machine (docs/forecast.md: 21 s to 424 s for one fit)
+            peer_configs=(1,),
         )
         results.append({"case": case, "cmp": cmp, "n_lags": n_lags, "load": load_avg()})
         write(results, rain_res, None)  # after each case: a stopped run keeps what it measured
@@ -900,6 +952,25 @@ def main() -> None:
     )
     ap.add_argument("--study", action="store_true", help="the issue-21 study instead (forecast_study.md)")
     ap.add_argument("--study-days", type=float, default=30.0, help="2-min days; 15-min x3, 1-h x6")
+    ap.add_argument(
+        "--study-days-15min", type=float, default=None, help="15-min days (default 3 x --study-days)"
+    )
+    ap.add_argument("--study-days-1h", type=float, default=None, help="1-h days (default 6 x --study-days)")
+    ap.add_argument(
+        "--every-row",
+        action="store_true",
+        help="score every valid issue row of the last 30 %% (not --peer-issues)",
+    )
+    ap.add_argument(
+        "--study-out",
+        type=Path,
+        default=ROOT / "benchmarks" / "results" / "forecast_study.md",
+        help="study table",
+    )
+    ap.add_argument(
+        "--track-rates", type=float, nargs="*", default=[0.02, 0.05, 0.1], help="tracked-shift rates to score"
+    )
+    ap.add_argument("--headline", default="auto+track0.05", help="the study's per-lead model")
     ap.add_argument("--study-only", nargs="*", default=None, help="labels of the study cases to run")
     ap.add_argument("--year-fit", action="store_true", help="with --study: time a year's fit with rain")
     args = ap.parse_args()

@@ -91,15 +91,32 @@ def main(folder: Path) -> None:
             forecasters.append(f)
         fit_s, fit_cpu_s = time.perf_counter() - t, _cpu_s() - c
 
+        # Every scored issue time at once: skforecast's own training matrices of the whole
+        # series (create_train_X_y / filter_train_X_y_for_step) fed to each step's estimator.
+        # A row of X_train is indexed by the time of its last step's target (issue + steps).
         out = np.empty((len(issues), steps, len(quantiles)))
+        for b, f in enumerate(forecasters):
+            x_all, y_all = f.create_train_X_y(y=y, exog=exog, suppress_warnings=True)
+            pos = y.index.get_indexer(x_all.index) - steps
+            at = pd.Index(pos).get_indexer(issues)
+            if (at < 0).any():
+                raise SystemExit(f"issue rows {np.asarray(issues)[at < 0][:5]} have no training-matrix row")
+            for k in range(1, steps + 1):
+                x_k, _ = f.filter_train_X_y_for_step(k, x_all, y_all)
+                out[:, k - 1, b] = f.estimators_[k].predict(x_k.iloc[at])
+        # The documented one-issue-time path on the first issues: its latency, and a check
+        # that the batch above gives the same numbers.
         latency = []
-        for a, i in enumerate(issues):
+        for a, i in enumerate(issues[:100]):
             window = y.iloc[i - lags + 1 : i + 1]
             ahead = exog.iloc[i + 1 : i + 1 + steps]
             t = time.perf_counter()
-            for b, f in enumerate(forecasters):
-                out[a, :, b] = f.predict(steps=steps, last_window=window, exog=ahead).to_numpy()
+            one = np.column_stack(
+                [f.predict(steps=steps, last_window=window, exog=ahead).to_numpy() for f in forecasters]
+            )
             latency.append(time.perf_counter() - t)
+            if not np.allclose(one, out[a], rtol=1e-6, atol=1e-6):
+                raise SystemExit(f"issue {i}: batch and predict() differ by {np.abs(one - out[a]).max():g}")
         cols = {f"q{q:g}": out[:, :, b].ravel() for b, q in enumerate(quantiles)}
         pd.DataFrame(
             {"issue": np.repeat(issues, steps), "lead": np.tile(np.arange(1, steps + 1), len(issues)), **cols}

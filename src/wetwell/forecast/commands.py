@@ -9,6 +9,7 @@ import typer
 from rich.console import Console
 
 from wetwell.errors import WetwellError
+from wetwell.forecast.conformal import DEFAULT_ADAPT_RATE
 
 console = Console(stderr=True)
 
@@ -50,6 +51,10 @@ def register(app: typer.Typer) -> None:
         calibration_frac: float = typer.Option(
             0.2, help="latest share of the in-sample rows that calibrates gbt, lqr and auto (0 = none)"
         ),
+        adapt_rate: float = typer.Option(
+            DEFAULT_ADAPT_RATE,
+            help="step of the tracked calibration shifts, a share of the median's MAE (0 = fixed shifts)",
+        ),
     ) -> None:
         """Tune and fit gbt, lqr, cond_by_hour, persistence and auto; forecast every episode step."""
         from wetwell.config import load_station
@@ -74,6 +79,7 @@ def register(app: typer.Typer) -> None:
                     progress=lambda m: console.log(m),
                     timezone=st.scada.timestamp.timezone if st is not None else "UTC",
                     calibration_frac=calibration_frac,
+                    adapt_rate=adapt_rate,
                     rain=st.rain if st is not None else None,
                     station_dir=station.parent if station is not None else None,
                 )

@@ -44,7 +44,7 @@ import numpy.typing as npt
 import pandas as pd
 
 from wetwell.errors import ConfigError, DataError, ModelError
-from wetwell.forecast import fastpath
+from wetwell.forecast import conformal, fastpath
 from wetwell.forecast import features as ft
 from wetwell.forecast.metrics import crps_quantiles, rearrange
 from wetwell.forecast.models import (
@@ -80,12 +80,6 @@ def _fitted(reg: QuantileRegressor, x: FloatArray, y: FloatArray) -> QuantileReg
     return reg
 
 
-def _shifts(y: FloatArray, q: FloatArray, taus: npt.NDArray[np.float64]) -> FloatArray:
-    """Conformal shift per quantile: the ``τ``-quantile of ``y − q̂_τ`` [m³/h], ``(n_quantiles,)``."""
-    r = y[:, None] - q
-    return np.array([np.quantile(r[:, j], t, method="inverted_cdf") for j, t in enumerate(taus)])
-
-
 def default_features(kind: str, n_lags: int) -> tuple[str, ...]:
     """What each model reads: benchmarks read one column, the learners the full set."""
     if kind == "persistence":
@@ -113,6 +107,10 @@ class Forecaster:
     timezone : the station's IANA time zone; the calendar features are its wall clock.
     calibration_frac : share of the selected rows (the latest) held out to calibrate the
         quantiles (and, for ``auto``, to choose the model per lead); 0 = none.
+    adapt_rate : after the fit, keep the shifts calibrated as observations arrive
+        (:func:`~wetwell.forecast.conformal.track_offsets`), step ``η`` = ``adapt_rate`` × the
+        median's MAE on the calibration window, per lead; 0 = a fixed shift. Needs a
+        calibration window.
     """
 
     def __init__(
@@ -129,6 +127,7 @@ class Forecaster:
         only_leads: Sequence[int] | None = None,
         timezone: str = "UTC",
         calibration_frac: float = 0.0,
+        adapt_rate: float = 0.0,
     ) -> None:
         if kind not in KINDS:
             raise ConfigError(f"unknown forecaster kind {kind!r}; choose one of {', '.join(KINDS)}")
@@ -158,10 +157,20 @@ class Forecaster:
                 "kind 'auto' chooses its model per lead on a calibration window; set calibration_frac > 0"
             )
         self.calibration_frac = float(calibration_frac)
+        if not 0.0 <= adapt_rate <= 1.0:
+            raise ConfigError(
+                f"adapt_rate must lie in [0, 1] (a share of the median's MAE), got {adapt_rate}"
+            )
+        if adapt_rate > 0 and calibration_frac <= 0:
+            raise ConfigError("adapt_rate > 0 tracks the calibration shifts; set calibration_frac > 0")
+        self.adapt_rate = float(adapt_rate)
         self.timezone = str(timezone)
         ft.local_ns(np.zeros(1, dtype=np.int64), self.timezone)  # an unknown zone fails here, not mid-fit
         # Calibration shift per lead and quantile [m³/h] (zero: none).
         self.offsets_m3h = np.zeros((len(self._leads), len(q)))
+        # Tracking step per lead [m³/h] (zero: fixed shifts) and the live state of predict_one.
+        self.adapt_step_m3h = np.zeros(len(self._leads))
+        self._tracker: conformal.OnlineTracker | None = None
         self.calibration: dict[str, Any] = {}
         self.step_s: float | None = None
         self.regressors: list[QuantileRegressor] = []
@@ -304,6 +313,8 @@ class Forecaster:
             done.extend(f.result() for f in pending)
         self.regressors = done
         self.offsets_m3h = np.zeros((len(self.leads), len(self.quantiles)))
+        self.adapt_step_m3h = np.zeros(len(self.leads))
+        self._tracker = None
         self.fit_report = {
             "rows_selected": int(idx_all.size),
             "rows_fitted_span": int(idx.size),
@@ -334,6 +345,7 @@ class Forecaster:
         """
         taus = np.asarray(self.quantiles)
         offsets = np.zeros((len(self.leads), taus.size))
+        steps = np.zeros(len(self.leads))
         per_lead = []
         rows = []
         for k in self.leads:
@@ -358,7 +370,7 @@ class Forecaster:
                 scores = {}
                 for wt in BLEND_WEIGHTS:
                     q = Blend.mix(g, lq, wt)
-                    off = _shifts(y, q, taus)
+                    off = conformal.conformal_shifts(y, q, taus)
                     scores[wt] = crps_quantiles(y, rearrange(q + off), self.quantiles)
                 best = min(scores, key=lambda v: scores[v])
                 reg.weight_gbt = best
@@ -366,12 +378,18 @@ class Forecaster:
                 entry["weight_gbt"] = best
                 entry["crps_by_weight_m3h"] = {f"{v:g}": scores[v] for v in BLEND_WEIGHTS}
             q = reg.predict(x)
-            offsets[a] = _shifts(y, q, taus)
+            offsets[a] = conformal.conformal_shifts(y, q, taus)
+            med = int(np.argmin(np.abs(taus - 0.5)))
+            steps[a] = conformal.step_sizes(y, rearrange(q + offsets[a])[:, med], self.adapt_rate)
             before = np.asarray((y[:, None] < q).mean(axis=0)) - taus
             entry["deviation_before"] = [round(float(d), 4) for d in before]
             per_lead.append(entry)
         self.offsets_m3h = offsets
+        self.adapt_step_m3h = steps
+        self._tracker = None
         self.calibration = {"rows": int(cal_idx.size), "per_lead": per_lead}
+        if self.adapt_rate > 0:
+            self.calibration["adapt"] = {"rate": self.adapt_rate, "step_m3h": steps.round(3).tolist()}
 
     def recalibrate(
         self, inflow_m3h: pd.Series, rows: BoolArray | None = None, exog: pd.DataFrame | None = None
@@ -417,6 +435,7 @@ class Forecaster:
         rows: BoolArray | None = None,
         impute: bool = False,
         exog: pd.DataFrame | None = None,
+        adapt: bool | None = None,
     ) -> tuple[pd.DatetimeIndex, FloatArray, int]:
         """Quantiles ``(n_issue, H, n_quantiles)`` at the selected issue rows [m³/h].
 
@@ -424,6 +443,10 @@ class Forecaster:
         features are filled from values known at issue time
         (:func:`~wetwell.forecast.features.impute_backward`). Returns the issue times,
         the array and the number of (row, lead) pairs that were imputed or left NaN.
+        ``adapt`` (default: when fitted with ``adapt_rate > 0``) issues the selected rows
+        in time order with tracked shifts, each row's shift having seen the observations
+        of the earlier rows' forecasts up to its issue time — what ``predict_one`` gives
+        when called at those times in order.
         """
         series, _ = self._on_grid(inflow_m3h)
         w = series.to_numpy(dtype=float)
@@ -431,6 +454,7 @@ class Forecaster:
         xg = self._exog_grid(exog, pd.DatetimeIndex(series.index))
         mask = np.ones(w.size, dtype=bool) if rows is None else self._align_rows(rows, series, inflow_m3h)
         idx = np.flatnonzero(mask)
+        track = self.adapt_step_m3h.any() if adapt is None else bool(adapt) and self.adapt_step_m3h.any()
         out = np.full((idx.size, len(self.leads), len(self.quantiles)), np.nan)
         n_missing = 0
         for a, (k, reg) in enumerate(zip(self.leads, self.regressors, strict=True)):
@@ -441,7 +465,12 @@ class Forecaster:
             ok = np.isfinite(x).all(axis=1)
             n_missing += 0 if impute else int((~ok).sum())
             if ok.any():
-                out[ok, a, :] = self._shifted(reg.predict(x[ok]), a)
+                out[ok, a, :] = reg.predict(x[ok]) if track else self._shifted(reg.predict(x[ok]), a)
+        if track:
+            y = np.stack([ft.targets(w, idx, k) for k in self.leads], axis=1)
+            out, _ = conformal.track_offsets(
+                out, y, idx, self.leads, self.quantiles, self.offsets_m3h, self.adapt_step_m3h
+            )
         return pd.DatetimeIndex(series.index[idx]), out, n_missing
 
     def _shifted(self, q: FloatArray, a: int) -> FloatArray:
@@ -456,9 +485,10 @@ class Forecaster:
         rows: BoolArray | None = None,
         impute: bool = False,
         exog: pd.DataFrame | None = None,
+        adapt: bool | None = None,
     ) -> pd.DataFrame:
         """Frame indexed by (``issue_time``, ``lead``), one column per quantile (``q0.25``) [m³/h]."""
-        times, q, _ = self.predict_array(inflow_m3h, rows, impute, exog)
+        times, q, _ = self.predict_array(inflow_m3h, rows, impute, exog, adapt)
         index = pd.MultiIndex.from_product([times, self.leads], names=["issue_time", "lead"])
         return pd.DataFrame(q.reshape(-1, len(self.quantiles)), index=index, columns=self.columns)
 
@@ -477,6 +507,11 @@ class Forecaster:
         ``rain_history_mm_h`` holds the gauge on the same grid rows as the history (the
         last at ``issue_time``) and ``rain_forecast_mm_h`` the forecast intensity of the
         next ``horizon`` steps [mm/h]; missing rain counts as none.
+
+        Fitted with ``adapt_rate > 0``, each call first scores the forecasts it issued
+        earlier whose target time has come (from ``history_m3h``), moves the shifts
+        (:class:`~wetwell.forecast.conformal.OnlineTracker`), then shifts this one: called
+        once per grid step, in time order, it gives what ``predict_array`` gives.
         """
         h = np.asarray(history_m3h, dtype=float)
         need = self.history_steps
@@ -485,6 +520,7 @@ class Forecaster:
                 f"predict_one needs the last {need} intake values (1-D, the issue time last), got shape {h.shape}"
             )
         h = h[-need:]
+        observed = h
         if np.isnan(h).any():
             if np.isnan(h).all():
                 raise DataError("predict_one: the whole intake history is missing; no forecast can be issued")
@@ -500,12 +536,22 @@ class Forecaster:
             h, t0, self._step(), np.array([need - 1]), self.leads, self.features, self.timezone, xg
         )[:, 0, :]
         x, _ = ft.impute_backward(x, self.features)
+        track = bool(self.adapt_step_m3h.any())
         if self.kind in ("gbt", "auto") and fastpath.available():
-            return self._predict_one_fast(x)
-        out = np.empty((len(self.quantiles), len(self.leads)))
-        for a, reg in enumerate(self.regressors):
-            out[:, a] = self._shifted(reg.predict(x[a : a + 1]), a)[0]
-        return out
+            raw = self._predict_one_fast(x)  # (n_leads, n_quantiles), no shift
+        else:
+            raw = np.stack([reg.predict(x[a : a + 1])[0] for a, reg in enumerate(self.regressors)])
+        if not track:
+            return rearrange(raw + self.offsets_m3h).T
+        if self._tracker is None:
+            self._tracker = conformal.OnlineTracker(
+                np.asarray(self.quantiles),
+                np.asarray(self.leads, dtype=np.int64),
+                self.offsets_m3h.copy(),
+                self.adapt_step_m3h.copy(),
+                step_ns,
+            )
+        return self._tracker.issue(raw, observed, int(t_issue.value)).T
 
     def _exog_one(
         self, need: int, past: npt.ArrayLike | None, ahead: npt.ArrayLike | None
@@ -537,7 +583,10 @@ class Forecaster:
         return {k: v[:n] for k, v in out.items()}
 
     def _predict_one_fast(self, x: FloatArray) -> FloatArray:
-        """Every booster on its lead's row through LightGBM's single-row C path, LQR members in numpy."""
+        """Every booster on its lead's row through LightGBM's single-row C path, LQR members in numpy.
+
+        Returns the unshifted quantiles ``(n_leads, n_quantiles)``, each lead sorted [m³/h].
+        """
         gbts: list[tuple[int, GradientBoosted]] = []
         lqrs: list[tuple[int, LinearQuantile, float]] = []
         for a, r in enumerate(self.regressors):
@@ -568,7 +617,7 @@ class Forecaster:
         for a, lq, wl in lqrs:
             assert lq.coef is not None
             q[a] += wl * np.sort(lq.coef[:, 0] + lq.coef[:, 1:] @ x[a])
-        return np.sort(q + self.offsets_m3h, axis=1).T
+        return np.sort(q, axis=1)
 
     # ------------------------------------------------------------ persistence of the model
 
@@ -589,6 +638,8 @@ class Forecaster:
             "timezone": self.timezone,
             "calibration_frac": self.calibration_frac,
             "offsets_m3h": self.offsets_m3h.round(6).tolist(),
+            "adapt_rate": self.adapt_rate,
+            "adapt_step_m3h": self.adapt_step_m3h.round(6).tolist(),
             "calibration": self.calibration,
         }
 
@@ -631,6 +682,7 @@ def load_forecaster(folder: str | Path, model: str = "gbt") -> Forecaster:
             only_leads=man["leads"],
             timezone=man.get("timezone", "UTC"),  # format 1: UTC calendar, no calibration
             calibration_frac=man.get("calibration_frac", 0.0),
+            adapt_rate=man.get("adapt_rate", 0.0),
         )
         f.step_s = float(man["step_s"])
         f.fit_report = man.get("fit_report", {})
@@ -639,6 +691,8 @@ def load_forecaster(folder: str | Path, model: str = "gbt") -> Forecaster:
             f.offsets_m3h = np.asarray(man["offsets_m3h"], dtype=float).reshape(
                 len(f.leads), len(f.quantiles)
             )
+        if "adapt_step_m3h" in man:
+            f.adapt_step_m3h = np.asarray(man["adapt_step_m3h"], dtype=float).reshape(len(f.leads))
         f.regressors = [
             load_regressor(f.kind, f.quantiles, path.parent, state, f.params) for state in man["lead_models"]
         ]

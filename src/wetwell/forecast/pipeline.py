@@ -33,6 +33,7 @@ from wetwell.config import RainSource
 from wetwell.errors import DataError, ModelError
 from wetwell.forecast import features as ft
 from wetwell.forecast import io, plots, report
+from wetwell.forecast.conformal import DEFAULT_ADAPT_RATE
 from wetwell.forecast.episodes import STATE_QUANTILES, episode_forecasts, out_of_sample_rows, training_rows
 from wetwell.forecast.forecaster import DEFAULT_QUANTILES, Forecaster, load_forecaster
 from wetwell.forecast.models import GBT_DEFAULTS, KINDS
@@ -106,6 +107,7 @@ def fit_suite(
     progress: Progress | None = None,
     timezone: str = "UTC",
     calibration_frac: float = 0.2,
+    adapt_rate: float = DEFAULT_ADAPT_RATE,
     rain: RainSource | None = None,
     station_dir: str | Path | None = None,
 ) -> dict[str, Any]:
@@ -185,6 +187,7 @@ def fit_suite(
             max_rows=max_rows_gbt if kind in ("gbt", "auto") else max_rows_lqr if kind == "lqr" else None,
             timezone=timezone,
             calibration_frac=calibration_frac if learner else 0.0,
+            adapt_rate=adapt_rate if learner and calibration_frac > 0 else 0.0,
         ).fit(series, train, exog=exog)
         fit_s[kind] = time.perf_counter() - t0
         cpu_s[kind] = time.process_time() - c0
@@ -211,6 +214,7 @@ def fit_suite(
         "models": list(KINDS),
         "timezone": timezone,
         "calibration_frac": calibration_frac,
+        "adapt_rate": adapt_rate if calibration_frac > 0 else 0.0,
         "rain": None if rain is None else {**rain.model_dump(), "station_dir": str(station_dir or "")},
         "features": list(feats),
     }
@@ -234,6 +238,7 @@ def fit_suite(
                 max_rows=max_rows_gbt,
                 timezone=timezone,
                 calibration_frac=calibration_frac,
+                adapt_rate=adapt_rate if calibration_frac > 0 else 0.0,
             )
 
         frame, ep_report = episode_forecasts(

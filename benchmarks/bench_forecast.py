@@ -742,12 +742,12 @@ def _interval(d: dict, a: int) -> str:
 
 
 def study_markdown(
-    results: list[dict], rain: dict | None, year: dict | None, args: argparse.Namespace
+    results: list[dict], rain: dict | None, year: dict | None, args: argparse.Namespace, command: str = ""
 ) -> str:
     lines = [
         "# Forecast study (issue 21): calibration, per-lead choice, rain, the peer",
         "",
-        f"Produced by `benchmarks/bench_forecast.py {' '.join(sys.argv[1:])}` on a shared 2-core machine (load average at start "
+        f"Produced by `benchmarks/bench_forecast.py {command or ' '.join(sys.argv[1:])}` on a shared 2-core machine (load average at start "
         f"{results[0]['load']}). Each series: virtual-station intake generator, meter noise 1.5 %, "
         "8 gaps of 3 h (NaN); first 70 % in sample (the latest 20 % of it calibrates), "
         + ("every issue row" if args.every_row else "issue times every H steps")
@@ -878,7 +878,11 @@ def run_study(args: argparse.Namespace) -> None:
     def write(results: list[dict], rain_res: dict | None, year: dict | None) -> None:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.with_suffix(".json").write_text(  # first: a table that fails to render keeps its figures
-            json.dumps({"results": results, "rain": rain_res, "year": year}, indent=1, default=str)
+            json.dumps(
+                {"command": " ".join(sys.argv[1:]), "results": results, "rain": rain_res, "year": year},
+                indent=1,
+                default=str,
+            )
         )
         out.write_text(study_markdown(results, rain_res, year, args))
         print(f"wrote {out}", flush=True)
@@ -970,10 +974,22 @@ def main() -> None:
     ap.add_argument(
         "--track-rates", type=float, nargs="*", default=[0.02, 0.05, 0.1], help="tracked-shift rates to score"
     )
-    ap.add_argument("--headline", default="auto+track0.05", help="the study's per-lead model")
+    ap.add_argument("--headline", default="auto+track0.02", help="the study's per-lead model")
+    ap.add_argument(
+        "--render",
+        type=Path,
+        default=None,
+        help="re-render --study-out from this forecast_study.json, no run",
+    )
     ap.add_argument("--study-only", nargs="*", default=None, help="labels of the study cases to run")
     ap.add_argument("--year-fit", action="store_true", help="with --study: time a year's fit with rain")
     args = ap.parse_args()
+    if args.render is not None:
+        saved = json.loads(args.render.read_text())
+        text = study_markdown(saved["results"], saved["rain"], saved["year"], args, saved["command"])
+        note = f"Tables re-rendered from `{args.render.name}` (`--headline {args.headline}`); the run was p"
+        args.study_out.write_text(text.replace("P", note, 1))
+        return
     if args.study:
         run_study(args)
         return

@@ -106,9 +106,10 @@ def test_predict_one_in_order_equals_the_batch_path(
     # a missing issue-time value: served from the value before it, not scored later
     h = w[stop - need + 1 : stop + 1].copy()
     h[-1] = np.nan
-    pending = len(g._tracker.pending) if g._tracker else 0
+    assert g._tracker is not None
+    pending = g._tracker.pending
     assert np.isfinite(g.predict_one(h, s.index[stop])).all()
-    assert g._tracker is not None and len(g._tracker.pending) <= pending
+    assert g._tracker.pending <= pending
 
 
 def test_tracked_calibration_out_of_sample_beats_the_fixed_shift(

@@ -23,7 +23,6 @@ same quantiles (tested).
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -34,9 +33,11 @@ from wetwell.forecast.metrics import rearrange
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
-# Tracking step as a share of the median's MAE (`wetwell forecast fit --adapt-rate`): chosen
-# on the issue-21 study (docs/forecast.md, benchmarks/results/forecast_study.md).
-DEFAULT_ADAPT_RATE = 0.05
+# Tracking step as a share of the median's MAE (`wetwell forecast fit --adapt-rate`), from the
+# issue-21 study (docs/forecast.md, benchmarks/results/forecast_study.md): 0.02 held every lead
+# within 2 points on 60 days of 2-min data; 0.05 and 0.1 oscillated at long leads (their
+# feedback comes H steps late, so a storm drives many steps in one direction before it is seen).
+DEFAULT_ADAPT_RATE = 0.02
 
 
 def conformal_shifts(y: FloatArray, q: FloatArray, taus: npt.ArrayLike) -> FloatArray:
@@ -121,9 +122,10 @@ class OnlineTracker:
 
     Keeps the forecasts issued within the last ``horizon`` steps; each call first
     scores those whose target time has come (reading the observed value from the
-    history passed in), then shifts the new forecast. An issue time not after the
-    previous one (a replay, a clock step back) drops the pending forecasts and keeps
-    the shifts.
+    history passed in), then shifts the new forecast. The updates of one call add up
+    independently of their order (each reads its own issued quantiles), so they are
+    applied at once. An issue time not after the previous one (a replay, a clock step
+    back) drops the pending forecasts and keeps the shifts.
     """
 
     taus: FloatArray
@@ -131,7 +133,10 @@ class OnlineTracker:
     theta: FloatArray  # (n_leads, n_quantiles) [m³/h]
     eta_m3h: FloatArray  # (n_leads,) [m³/h]
     step_ns: int
-    pending: deque[tuple[int, FloatArray, npt.NDArray[np.bool_]]] = field(default_factory=deque)
+    # pending forecasts: issue times (P,), issued quantiles (P, n_leads, n_quantiles), scored (P, n_leads)
+    issue_ns: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    issued: FloatArray = field(default_factory=lambda: np.zeros((0, 0, 0)))
+    done: npt.NDArray[np.bool_] = field(default_factory=lambda: np.zeros((0, 0), dtype=bool))
     last_ns: int | None = None
 
     def issue(self, q_raw: FloatArray, history_m3h: FloatArray, issue_ns: int) -> FloatArray:
@@ -142,30 +147,37 @@ class OnlineTracker:
         forecast issued while the issue-time value is missing is served but not scored:
         the batch path issues none there.
         """
-        if self.last_ns is not None and issue_ns <= self.last_ns:
-            self.pending.clear()
+        n_leads = len(self.leads)
+        if self.issued.shape[1:] != (n_leads, self.taus.size) or (
+            self.last_ns is not None and issue_ns <= self.last_ns
+        ):
+            self.issue_ns = np.zeros(0, dtype=np.int64)
+            self.issued = np.zeros((0, n_leads, self.taus.size))
+            self.done = np.zeros((0, n_leads), dtype=bool)
         self.last_ns = issue_ns
         h = np.asarray(history_m3h, dtype=float)
-        keep: deque[tuple[int, FloatArray, npt.NDArray[np.bool_]]] = deque()
-        for t_ns, issued, done in self.pending:
-            for a in np.flatnonzero(~done):
-                target_ns = t_ns + int(self.leads[a]) * self.step_ns
-                if target_ns > issue_ns:
-                    continue
-                done[a] = True
-                back = (issue_ns - target_ns) // self.step_ns
-                if back < h.size and np.isfinite(h[h.size - 1 - back]) and self.eta_m3h[a] > 0:
-                    _update(
-                        self.theta[a],
-                        issued[a],
-                        float(h[h.size - 1 - back]),
-                        self.taus,
-                        float(self.eta_m3h[a]),
-                    )
-            if not done.all():
-                keep.append((t_ns, issued, done))
-        self.pending = keep
+        if self.issue_ns.size:
+            target = self.issue_ns[:, None] + self.leads[None, :] * self.step_ns  # (P, n_leads)
+            due = ~self.done & (target <= issue_ns)
+            back = (issue_ns - target) // self.step_ns
+            inside = due & (back < h.size)
+            y = np.full(target.shape, np.nan)
+            y[inside] = h[h.size - 1 - back[inside]]
+            use = inside & np.isfinite(y)
+            below = y[:, :, None] < self.issued  # (P, n_leads, n_quantiles)
+            step = np.where(use[:, :, None], self.taus[None, None, :] - below, 0.0).sum(axis=0)
+            self.theta += self.eta_m3h[:, None] * step
+            self.done |= due
+            keep = ~self.done.all(axis=1)
+            self.issue_ns, self.issued, self.done = self.issue_ns[keep], self.issued[keep], self.done[keep]
         out = rearrange(np.asarray(q_raw, dtype=float) + self.theta)
         if np.isfinite(h[-1]):  # a forecast from a filled issue-time value is not scored (as in the batch)
-            self.pending.append((issue_ns, out, np.zeros(len(self.leads), dtype=bool)))
+            self.issue_ns = np.append(self.issue_ns, np.int64(issue_ns))
+            self.issued = np.concatenate([self.issued, out[None]], axis=0)
+            self.done = np.concatenate([self.done, np.zeros((1, n_leads), dtype=bool)], axis=0)
         return out
+
+    @property
+    def pending(self) -> int:
+        """Forecasts issued and not yet fully observed."""
+        return int(self.issue_ns.size)

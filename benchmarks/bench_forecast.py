@@ -863,6 +863,30 @@ def study_markdown(
     return "\n".join(lines)
 
 
+def tracker_cost(horizon: int = 20, n_quantiles: int = 7, calls: int = 2000) -> dict[str, float]:
+    """CPU per ``OnlineTracker.issue`` call (what tracking adds to ``predict_one``) [ms]."""
+    from wetwell.forecast.conformal import OnlineTracker
+
+    step_ns = 120 * 10**9
+    tr = OnlineTracker(
+        np.linspace(0.05, 0.95, n_quantiles),
+        np.arange(1, horizon + 1, dtype=np.int64),
+        np.zeros((horizon, n_quantiles)),
+        np.full(horizon, 5.0),
+        step_ns,
+    )
+    rng = np.random.default_rng(0)
+    history = rng.normal(1000.0, 50.0, 100)
+    cpu = []
+    for i in range(calls):
+        q = np.sort(rng.normal(1000.0, 50.0, (horizon, n_quantiles)), axis=1)
+        c = time.thread_time()
+        tr.issue(q, history, i * step_ns)
+        cpu.append(time.thread_time() - c)
+    ms = 1e3 * np.asarray(cpu[100:])  # after the pending forecasts filled up
+    return {"median_ms": float(np.median(ms)), "p95_ms": float(np.percentile(ms, 95))}
+
+
 def run_study(args: argparse.Namespace) -> None:
     """The issue-21 study on three series; writes ``benchmarks/results/forecast_study.md`` and ``.json``."""
     from wetwell.forecast.io import virtual_intake_and_rain
@@ -974,6 +998,7 @@ def main() -> None:
     ap.add_argument(
         "--track-rates", type=float, nargs="*", default=[0.02, 0.05, 0.1], help="tracked-shift rates to score"
     )
+    ap.add_argument("--tracker-cost", action="store_true", help="CPU per tracked-shift update (H 20, 7 q)")
     ap.add_argument("--headline", default="auto+track0.02", help="the study's per-lead model")
     ap.add_argument(
         "--render",
@@ -984,6 +1009,9 @@ def main() -> None:
     ap.add_argument("--study-only", nargs="*", default=None, help="labels of the study cases to run")
     ap.add_argument("--year-fit", action="store_true", help="with --study: time a year's fit with rain")
     args = ap.parse_args()
+    if args.tracker_cost:
+        print(json.dumps(tracker_cost()))
+        return
     if args.render is not None:
         saved = json.loads(args.render.read_text())
         text = study_markdown(saved["results"], saved["rain"], saved["year"], args, saved["command"])

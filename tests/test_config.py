@@ -185,3 +185,56 @@ def test_tunnel_station_is_plausible():
     _, flows_m3s = operating_point(speed, st.levels.setpoint_m, pumps)
     total_m3h = float(flows_m3s.sum()) * 3600.0
     assert total_m3h > st.virtual.intake.max_m3h
+
+
+def test_extends_lays_a_file_over_another(tmp_path):
+    motors = load_station(REPO / "stations" / "default_motors.yaml")
+    base = load_station(REPO / "stations" / "default.yaml")
+    assert motors.name == "default_motors" and motors.tank == base.tank and motors.levels == base.levels
+    assert all(p.limits.max_starts_per_hour == 6 and p.limits.min_run_s == 600 for p in motors.pumps)
+    assert motors.tariff is not None and motors.cleanout is not None
+    assert motors.alternation.by == "run_hours" and base.alternation.by == "none"
+    assert base.tariff is None and not base.has_motor_limits and motors.has_motor_limits
+    (tmp_path / "a.yaml").write_text("extends: b.yaml\n")
+    (tmp_path / "b.yaml").write_text("extends: a.yaml\n")
+    with pytest.raises(ConfigError, match="extends itself"):
+        load_station(tmp_path / "a.yaml")
+    (tmp_path / "c.yaml").write_text("extends: missing.yaml\n")
+    with pytest.raises(ConfigError, match=r"missing.yaml: station file not found \(extends: in"):
+        load_station(tmp_path / "c.yaml")
+
+
+def test_a_relative_price_file_is_taken_from_the_station_folder(tmp_path):
+    (tmp_path / "s.yaml").write_text(
+        f"extends: {REPO / 'stations' / 'default.yaml'}\ntariff: {{series: {{file: prices.csv}}}}\n"
+    )
+    st = load_station(tmp_path / "s.yaml")
+    assert st.tariff is not None and st.tariff.series is not None
+    assert Path(st.tariff.series.file) == tmp_path / "prices.csv"
+
+
+@pytest.mark.parametrize(
+    ("edit", "expect"),
+    [
+        (lambda d: d["pumps"][0].update(limits={"max_starts_per_hour": 0}), "max_starts_per_hour = 0"),
+        (
+            lambda d: d["pumps"][0].update(limits={"max_starts_per_hour": 6, "max_starts_per_day": 4}),
+            "max_starts_per_day (4) is below max_starts_per_hour (6)",
+        ),
+        (lambda d: d.update(cleanout={"level_m": 2.8}), "cleanout.level_m = 2.8 m must lie at or above"),
+        (lambda d: d.update(cleanout={"level_m": 3.5, "window_h": [3, 3]}), "window_h must be two different"),
+        (lambda d: d.update(outflow_max_m3h=0), "outflow_max_m3h = 0"),
+        (lambda d: d.update(alternation={"by": "age"}), "alternation.by = 'age'"),
+    ],
+)
+def test_money_and_motor_sections_refuse_bad_values(raw, edit, expect):
+    data = copy.deepcopy(raw)
+    edit(data)
+    with pytest.raises(ConfigError) as err:
+        station_from_dict(data, "bad.yaml")
+    assert expect in str(err.value)
+
+
+def test_pump_types_group_identical_pumps():
+    tunnel = load_station(REPO / "stations" / "tunnel.yaml")
+    assert tunnel.pump_types.tolist() == [0, 0, 0, 0, 1, 1, 1, 1]

@@ -11,9 +11,11 @@ the rule that was broken.
 from __future__ import annotations
 
 import math
+from datetime import date
 from functools import cached_property
 from pathlib import Path
 from typing import Any, Literal
+from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
 import numpy as np
 import yaml
@@ -113,6 +115,32 @@ class EfficiencyCurve(_Strict):
     min_efficiency: float = Field(0.2, gt=0, le=1)
 
 
+class MotorLimits(_Strict):
+    """What a motor tolerates (FIELD: KSB UPA §6.2.1, Franklin Electric frequency of starts).
+
+    Every limit is optional (None or 0: no limit). Starts are counted in a sliding window
+    ending at the start (the last 3600 s, the last 86400 s); run and rest are measured from
+    the step at which the pump started or stopped, in whole control steps.
+    """
+
+    max_starts_per_hour: int | None = Field(None, ge=1, description="starts in any 60 min [count]")
+    max_starts_per_day: int | None = Field(None, ge=1, description="starts in any 24 h [count]")
+    min_run_s: float = Field(0.0, ge=0, description="a started pump runs at least this long [s]")
+    min_rest_s: float = Field(0.0, ge=0, description="a stopped pump rests at least this long [s]")
+
+    @model_validator(mode="after")
+    def _check(self) -> MotorLimits:
+        h, d = self.max_starts_per_hour, self.max_starts_per_day
+        if h is not None and d is not None and d < h:
+            raise ValueError(f"max_starts_per_day ({d}) is below max_starts_per_hour ({h})")
+        return self
+
+    @property
+    def any(self) -> bool:
+        """True when at least one limit is set."""
+        return bool(self.max_starts_per_hour or self.max_starts_per_day or self.min_run_s or self.min_rest_s)
+
+
 class Pump(_Strict):
     name: str
     rated_power_kw: float = Field(gt=0)
@@ -125,6 +153,7 @@ class Pump(_Strict):
         description="False: out of service for the whole history (ingest records it offline, "
         "the virtual station never runs it, later stages skip it)",
     )
+    limits: MotorLimits = MotorLimits()
 
 
 # ---------------------------------------------------------------- tank, main, levels
@@ -363,6 +392,124 @@ class RainSource(_Strict):
     windows_h: list[float] = Field(default_factory=lambda: [1.0, 3.0, 12.0], min_length=1)
 
 
+# ---------------------------------------------------------------- money and motors
+
+Weekday = Literal["mon", "tue", "wed", "thu", "fri", "sat", "sun", "holiday"]
+WEEKDAYS: tuple[str, ...] = ("mon", "tue", "wed", "thu", "fri", "sat", "sun")
+
+
+class TouPeriod(_Strict):
+    """One band of a time-of-use table, in the tariff's local time.
+
+    It applies from ``from_h`` to ``to_h`` [local hour, 0-24] (``from_h > to_h`` wraps past
+    midnight), on ``days`` (None: every day; ``holiday`` matches the tariff's holidays, which
+    then match no weekday) and in ``months`` (1-12, the season; None: all year).
+    """
+
+    price_per_kwh: float = Field(description="[currency/kWh]")
+    from_h: float = Field(0.0, ge=0, le=24)
+    to_h: float = Field(24.0, ge=0, le=24)
+    days: list[Weekday] | None = None
+    months: list[int] | None = None
+
+    @model_validator(mode="after")
+    def _check(self) -> TouPeriod:
+        if self.from_h == self.to_h:
+            raise ValueError(f"from_h and to_h are both {self.from_h}: the period is empty")
+        if self.months is not None and any(not 1 <= m <= 12 for m in self.months):
+            raise ValueError(f"months must lie in 1-12, got {self.months}")
+        return self
+
+
+class TimeOfUse(_Strict):
+    """A time-of-use table: the first period that matches gives the price, else ``default_per_kwh``."""
+
+    default_per_kwh: float = Field(description="price outside every period [currency/kWh]")
+    periods: list[TouPeriod] = Field(default_factory=list)
+
+
+class PriceSeries(_Strict):
+    """Prices from a file (CSV or Parquet): a ``timestamp`` column (UTC, or with an offset) and ``column``.
+
+    Each price holds from its timestamp to the next one (any step: 15-min or hourly market
+    time units). A relative ``file`` is taken from the station file's folder.
+    """
+
+    file: str
+    column: str = "price"
+    unit: Literal["per_kwh", "per_mwh"] = Field("per_mwh", description="currency per kWh or per MWh")
+
+
+class Tariff(_Strict):
+    """What energy costs: a time-of-use table or a price series, and when prices are known.
+
+    ``known_ahead``: ``all`` — every price is known (a published time-of-use table);
+    ``day_ahead`` — as a day-ahead market publishes them: at ``publish_h`` local time the next
+    local day's prices become known (SDAC results about 12:55 CET/CEST, FIELD), so from then
+    on prices are known to the end of tomorrow, before it to the end of today. Default: ``all``
+    for a table, ``day_ahead`` for a series.
+    """
+
+    currency: str = "EUR"
+    timezone: str = Field("UTC", description="local time of the table and of the publication rule")
+    holidays: list[date] = Field(default_factory=list)
+    time_of_use: TimeOfUse | None = None
+    series: PriceSeries | None = None
+    known_ahead: Literal["all", "day_ahead"] | None = None
+    publish_h: float = Field(13.0, ge=0, lt=24, description="local hour the next day's prices are known")
+    demand_charge_per_kw_month: float = Field(
+        0.0, ge=0, description="charge on each local month's peak of step-mean power [currency/kW]"
+    )
+
+    @model_validator(mode="after")
+    def _check(self) -> Tariff:
+        if (self.time_of_use is None) == (self.series is None):
+            raise ValueError(
+                "give either time_of_use (a table) or series (a price file), not both or neither"
+            )
+        try:
+            ZoneInfo(self.timezone)
+        except (ZoneInfoNotFoundError, ValueError):
+            raise ValueError(f"timezone {self.timezone!r} is not an IANA zone (e.g. Europe/Lisbon)") from None
+        return self
+
+    @property
+    def rule(self) -> str:
+        """The known-ahead rule in force (``all`` or ``day_ahead``)."""
+        if self.known_ahead is not None:
+            return self.known_ahead
+        return "all" if self.time_of_use is not None else "day_ahead"
+
+
+class Cleanout(_Strict):
+    """The well flush: pump down to ``level_m`` at least once every ``every_h`` hours.
+
+    ``window_h`` [local hours, start and end; may wrap midnight] restricts when a clean-out may
+    start (e.g. a night window at low prices); the time zone is the tariff's, else UTC.
+    """
+
+    level_m: float
+    every_h: float = Field(24.0, gt=0)
+    window_h: tuple[float, float] | None = None
+
+    @model_validator(mode="after")
+    def _check(self) -> Cleanout:
+        if self.window_h is not None:
+            a, b = self.window_h
+            if not (0 <= a <= 24 and 0 <= b <= 24) or a == b:
+                raise ValueError(
+                    f"window_h must be two different local hours in 0-24, got {list(self.window_h)}"
+                )
+        return self
+
+
+class Alternation(_Strict):
+    """Which pump leads: ``run_hours`` — the one with the fewest run hours within its pump type
+    (same rated power and drive); ``none`` — the rule control's own order (stopped longest first)."""
+
+    by: Literal["run_hours", "none"] = "run_hours"
+
+
 # ---------------------------------------------------------------- virtual station only
 
 
@@ -440,6 +587,10 @@ class Station(_Strict):
     rules: RuleTuning = RuleTuning()
     scada: ScadaMap = ScadaMap()
     rain: RainSource | None = None
+    tariff: Tariff | None = None
+    cleanout: Cleanout | None = None
+    alternation: Alternation = Alternation(by="none")
+    outflow_max_m3h: float | None = Field(None, gt=0, description="what the downstream plant accepts [m³/h]")
     virtual: Virtual = Virtual()
 
     @model_validator(mode="before")
@@ -471,6 +622,15 @@ class Station(_Strict):
             raise ValueError("physics step (control.step_s / physics_substeps) above 600 s is too coarse")
         if not any(p.available for p in self.pumps):
             raise ValueError("every pump is marked available: false; at least one must be in service")
+        if self.cleanout is not None:
+            c, lv = self.cleanout, self.levels
+            if not lv.band_low_m <= c.level_m < lv.setpoint_m:
+                raise ValueError(
+                    f"cleanout.level_m = {c.level_m} m must lie at or above levels.band_low_m "
+                    f"({lv.band_low_m} m, below it is dry running) and below levels.setpoint_m ({lv.setpoint_m} m)"
+                )
+            if c.every_h * 3600.0 < 2 * self.control.step_s:
+                raise ValueError(f"cleanout.every_h = {c.every_h} h is shorter than two control steps")
         r = self.rules
         for field, value in (
             ("high_level_all_on_m", r.high_level_all_on_m),
@@ -517,6 +677,22 @@ class Station(_Strict):
     def available(self) -> np.ndarray:
         """(n_pumps,) bool: False for a pump the station file marks out of service."""
         return np.array([p.available for p in self.pumps])
+
+    @property
+    def pump_types(self) -> np.ndarray:
+        """(n_pumps,) int: pumps with the same rated power, drive and curve share a type (first seen = 0)."""
+        keys: list[tuple[Any, ...]] = []
+        out = []
+        for p in self.pumps:
+            key = (p.rated_power_kw, p.drive.model_dump_json(), p.curve.coefficients)
+            if key not in keys:
+                keys.append(key)
+            out.append(keys.index(key))
+        return np.array(out, dtype=int)
+
+    @property
+    def has_motor_limits(self) -> bool:
+        return any(p.limits.any for p in self.pumps)
 
     @property
     def is_vfd(self) -> np.ndarray:
@@ -572,11 +748,21 @@ def _unique_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode, deep: bool 
 _UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _unique_mapping)
 
 
-def load_station(path: str | Path) -> Station:
-    """Read and validate a station file [YAML]."""
-    p = Path(path)
+def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """``over`` on top of ``base``: mappings merge key by key, anything else (lists too) is replaced."""
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def _read_station_data(p: Path, chain: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """A station file's mapping, with ``extends: <file>`` resolved (the named file first, then this one)."""
     if not p.is_file():
-        raise ConfigError(f"{p}: station file not found; the built-in one is stations/default.yaml")
+        where = f" (extends: in {chain[-1]})" if chain else ""
+        raise ConfigError(f"{p}: station file not found{where}; the built-in one is stations/default.yaml")
+    if p.resolve() in chain:
+        raise ConfigError(f"{p}: extends itself through {' → '.join(str(c) for c in chain)}; break the loop")
     try:
         data = yaml.load(p.read_text(), Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as err:
@@ -587,7 +773,29 @@ def load_station(path: str | Path) -> Station:
         )
     # Top-level keys that start with "_" hold YAML anchors (shared pump definitions) only.
     data = {k: v for k, v in data.items() if not str(k).startswith("_")}
-    return station_from_dict(data, str(p))
+    # A price file named relative to the station file is taken from its folder.
+    series = (data.get("tariff") or {}).get("series") if isinstance(data.get("tariff"), dict) else None
+    if isinstance(series, dict) and isinstance(series.get("file"), str):
+        f = Path(series["file"])
+        if not f.is_absolute():
+            data["tariff"] = {**data["tariff"], "series": {**series, "file": str(p.parent / f)}}
+    parent = data.pop("extends", None)
+    if parent is None:
+        return data
+    if not isinstance(parent, str):
+        raise ConfigError(f"{p}: extends = {parent!r}: expected the path of another station file")
+    base = _read_station_data(p.parent / parent, (*chain, p.resolve()))
+    return _deep_merge(base, data)
+
+
+def load_station(path: str | Path) -> Station:
+    """Read and validate a station file [YAML].
+
+    ``extends: other.yaml`` (relative to this file) takes that file's fields first and lays
+    this file's over them: mappings merge key by key, lists (``pumps``) are replaced whole.
+    """
+    p = Path(path)
+    return station_from_dict(_read_station_data(p), str(p))
 
 
 def default_station_path() -> Path:

@@ -8,6 +8,7 @@ vectorised functions of the level [m]:
 | :func:`in_band` | ``band_low_m ≤ h ≤ band_high_m`` | the reward's level term; training ends an episode outside it |
 | :func:`above_alarm` | ``h > alarm_m − margin_m`` | alarm records of the evaluation env and the KPIs (margin 0); the optimum plans with its discretisation margin |
 | :func:`dry_running` | ``h < band_low_m`` | dry-running records of the KPIs; the optimum counts them as alarms |
+| :func:`cleaned` | ``h ≤ cleanout.level_m + cleanout.tolerance_m`` | a clean-out reached (the rules end their pump-down, the KPIs count it) |
 
 :func:`events` counts entries into a condition (rising edges, plus one when a record starts
 inside it), for alarm and dry-running events alike.
@@ -20,7 +21,7 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
-from wetwell.config import Levels
+from wetwell.config import Cleanout, Levels
 
 BoolArray = npt.NDArray[np.bool_]
 
@@ -49,6 +50,11 @@ def above_alarm(level_m: npt.ArrayLike, levels: Levels, margin_m: float = 0.0) -
 def dry_running(level_m: npt.ArrayLike, levels: Levels) -> BoolArray:
     """True where the level [m] is below the band's low edge ``band_low_m`` (pumps near dry running)."""
     return np.asarray(np.asarray(level_m) < levels.band_low_m)
+
+
+def cleaned(level_m: npt.ArrayLike, cleanout: Cleanout) -> BoolArray:
+    """True where the level [m] has reached the clean-out level (within its tolerance)."""
+    return np.asarray(np.asarray(level_m) <= cleanout.level_m + cleanout.tolerance_m)
 
 
 def events(flags: npt.ArrayLike) -> int:

@@ -491,6 +491,12 @@ class Cleanout(_Strict):
     level_m: float
     every_h: float = Field(24.0, gt=0)
     window_h: tuple[float, float] | None = None
+    lead_h: float = Field(
+        2.0, ge=0, description="without a window: start the pump-down this long before it is due [h]"
+    )
+    tolerance_m: float = Field(
+        0.05, ge=0, description="the level counts as reached this close above level_m [m]"
+    )
 
     @model_validator(mode="after")
     def _check(self) -> Cleanout:
@@ -499,6 +505,11 @@ class Cleanout(_Strict):
             if not (0 <= a <= 24 and 0 <= b <= 24) or a == b:
                 raise ValueError(
                     f"window_h must be two different local hours in 0-24, got {list(self.window_h)}"
+                )
+            if self.every_h < 24:
+                raise ValueError(
+                    f"every_h = {self.every_h} h with a daily window_h cannot be kept (the window opens once "
+                    "a day); use every_h ≥ 24 or drop window_h"
                 )
         return self
 

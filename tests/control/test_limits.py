@@ -21,12 +21,14 @@ def _station(step_s: float, **limits: float) -> Station:
     return Station.model_validate(base)
 
 
-def _brute_violations(log: np.ndarray, step_s: float, per_hour: int, run_s: float, rest_s: float) -> dict[str, int]:
+def _brute_violations(
+    log: np.ndarray, step_s: float, per_hour: int, run_s: float, rest_s: float
+) -> dict[str, int]:
     """Independent count from the definitions: start times, spells, sliding windows."""
     out = {"max_starts_per_hour": 0, "min_run_s": 0, "min_rest_s": 0}
     for p in range(log.shape[1]):
         x = log[:, p]
-        starts = [k for k in range(len(x)) if x[k] and (k == 0 or not x[k - 1])]
+        starts = [k for k in range(1, len(x)) if x[k] and not x[k - 1]]  # row 0 is the initial state
         stops = [k for k in range(1, len(x)) if not x[k] and x[k - 1]]
         for k in starts:
             before = [j for j in starts if j < k and (k - j) * step_s < 3600]

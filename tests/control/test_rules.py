@@ -165,3 +165,103 @@ def test_level_above_setpoint_starts_first_pump(station):
     assert not below.running.any()
     above = ctl.act(Observation(1, station.levels.setpoint_m + 0.2, 5000.0, online, zeros, zeros))
     assert above.running.sum() == 1 and above.running[0]
+
+
+# ---------------------------------------------------------------- money and motors
+
+
+@pytest.fixture(scope="module")
+def motors_log():
+    """Two winter days of the rules on the station with motor limits, clean-out and alternation."""
+    import pandas as pd
+
+    from wetwell.config import default_station_path, load_station
+
+    station = load_station(default_station_path().parent / "default_motors.yaml")
+    rng = np.random.default_rng(11)
+    n = int(2 * 86400 / station.step_s)
+    start = pd.Timestamp("2024-01-08", tz="UTC")
+    intake = generate_intake(station.virtual.intake, start.tz_localize(None), n, station.step_s, rng)[
+        "inflow_m3h"
+    ].to_numpy()
+    online = np.ones((n, station.n_pumps), dtype=bool)
+    online[300:500, 0] = False
+    rules = RuleController()
+    traj = run_closed_loop(VirtualStation(station), rules, intake, online, 6.0, start_utc=start)
+    return station, traj, online, rules, start
+
+
+def test_rules_break_no_motor_limit(motors_log):
+    from wetwell.control.limits import violations, worst_window_starts
+
+    station, traj, online, _, _ = motors_log
+    running = traj[[station.pump_columns(i)[0] for i in range(station.n_pumps)]].to_numpy() > 0
+    assert running.sum(axis=1).max() >= 3  # the staging is exercised
+    v = violations(station, running, online)
+    assert v == dict.fromkeys(v, 0), v
+    assert worst_window_starts(running, station.step_s) <= 6
+
+
+def test_rules_clean_out_once_a_night_in_the_window(motors_log):
+    from wetwell.alarm import cleaned
+
+    station, traj, _, rules, start = motors_log
+    c = station.cleanout
+    hit = cleaned(traj["level_m"].to_numpy(), c)
+    entries = np.flatnonzero(hit[1:] & ~hit[:-1]) + 1
+    assert rules.cleanouts == 2 and entries.size == 2
+    local = (start + pd_steps(entries + 1, station.step_s)).tz_convert(station.tariff.timezone)
+    assert ((local.hour >= c.window_h[0]) & (local.hour < c.window_h[1] + 2)).all()  # begun in the window
+    assert (traj["level_m"] >= station.levels.band_low_m).all()  # a pump-down is not dry running
+
+
+def pd_steps(k, step_s):
+    import pandas as pd
+
+    return pd.to_timedelta(np.asarray(k) * step_s, unit="s")
+
+
+def test_alternation_starts_the_pump_of_fewest_run_hours_within_its_type(motors_log):
+    """Every single start, replayed from the log: the pump started had the fewest run hours of
+    the stopped, online pumps of its type that the motor limits let start."""
+    from wetwell.control.limits import MotorLimiter, run_hours
+
+    station, traj, online, rules, _ = motors_log
+    running = traj[[station.pump_columns(i)[0] for i in range(station.n_pumps)]].to_numpy() > 0
+    types = station.pump_types
+    lim = MotorLimiter(station, 1)
+    lim.reset(running=running[:1])
+    lim.commit(running[:1])
+    hours = running[0] * station.step_s / 3600
+    checked = 0
+    for k in range(1, running.shape[0]):
+        may_start, _ = lim.allowed()
+        started = np.flatnonzero(running[k] & ~running[k - 1])
+        if started.size == 1:
+            i = int(started[0])
+            peers = (types == types[i]) & ~running[k - 1] & online[k] & may_start[0]
+            assert hours[i] <= hours[peers].min() + 1e-9, (k, i, hours)
+            checked += 1
+        lim.commit(running[k : k + 1])
+        hours = hours + running[k] * station.step_s / 3600
+    assert checked >= 5
+    assert np.allclose(rules.run_hours, run_hours(running[:-1], station.step_s), atol=1e-9)
+
+
+def test_rules_start_the_smaller_pumps_first_on_a_station_of_two_sizes():
+    from wetwell.config import default_station_path, load_station
+
+    tunnel = load_station(default_station_path().parent / "tunnel.yaml")
+    rng = np.random.default_rng(2)
+    n = int(3 * 86400 / tunnel.step_s)
+    intake = generate_intake(tunnel.virtual.intake, "2024-01-05", n, tunnel.step_s, rng)[
+        "inflow_m3h"
+    ].to_numpy()
+    online = np.tile(tunnel.available, (n, 1))
+    traj = run_closed_loop(VirtualStation(tunnel), RuleController(), intake, online, tunnel.levels.setpoint_m)
+    running = traj[[tunnel.pump_columns(i)[0] for i in range(tunnel.n_pumps)]].to_numpy() > 0
+    small, large = tunnel.pump_types == 0, tunnel.pump_types == 1
+    some_large = running[:, large].any(axis=1)
+    assert some_large.any() and (~some_large).any()
+    # whenever a large pump runs, every online small pump runs too
+    assert running[some_large][:, small].all()

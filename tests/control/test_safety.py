@@ -235,3 +235,68 @@ def test_full_power_policy_never_leaves_the_band_low_edge(station: Station) -> N
     sup = SafetySupervisor(full, RuleController(), SafetyLimits())
     traj = run_closed_loop(VirtualStation(station), sup, intake, online, station.levels.setpoint_m)
     assert traj["level_m"].min() >= station.levels.band_low_m
+
+
+# ---------------------------------------------------------------- motor limits
+
+
+class Chatter:
+    """A policy that switches pumps on and off at random every step (seeded)."""
+
+    def __init__(self, seed: int) -> None:
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self, station: Station) -> None:
+        self.n = station.n_pumps
+
+    def act(self, obs: Observation) -> PumpCommand:
+        return PumpCommand(power_frac=np.where(self.rng.random(self.n) < 0.5, 0.0, 0.8))
+
+
+def test_motor_limits_hold_in_closed_loop_and_every_change_is_named() -> None:
+    """A chattering policy on the virtual station, supervised: the log breaks no limit."""
+    import pandas as pd
+
+    from wetwell.control.limits import violations
+    from wetwell.station.intake import generate_intake
+    from wetwell.station.plant import VirtualStation
+    from wetwell.station.simulate import run_closed_loop
+
+    station = load_station(default_station_path().parent / "default_motors.yaml")
+    n = int(86400 / station.step_s)
+    intake = generate_intake(
+        station.virtual.intake, pd.Timestamp("2024-01-10"), n, station.step_s, np.random.default_rng(5)
+    )["inflow_m3h"].to_numpy()
+    online = np.ones((n, station.n_pumps), dtype=bool)
+    online[200:230, 1] = False
+    cols = [station.pump_columns(i)[0] for i in range(station.n_pumps)]
+    raw = run_closed_loop(VirtualStation(station), Chatter(1), intake, online, station.levels.setpoint_m)
+    v_raw = violations(station, raw[cols].to_numpy() > 0, online)
+    assert sum(v_raw.values()) > 50  # unsupervised it breaks them (the test can fail)
+    sup = SafetySupervisor(Chatter(1), RuleController(), SafetyLimits())
+    notes: list[str] = []
+
+    class Recording:
+        def reset(self, st: Station) -> None:
+            sup.reset(st)
+
+        def act(self, obs: Observation) -> PumpCommand:
+            d = sup.decide(obs)
+            notes.extend(x for x in d.limited if x.startswith("motor_limit:"))
+            return d.command
+
+    traj = run_closed_loop(VirtualStation(station), Recording(), intake, online, station.levels.setpoint_m)
+    v = violations(station, traj[cols].to_numpy() > 0, online)
+    assert v == dict.fromkeys(v, 0), v
+    assert any(":start_refused:min_rest_s" in x for x in notes)
+    assert any(":stop_held:min_run_s" in x for x in notes)
+    assert all(x.split(":")[1] in {p.name for p in station.pumps} for x in notes)
+
+
+def test_motor_limits_yield_at_the_bottom_level() -> None:
+    station = load_station(default_station_path().parent / "default_motors.yaml")
+    sup = make(station, Fixed(frac(0.8, 0, 0, 0, 0)))
+    d = sup.decide(obs_at(station, 5.0, 0))
+    assert d.command.values[0] > 0
+    d = sup.decide(obs_at(station, station.levels.bottom_m - 0.01, 1))
+    assert (d.command.values == 0).all()

@@ -74,3 +74,58 @@ def test_saving_captured_and_quartiles():
     assert saving_captured(100.0, 100.0, 100.0) is None
     q = quartiles([1, 2, 3, 4, 5])
     assert (q["q25"], q["q50"], q["q75"]) == (2.0, 3.0, 4.0)
+
+
+def test_money_figures_by_hand(station):
+    from wetwell.config import load_station
+    from wetwell.evaluate.kpis import MONEY_FIGURES, money_figures
+
+    motors = load_station("stations/default_motors.yaml")
+    dt_s = motors.step_s
+    # P1 runs steps 1-5 (10 min), rests 6-8 (6 min), runs 9-10 (4 min); P2 runs 0-1 (cut by the start).
+    run = np.zeros((12, 5), dtype=bool)
+    run[1:6, 0] = True
+    run[9:11, 0] = True
+    run[0:2, 1] = True
+    power = run * 100.0
+    level = np.r_[6.0, np.linspace(5.0, 3.5, 6), np.linspace(4.0, 6.0, 6)]  # reaches 3.5 m once
+    ep = EpisodeResult(
+        level_m=level,
+        energy_kwh=power.sum(axis=1) * dt_s / 3600,
+        outflow_m3h=np.full(12, 1000.0),
+        power_kw=power,
+        overflow_m3=None,
+        price_per_kwh=np.r_[np.full(6, 0.08), np.full(6, 0.16)],
+    )
+    f = money_figures(motors, [ep])
+    assert set(f) == set(MONEY_FIGURES)
+    e = ep.energy_kwh
+    assert f["cost"] == pytest.approx(0.08 * e[:6].sum() + 0.16 * e[6:].sum())
+    assert f["cost_per_m3"] == pytest.approx(f["cost"] / (12 * 1000.0 * dt_s / 3600))
+    days = 12 * dt_s / 86400
+    assert f["starts_per_pump_day_max"] == pytest.approx(2 / days)  # P1 started at steps 1 and 9
+    assert f["starts_per_pump_day_mean"] == pytest.approx(2 / days / 5)
+    assert f["worst_hour_starts"] == 2
+    assert f["shortest_run_s"] == 2 * dt_s and f["shortest_rest_s"] == 3 * dt_s
+    # P1-P4 are one type (7 steps vs 2 vs 0 vs 0), P5 alone: spread 7 steps.
+    assert f["run_hour_spread_h"] == pytest.approx(7 * dt_s / 3600)
+    assert f["cleanouts_done"] == 1 and f["cleanouts_missed"] == 0
+    # Limits 600 s: P1's restart after a 360-s rest and its 240-s second run break one each; its
+    # first run of 600 s, P2's stop (its start lies before the log) and the starts per hour do not.
+    assert f["limit_violations"] == 2
+    assert f["outflow_limit_steps"] is None
+    plain = money_figures(
+        station, [EpisodeResult(ep.level_m, ep.energy_kwh, ep.outflow_m3h, ep.power_kw, None)]
+    )
+    assert plain["cost"] is None and plain["cleanouts_done"] is None and plain["limit_violations"] == 0
+
+
+def test_cleanouts_missed_counts_whole_periods_without_one():
+    from wetwell.config import load_station
+    from wetwell.evaluate.kpis import money_figures
+
+    motors = load_station("stations/default_motors.yaml")
+    n = int(3 * 86400 / motors.step_s)  # three days, never below 3.5 m
+    ep = EpisodeResult(np.full(n + 1, 6.0), np.zeros(n), np.zeros(n), np.zeros((n, 5)), None)
+    f = money_figures(motors, [ep])
+    assert f["cleanouts_done"] == 0 and f["cleanouts_missed"] == 3

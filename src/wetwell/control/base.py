@@ -12,6 +12,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 import numpy.typing as npt
+import pandas as pd
 
 from wetwell.config import Station
 
@@ -56,7 +57,11 @@ class Observation:
 
     ``forecast_m3h`` is ``None`` for controllers without forecasts, else an array of shape
     (n_quantiles, H) of intake forecasts [m³/h] for the next H steps (rows q25, q50, q75; or
-    a single row of the actual future intake for perfect information).
+    a single row of the actual future intake for perfect information). ``time_utc`` is the
+    start of the step (UTC) where the caller knows it (the clean-out window and the tariff
+    read it); ``price_per_kwh`` (H + 1,) the energy prices of this step and the next H as
+    known at this moment [currency/kWh] (``wetwell.tariff.prices_ahead``), ``None`` without a
+    tariff.
     """
 
     step: int
@@ -66,6 +71,8 @@ class Observation:
     power_kw: FloatArray
     freq_hz: FloatArray
     forecast_m3h: FloatArray | None = None
+    time_utc: pd.Timestamp | None = None
+    price_per_kwh: FloatArray | None = None
 
 
 @runtime_checkable

@@ -97,7 +97,9 @@ class MotorLimiter:
     def _window_ok(self, max_count: npt.NDArray[np.int64], window_s: float) -> BoolArray:
         # the max_count-th most recent start lies outside the window (or there is none)
         k = np.minimum(max_count - 1, self.table.memory - 1)
-        kth = np.take_along_axis(self.starts_s, np.broadcast_to(k[None, :, None], (self.n, k.size, 1)), axis=2)[..., 0]
+        kth = np.take_along_axis(
+            self.starts_s, np.broadcast_to(k[None, :, None], (self.n, k.size, 1)), axis=2
+        )[..., 0]
         return np.asarray((kth <= self.t_s[:, None] - window_s + _EPS_S) | (max_count >= self.table.memory))
 
     def start_refusal(self) -> list[tuple[str, BoolArray]]:
@@ -170,17 +172,37 @@ class MotorLimiter:
             setattr(self, k, np.array(state[k], copy=True))
 
 
-def violations(station: Station, running: npt.ArrayLike, online: npt.ArrayLike | None = None) -> dict[str, int]:
+def running_of(values: npt.ArrayLike, is_power: bool, is_vfd: BoolArray, power_stop_frac: float) -> BoolArray:
+    """Which pumps a command runs, as the drives realise it (``station/drives.py``).
+
+    Frequencies: any value above 0. Power set-points: a VFD at or above ``power_stop_frac``
+    (and above 0), a fixed-speed pump at or above 0.5.
+    """
+    v = np.asarray(values, dtype=float)
+    if not is_power:
+        return np.asarray(v > 0.0)
+    return np.asarray(np.where(is_vfd, (v >= power_stop_frac) & (v > 0.0), v >= 0.5))
+
+
+def violations(
+    station: Station, running: npt.ArrayLike, online: npt.ArrayLike | None = None
+) -> dict[str, int]:
     """Broken limits in a run's log: ``running`` (N, P) per step (a pump drew power), ``online`` (N, P).
 
     Each step's transitions are judged by the same :class:`MotorLimiter` that enforces them;
-    a stop forced by a pump going offline is no violation. Returns a count per limit.
+    the first row is the state the log starts in (nothing before it is known), and a stop
+    forced by a pump going offline is no violation. Returns a count per limit.
     """
     r = np.asarray(running, dtype=bool)
     on = np.ones_like(r) if online is None else np.asarray(online, dtype=bool)
     lim = MotorLimiter(station, 1)
     out = dict.fromkeys(LIMITS, 0)
-    for k in range(r.shape[0]):
+    if r.shape[0] == 0:
+        return out
+    # The first row is the state the log starts in: its history (and so its starts) is unknown.
+    lim.reset(running=r[:1])
+    lim.commit(r[:1])
+    for k in range(1, r.shape[0]):
         starting = r[k] & ~lim.running[0]
         for name, refused in lim.start_refusal():
             out[name] += int(np.count_nonzero(starting & refused[0]))

@@ -4,17 +4,30 @@ A PI law turns the level error into the frequency of the modulating pumps; pumps
 staged in and out around it:
 
 * level above set-point and the modulating pumps at maximum frequency for
-  ``rules.start_delay_s`` → start one more pump; the pump stopped longest goes first;
+  ``rules.start_delay_s`` → start one more pump: the smallest pump type first (rated power;
+  one size at the paper's station), within it the pump stopped longest — or, with
+  ``alternation: {by: run_hours}``, the one with the fewest run hours;
 * with one or two pumps running all modulate together; from three on, the two most
   recently started variable-speed pumps modulate and the others hold maximum frequency;
 * the fixed-speed pump is a candidate only when three or more pumps are needed, and it is
   the first to stop when fewer are;
 * level below set-point and the modulating pumps at minimum frequency for
-  ``rules.stop_delay_s`` → stop the pump that has been running longest;
+  ``rules.stop_delay_s`` → stop a pump of the largest type running: the one running longest
+  (with alternation, the one with the most run hours);
+* motor limits (``pumps[].limits``): a pump whose start would break a limit is passed over
+  for the next candidate (none: the start waits), a pump that has not run its minimum is not
+  stopped (the stop waits) — the same :class:`~wetwell.control.limits.MotorLimiter` the
+  supervisor enforces;
+* clean-out (``cleanout:``): once due — ``every_h − lead_h`` after the last time the level
+  reached the clean-out level, or, with a ``window_h``, inside the window once
+  ``every_h − 24 h + window length`` have passed — the set-point becomes ``cleanout.level_m``
+  until the level reaches it (:func:`wetwell.alarm.cleaned`); the window reads the local time
+  of ``Observation.time_utc`` (the tariff's zone, else UTC) and is ignored without one;
 * high-level interlock (``rules.high_level_all_on_m``, optional): at or above it every
   online pump runs at maximum, as a high-level float switch does, until the level falls
   below ``rules.high_level_off_m``; it overrides the output only — the PI law and the
-  staging run on underneath and take over where they stand when it releases.
+  staging run on underneath and take over where they stand when it releases. It starts only
+  pumps whose motor limits allow a start.
 
 Every number comes from the station file (levels, drive limits, tuning, control step).
 """
@@ -22,9 +35,12 @@ Every number comes from the station file (levels, drive limits, tuning, control 
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 
+from wetwell.alarm import cleaned
 from wetwell.config import Station
 from wetwell.control.base import Observation, PumpCommand
+from wetwell.control.limits import MotorLimiter
 
 _EPS_HZ = 1e-6
 
@@ -36,7 +52,9 @@ class RuleController:
         self._station: Station | None = None
         self.running: list[int] = []  # pump indices, in the order they started
         self.interlock = False  # the high-level interlock is holding every pump at maximum
+        self.cleaning = False  # a clean-out (pump-down) is under way
         self.starts = 0
+        self.cleanouts = 0
 
     def reset(self, station: Station) -> None:
         self._station = station
@@ -58,25 +76,51 @@ class RuleController:
         self._at_max_s = 0.0
         self._at_min_s = 0.0
         self.interlock = False
+        self._rated_kw = np.array([p.rated_power_kw for p in station.pumps])
+        self._by_hours = station.alternation.by == "run_hours"
+        self.run_hours = np.zeros(n)
+        self._motors = MotorLimiter(station, 1) if station.has_motor_limits else None
+        self._first = True
+        self.cleaning = False
+        self.cleanouts = 0
+        self._since_clean_s = 0.0  # the history before reset is unknown: counted from the start
 
     # ------------------------------------------------------------------ staging
+    def _may(self) -> tuple[np.ndarray, np.ndarray]:
+        """(may start, may stop) per pump under the motor limits (everything, without limits)."""
+        if self._motors is None:
+            n = len(self._is_vfd)
+            return np.ones(n, dtype=bool), np.ones(n, dtype=bool)
+        start, stop = self._motors.allowed()
+        return start[0] | self._motors.running[0], stop[0] | ~self._motors.running[0]
+
     def _start_candidate(self, online: np.ndarray) -> int | None:
         needed = len(self.running) + 1
+        may_start, _ = self._may()
         cand = [
             i
             for i in range(len(online))
-            if online[i] and i not in self.running and (self._is_vfd[i] or needed >= 3)
+            if online[i] and i not in self.running and (self._is_vfd[i] or needed >= 3) and may_start[i]
         ]
         if not cand:
             return None
-        # Longest stopped first; ties by station order.
-        return min(cand, key=lambda i: (self._stopped_at_s[i], i))
+        # Smallest type first; within it the fewest run hours (alternation) or the longest stopped.
+        key = self.run_hours if self._by_hours else self._stopped_at_s
+        return min(cand, key=lambda i: (self._rated_kw[i], key[i], i))
 
-    def _stop_candidate(self) -> int:
-        fixed = [i for i in self.running if not self._is_vfd[i]]
+    def _stop_candidate(self) -> int | None:
+        _, may_stop = self._may()
+        fixed = [i for i in self.running if not self._is_vfd[i] and may_stop[i]]
         if fixed and len(self.running) - 1 < 3:
             return fixed[0]
-        return self.running[0]
+        cand = [i for i in self.running if may_stop[i]]
+        if not cand:
+            return None
+        top = max(self._rated_kw[i] for i in cand)
+        cand = [i for i in cand if self._rated_kw[i] == top]  # the largest type running
+        if self._by_hours:
+            return max(cand, key=lambda i: (self.run_hours[i], -self.running.index(i)))
+        return cand[0]  # running longest (self.running is in start order)
 
     def _start(self, i: int) -> None:
         self.running.append(i)
@@ -94,9 +138,18 @@ class RuleController:
         dt = st.step_s
         self._t_s += dt
         online = np.asarray(obs.online, dtype=bool)
+        ran = np.asarray(obs.power_kw, dtype=float) > 0  # what the last step did
+        if self._motors is not None:
+            if self._first:
+                self._motors.reset(running=ran[None, :])
+            else:
+                self._motors.commit(ran[None, :])
+        if not self._first:
+            self.run_hours += ran * (dt / 3600.0)
+        self._first = False
         for i in [i for i in self.running if not online[i]]:
             self._stop(i)
-        error_m = obs.level_m - st.levels.setpoint_m
+        error_m = obs.level_m - self._setpoint_m(obs, st)
         r = st.rules
 
         if not self.running:
@@ -124,8 +177,10 @@ class RuleController:
                 self._start(nxt)
             self._at_max_s = 0.0
         elif self._at_min_s >= r.stop_delay_s:
-            self._stop(self._stop_candidate())
-            self._at_min_s = 0.0
+            out = self._stop_candidate()
+            if out is not None:  # else a motor's minimum run holds the stop: try again next step
+                self._stop(out)
+                self._at_min_s = 0.0
 
         freq = self._frequencies(f_mod, st.n_pumps)
         if r.high_level_all_on_m is not None:
@@ -135,8 +190,55 @@ class RuleController:
             elif obs.level_m < off_m:
                 self.interlock = False
             if self.interlock:  # an override of the output only: the PI and the staging run on
-                freq = np.where(online, self._full_hz, 0.0)
-        return PumpCommand(freq_hz=freq)
+                may_start, _ = self._may()
+                freq = np.where(online & ((freq > 0) | may_start), self._full_hz, 0.0)
+        return PumpCommand(freq_hz=self._within_motor_limits(freq, online))
+
+    def _within_motor_limits(self, freq: np.ndarray, online: np.ndarray) -> np.ndarray:
+        """The output with what the limiter forbids undone: a pump the interlock's release (or
+        anything else) would stop before its minimum run runs on at its minimum frequency."""
+        if self._motors is None:
+            return freq
+        run, changes = self._motors.enforce((freq > 0)[None, :], online[None, :])
+        out = freq.copy()
+        for _, i, why in changes:
+            out[i] = (
+                0.0
+                if why.startswith("start_refused")
+                else (self._min_hz[i] if self._is_vfd[i] else self._rated_hz[i])
+            )
+        return out
+
+    # ------------------------------------------------------------------ clean-out
+    def _setpoint_m(self, obs: Observation, st: Station) -> float:
+        """The level the PI holds: the set-point, or the clean-out level while a pump-down is due."""
+        c = st.cleanout
+        if c is None:
+            return st.levels.setpoint_m
+        self._since_clean_s += st.step_s
+        if cleaned(obs.level_m, c):
+            if self.cleaning:
+                self.cleanouts += 1
+            self.cleaning = False
+            self._since_clean_s = 0.0
+        elif not self.cleaning and self._cleanout_due(obs, st):
+            self.cleaning = True
+        return c.level_m if self.cleaning else st.levels.setpoint_m
+
+    def _cleanout_due(self, obs: Observation, st: Station) -> bool:
+        c = st.cleanout
+        assert c is not None
+        elapsed_h = self._since_clean_s / 3600.0
+        if c.window_h is None or obs.time_utc is None:
+            return elapsed_h >= c.every_h - c.lead_h
+        a, b = c.window_h
+        tz = st.tariff.timezone if st.tariff is not None else "UTC"
+        t = pd.Timestamp(obs.time_utc)
+        local = (t.tz_localize("UTC") if t.tzinfo is None else t).tz_convert(tz)
+        hour = local.hour + local.minute / 60.0
+        inside = a <= hour < b if a < b else (hour >= a or hour < b)
+        length_h = (b - a) % 24.0
+        return bool(inside and elapsed_h >= c.every_h - 24.0 + length_h)
 
     def _frequencies(self, f_mod: float, n_pumps: int) -> np.ndarray:
         freq = np.zeros(n_pumps)

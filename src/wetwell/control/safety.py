@@ -15,7 +15,15 @@ DIGEST §2) and guarantees two things, whatever the inputs:
    malformed command, or the forecasts it needs are unavailable. The policy gets control
    back only after ``recovery_steps`` consecutive clean steps, and the level guard releases
    only ``guard_release_m`` below the guard (hysteresis, so the two do not chatter).
-3. **Low-level guard.** When the level, or the level one step ahead at its last step's rate
+3. **Motor limits.** A station whose pumps have ``limits:`` gets them enforced as hard
+   constraints on whatever is sent (policy or fallback), by the same
+   :class:`~wetwell.control.limits.MotorLimiter` the environments and the KPIs use: a start
+   that would break a limit is refused (the pump stays stopped), a stop before ``min_run_s``
+   is held (the pump runs on at its minimum). Each change is named in
+   :attr:`Decision.limited` (``motor_limit:<pump>:start_refused:<limit>``,
+   ``motor_limit:<pump>:stop_held:min_run_s``), which the service logs. The one exception:
+   at or below ``levels.bottom_m`` every pump stops, whatever its run time.
+4. **Low-level guard.** When the level, or the level one step ahead at its last step's rate
    of fall, is at or below ``levels.band_low_m + low_guard_above_band_m``, the fallback
    takes over as well (it releases ``guard_release_m`` higher), and whatever is sent
    steps down to the rules' minimum: a running variable-speed pump at most at its minimum
@@ -43,6 +51,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from wetwell.config import Station
 from wetwell.control.base import Controller, FloatArray, Observation, PumpCommand
+from wetwell.control.limits import MotorLimiter, running_of
 from wetwell.errors import ConfigError
 
 #: Reasons recorded in :attr:`Decision.reasons` (a prefix, then ``:detail``).
@@ -186,6 +195,9 @@ class SafetySupervisor:
         self._prev_level_m = math.nan
         self._last_sent: PumpCommand | None = None
         self._last_fallback: PumpCommand | None = None
+        self._motors = MotorLimiter(station, 1) if station.has_motor_limits else None
+        self._motors_started = False
+        self._names = tuple(p.name for p in station.pumps)
         self.last = None
 
     def act(self, obs: Observation) -> PumpCommand:
@@ -286,6 +298,9 @@ class SafetySupervisor:
             command = self._step_down(
                 self._limit(proposed, obs, rate_limit=True, notes=limited), obs, limited
             )
+        if self._motors is not None:
+            limited = list(limited)
+            command = self._motor_limits(command, obs, limited)
         self._last_sent = command
         decision = Decision(
             step=obs.step,
@@ -422,6 +437,33 @@ class SafetySupervisor:
         if not np.allclose(out, v):
             notes.append("stepped down to minimum speed (low level)")
         return PumpCommand(power_frac=out) if cmd.power_frac is not None else PumpCommand(freq_hz=out)
+
+    def _motor_limits(self, cmd: PumpCommand, obs: Observation, notes: list[str]) -> PumpCommand:
+        """``cmd`` with starts that break a motor limit refused and early stops held; records the step."""
+        motors = self._motors
+        assert motors is not None
+        is_power = cmd.power_frac is not None
+        if not self._motors_started:  # what runs now is the history's start; nothing before it counts
+            motors.reset(running=np.asarray(obs.power_kw, dtype=float).reshape(1, -1) > 0)
+            self._motors_started = True
+        online = self._online(obs, len(self._rated_kw))
+        want = running_of(cmd.values, is_power, self._is_vfd, self._stop_frac)
+        at_bottom = math.isfinite(obs.level_m) and obs.level_m <= self._bottom_m
+        run, changes = motors.enforce(want[None, :], online[None, :])
+        v = np.asarray(cmd.values, dtype=float).copy()
+        for _, i, why in changes:
+            if at_bottom and why.startswith("stop_held"):
+                run[0, i] = False  # dry running beats the motor's minimum run
+                continue
+            notes.append(f"motor_limit:{self._names[i]}:{why}")
+            if why.startswith("start_refused"):
+                v[i] = 0.0
+            elif is_power:
+                v[i] = max(self._stop_frac, 1e-3) if self._is_vfd[i] else 1.0
+            else:
+                v[i] = self._min_hz[i] if self._is_vfd[i] else self._rated_hz[i]
+        motors.commit(run)
+        return PumpCommand(power_frac=v) if is_power else PumpCommand(freq_hz=v)
 
     def _hold(self, obs: Observation) -> PumpCommand:
         """The last command sent, re-limited; all stopped when there is none."""

@@ -26,6 +26,22 @@ simulated scenario and the recorded history have the same number of records.
 
 Every energy comparison between scenarios is given raw and corrected for the water left in
 the tank: scenarios start from the same recorded level but end at different ones.
+
+Money and motors (:func:`money_figures`, keys ``MONEY_FIGURES``; ``None`` where the station
+file has no tariff, no clean-out or no outflow limit, or the episode carries no prices):
+
+| figure | unit | definition |
+|---|---|---|
+| ``cost`` | currency | Σ energy × the step's price (``EpisodeResult.price_per_kwh``), plus the demand charge on each local month's peak when the tariff has one and the episodes carry ``start_utc`` |
+| ``cost_per_m3`` | currency/m³ | ``cost`` / pumped volume |
+| ``starts_per_pump_day_mean``, ``…_max`` | 1/day | starts of each pump per day of operation: mean and worst pump |
+| ``worst_hour_starts`` | starts | most starts of one pump within any 60 min (``control/limits.py``) |
+| ``shortest_run_s``, ``shortest_rest_s`` | s | shortest complete run and rest (spells cut by an episode's ends left out) |
+| ``run_hour_spread_h`` | h | within each pump type, most − fewest run hours; the largest over types |
+| ``cleanouts_done`` | events | entries into the clean-out level (:func:`wetwell.alarm.cleaned`) |
+| ``cleanouts_missed`` | periods | per episode, ⌊gap / every_h⌋ over the gaps between the start, each clean-out and the end |
+| ``limit_violations`` | count | broken motor limits in the log, replayed by :func:`wetwell.control.limits.violations` |
+| ``outflow_limit_steps`` | steps | steps whose outflow exceeds ``outflow_max_m3h`` |
 """
 
 from __future__ import annotations
@@ -35,10 +51,14 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+import pandas as pd
 
-from wetwell.alarm import above_alarm, dry_running, events
+from wetwell.alarm import above_alarm, cleaned, dry_running, events
 from wetwell.config import Station
+from wetwell.control.limits import run_hours as pump_run_hours
+from wetwell.control.limits import runs_and_rests, starts_log, violations, worst_window_starts
 from wetwell.station.tank import TankGeometry
+from wetwell.tariff import demand_charge
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -63,6 +83,21 @@ FIGURES = (
     "saving_captured_corrected",
 )
 
+MONEY_FIGURES = (
+    "cost",
+    "cost_per_m3",
+    "starts_per_pump_day_mean",
+    "starts_per_pump_day_max",
+    "worst_hour_starts",
+    "shortest_run_s",
+    "shortest_rest_s",
+    "run_hour_spread_h",
+    "cleanouts_done",
+    "cleanouts_missed",
+    "limit_violations",
+    "outflow_limit_steps",
+)
+
 
 @dataclass(frozen=True)
 class EpisodeResult:
@@ -78,6 +113,9 @@ class EpisodeResult:
     power_kw: FloatArray  # (N − 1, n_pumps)
     overflow_m3: FloatArray | None
     fallback: npt.NDArray[np.bool_] | None = None
+    price_per_kwh: FloatArray | None = None  # (N − 1,) [currency/kWh], the tariff's step prices
+    start_utc: pd.Timestamp | None = None  # start of the first step
+    online: npt.NDArray[np.bool_] | None = None  # (N − 1, n_pumps)
 
 
 def alarm_events(level_m: npt.ArrayLike, alarm_m: float) -> int:
@@ -134,6 +172,85 @@ def figures(station: Station, episodes: Sequence[EpisodeResult]) -> dict[str, fl
         else None,
         "saving_captured": None,
         "saving_captured_corrected": None,
+    }
+
+
+def money_figures(station: Station, episodes: Sequence[EpisodeResult]) -> dict[str, float | int | None]:
+    """Cost and motor figures of a scenario over its episodes (module docstring, second table)."""
+    dt_s = station.step_s
+    dt_h = dt_s / 3600.0
+    steps = sum(e.energy_kwh.size for e in episodes)
+    days = max(steps * dt_h / 24.0, 1e-9)
+    pumped_m3 = float(sum(e.outflow_m3h.sum() for e in episodes)) * dt_h
+    priced = bool(episodes) and all(e.price_per_kwh is not None for e in episodes)
+    cost: float | None = None
+    if priced:
+        cost = float(
+            sum(float(np.dot(e.energy_kwh, e.price_per_kwh)) for e in episodes if e.price_per_kwh is not None)
+        )
+        tariff = station.tariff
+        if (
+            tariff is not None
+            and tariff.demand_charge_per_kw_month
+            and all(e.start_utc is not None for e in episodes)
+        ):
+            times, power = [], []
+            for e in episodes:
+                assert e.start_utc is not None
+                times.append(
+                    pd.date_range(e.start_utc, periods=e.energy_kwh.size, freq=pd.Timedelta(seconds=dt_s))
+                )
+                power.append(e.energy_kwh / dt_h)
+            cost += demand_charge(tariff, times[0].append(times[1:]), np.concatenate(power))
+    running = [np.asarray(e.power_kw) > 0 for e in episodes]
+    starts = (
+        np.sum([starts_log(r).sum(axis=0) for r in running], axis=0) if running else np.zeros(station.n_pumps)
+    )
+    in_service = station.available
+    per_pump_day = starts[in_service] / days
+    runs: list[float] = []
+    rests: list[float] = []
+    for r in running:
+        a, b = runs_and_rests(r, dt_s)
+        runs += a
+        rests += b
+    hours = (
+        np.sum([pump_run_hours(r, dt_s) for r in running], axis=0) if running else np.zeros(station.n_pumps)
+    )
+    types = station.pump_types
+    spread = max(
+        (float(np.ptp(hours[(types == t) & in_service])) for t in np.unique(types[in_service])), default=0.0
+    )
+    n_viol = 0
+    for e, r in zip(episodes, running, strict=True):
+        n_viol += sum(violations(station, r, e.online).values())
+    done: int | None = None
+    missed: int | None = None
+    if station.cleanout is not None:
+        c = station.cleanout
+        done, missed = 0, 0
+        for e in episodes:
+            hit = cleaned(e.level_m, c)
+            entries = np.flatnonzero(hit[1:] & ~hit[:-1]) + 1
+            done += int(entries.size)
+            marks = np.concatenate([[0], entries, [e.level_m.size - 1]]) * dt_h
+            missed += int(np.floor(np.diff(marks) / c.every_h + 1e-9).sum())
+    q_max = station.outflow_max_m3h
+    return {
+        "cost": cost,
+        "cost_per_m3": cost / pumped_m3 if cost is not None and pumped_m3 > 0 else None,
+        "starts_per_pump_day_mean": float(per_pump_day.mean()) if per_pump_day.size else 0.0,
+        "starts_per_pump_day_max": float(per_pump_day.max()) if per_pump_day.size else 0.0,
+        "worst_hour_starts": max((worst_window_starts(r, dt_s) for r in running), default=0),
+        "shortest_run_s": min(runs) if runs else None,
+        "shortest_rest_s": min(rests) if rests else None,
+        "run_hour_spread_h": spread,
+        "cleanouts_done": done,
+        "cleanouts_missed": missed,
+        "limit_violations": n_viol,
+        "outflow_limit_steps": None
+        if q_max is None
+        else int(sum(np.count_nonzero(e.outflow_m3h > q_max + 1e-9) for e in episodes)),
     }
 
 

@@ -38,11 +38,14 @@ def run_closed_loop(
     initial_level_m: float,
     forecast_fn: ForecastFn | None = None,
     progress: Callable[[int], None] | None = None,
+    start_utc: pd.Timestamp | None = None,
+    price_fn: ForecastFn | None = None,
 ) -> pd.DataFrame:
     """Drive ``plant`` with ``controller`` for ``len(inflow_m3h)`` control steps.
 
     Step ``k``: the controller sees the level at the start of the step, the intake of step
-    ``k`` and (optionally) ``forecast_fn(k)``; the plant advances one step. One row per step
+    ``k`` and (optionally) ``forecast_fn(k)``, the step's start time (``start_utc`` + k steps)
+    and the known prices ``price_fn(k)``; the plant advances one step. One row per step
     with the end-of-step state: ``level_m``, ``inflow_m3h``, ``outflow_m3h``, ``energy_kwh``,
     ``bypass_m3``, ``overflow_m3``, ``starts`` (pumps started this step) and per pump
     ``pumpN_power_kw``, ``pumpN_freq_hz``, ``pumpN_online``, ``pumpN_command``.
@@ -74,6 +77,8 @@ def run_closed_loop(
             power_kw=state.power_kw,
             freq_hz=state.freq_hz,
             forecast_m3h=forecast_fn(k) if forecast_fn is not None else None,
+            time_utc=None if start_utc is None else start_utc + pd.Timedelta(seconds=k * st.step_s),
+            price_per_kwh=price_fn(k) if price_fn is not None else None,
         )
         cmd = controller.act(obs)
         state = plant.step(cmd, float(q_in[k]), avail[k])

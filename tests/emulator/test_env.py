@@ -251,3 +251,37 @@ def test_a_new_observation_feature_touches_only_the_layout(fitted):
     # A layout for another forecast variant than the bank's is refused.
     with pytest.raises(ConfigError, match="observation layout"):
         _batched(fitted, forecasts="none", n_envs=3, layout=layout)
+
+
+def test_motor_limits_mask_the_agent_in_training(fitted):
+    """A chattering agent in the batched env: the pumps' on/off log breaks no motor limit."""
+    from wetwell.control.limits import violations
+
+    limits = {"max_starts_per_hour": 4, "min_run_s": 600, "min_rest_s": 480}
+    st = fitted.station.model_copy(
+        update={
+            "pumps": [
+                p.model_copy(update={"limits": p.limits.model_copy(update=limits)})
+                for p in fitted.station.pumps
+            ]
+        }
+    )
+    env = _batched(
+        fitted, forecasts="none", n_envs=4, station=st, terminate_on_alarm=False, max_episode_steps=150
+    )
+    free = _batched(fitted, forecasts="none", n_envs=4, terminate_on_alarm=False, max_episode_steps=150)
+    rng = np.random.default_rng(9)
+    logs = {id(e): [] for e in (env, free)}
+    for e in (env, free):
+        e.reset(np.random.default_rng(5))
+    acts = np.where(rng.random((140, 4, 5)) < 0.5, 0.0, 0.7).astype(np.float32)
+    for a in acts:
+        for e in (env, free):
+            online = e.core.bank.online[e.core.pos].copy()
+            e.step(a)
+            logs[id(e)].append((e.core.setpoint > 0, online))
+    for e, want_zero in ((env, True), (free, False)):
+        run = np.array([x for x, _ in logs[id(e)]])
+        on = np.array([o for _, o in logs[id(e)]])
+        total = sum(sum(violations(st, run[:, s], on[:, s]).values()) for s in range(4))
+        assert (total == 0) if want_zero else (total > 20), total

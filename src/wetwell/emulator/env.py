@@ -27,6 +27,7 @@ import numpy.typing as npt
 from wetwell.alarm import above_alarm, in_band
 from wetwell.config import Station
 from wetwell.control.base import Observation
+from wetwell.control.limits import MotorLimiter, running_of
 from wetwell.control.ppo.policy import PolicyController, load_policy
 from wetwell.control.ppo.protocol import EvalStats, PolicyFn
 from wetwell.emulator.episodes import EpisodeBank, load_bank
@@ -126,6 +127,10 @@ class EmulatorCore:
         self.episode = np.zeros(n, dtype=np.int64)
         self.level_m = np.zeros(n)
         self.setpoint = np.zeros((n, self.act_dim))
+        # Motor limits mask the agent's set-points as the supervisor does (control/limits.py).
+        self.motors = MotorLimiter(self.station, n) if self.station.has_motor_limits else None
+        stop = self.station.control.power_stop_frac
+        self._hold_frac = np.where(self.station.is_vfd, max(stop, 1e-3), 1.0)
 
     def start(
         self,
@@ -158,6 +163,8 @@ class EmulatorCore:
             assert rng is not None
             self.level_m[mask] = rng.uniform(*self.level_range_m, size=k)
         self.setpoint[mask] = 0.0
+        if self.motors is not None:
+            self.motors.reset(mask)
 
     def obs(self) -> ObsArray:
         b, p = self.bank, self.pos
@@ -175,7 +182,13 @@ class EmulatorCore:
         if a.shape != (self.n_envs, self.act_dim):
             raise ValueError(f"action must have shape ({self.n_envs}, {self.act_dim}), got {a.shape}")
         online = b.online[self.pos]
+        if self.motors is not None:  # refuse starts that break a limit, hold stops before min run
+            want = running_of(a, True, st.is_vfd, st.control.power_stop_frac)
+            run, _ = self.motors.enforce(want, online)
+            a = np.where(run & ~want, self._hold_frac, np.where(want & ~run, 0.0, a))
         power_kw = self.emulator.power.from_setpoint(a, online, self.level_m)
+        if self.motors is not None:
+            self.motors.commit(power_kw > 0)
         q_out, h_next = self.emulator.advance(power_kw, self.level_m, b.inflow_m3h[self.pos])
         total_kw = power_kw.sum(axis=1)
         energy_kwh = total_kw * self._dt_h
@@ -188,11 +201,18 @@ class EmulatorCore:
         return r, left_band, self.pos >= self.last, energy_kwh, q_out
 
     def state(self) -> dict[str, Any]:
-        return {k: getattr(self, k).copy() for k in ("pos", "last", "episode", "level_m", "setpoint")}
+        out: dict[str, Any] = {
+            k: getattr(self, k).copy() for k in ("pos", "last", "episode", "level_m", "setpoint")
+        }
+        if self.motors is not None:
+            out["motors"] = self.motors.state()
+        return out
 
     def restore(self, state: dict[str, Any]) -> None:
         for k in ("pos", "last", "episode", "level_m", "setpoint"):
             setattr(self, k, np.array(state[k], copy=True))
+        if self.motors is not None and "motors" in state:
+            self.motors.restore(state["motors"])
 
 
 class BatchedWetWellEnv:

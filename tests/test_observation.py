@@ -51,3 +51,38 @@ def test_policy_layout_is_read_back_or_refused(station):
         assert ObsLayout.for_names(station, names).names == names
     with pytest.raises(ModelError, match="not the standard layout"):
         ObsLayout.for_names(station, ("level_m", "inflow_m3h"))
+
+
+def test_clock_and_prices_are_read_from_the_observation_in_local_time():
+    import dataclasses
+
+    import pandas as pd
+
+    from wetwell.config import load_station
+
+    motors = load_station("stations/default_motors.yaml")  # tariff in Europe/Lisbon
+    lay = ObsLayout.standard(motors, "none", 0, clock=True, price_steps=3)
+    assert lay.names[-6:] == ("tod_sin", "tod_cos", "price_k0", "price_k1", "price_k2", "price_k3")
+    low, high = lay.bounds
+    assert low[lay.slices["clock"]].tolist() == [-1, -1] and high[lay.slices["price"]].min() > 1
+    prices = np.array([0.08, 0.16, 0.16, 0.16])
+    # 18:00 local in summer is 17:00 UTC (WEST = UTC+1): the clock reads 18 h.
+    obs = dataclasses.replace(
+        _obs(motors), time_utc=pd.Timestamp("2024-07-01 17:00", tz="UTC"), price_per_kwh=prices
+    )
+    x = lay.encode(obs)
+    np.testing.assert_allclose(
+        x[lay.slices["clock"]], [np.sin(2 * np.pi * 18 / 24), np.cos(2 * np.pi * 18 / 24)]
+    )
+    np.testing.assert_array_equal(x[lay.slices["price"]], prices)
+    # the old layout is the new one's prefix, and both are read back from their names
+    old = ObsLayout.standard(motors, "none", 0)
+    assert lay.names[: old.obs_dim] == old.names
+    assert ObsLayout.for_names(motors, lay.names).names == lay.names
+    assert ObsLayout.for_names(motors, old.names).names == old.names
+    with pytest.raises(ConfigError, match="no time_utc"):
+        lay.encode(_obs(motors))
+    with pytest.raises(ConfigError, match="reads 4 prices"):
+        lay.encode(dataclasses.replace(obs, price_per_kwh=prices[:2]))
+    with pytest.raises(ModelError, match="needs a tariff"):
+        ObsLayout.for_names(load_station("stations/default.yaml"), lay.names)

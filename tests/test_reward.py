@@ -55,3 +55,30 @@ def test_trained_reward_is_saved_and_logged(station, tmp_path):
     assert r == pytest.approx(3.0 + 4.0 * r_power - 0.5)
     # Without the trained reward the log falls back to the paper's weights: a different number.
     assert reward_terms(6.0, power, station)[2] == pytest.approx(3.0 + 0.4 * r_power)
+
+
+def test_cost_objective_prices_the_power_term_at_the_tariff(station):
+    from wetwell.config import load_station
+    from wetwell.errors import ConfigError, ModelError
+    from wetwell.reward import reference_price
+
+    motors = load_station("stations/default_motors.yaml")
+    # 2024 has 262 weekdays of 16 peak hours (0.16) among 8784 hours; the rest at 0.08.
+    ref = (262 * 16 * 0.16 + (8784 - 262 * 16) * 0.08) / 8784
+    assert reference_price(motors) == pytest.approx(ref)
+    rw = Reward.for_station(motors, {"c2": 0.4, "objective": "cost"})
+    full = np.array([motors.installed_power_kw] * 2)
+    step = StepOutcome(np.array([6.0, 6.0]), full, None, None, np.array([0.08, 0.16]))
+    np.testing.assert_allclose(rw.terms(step)["power"], [-0.4 * 0.08 / ref, -0.4 * 0.16 / ref])
+    # at a constant price equal to the mean the paper's energy term comes back
+    energy = Reward.for_station(motors, {"c2": 0.4})
+    flat = StepOutcome(step.level_m, full, None, None, np.array([ref, ref]))
+    np.testing.assert_allclose(rw(flat), energy(flat))
+    assert Reward.from_dict(rw.to_dict()) == rw
+    old = energy.to_dict()
+    del old["price_ref_per_kwh"]  # a reward.json from before prices still loads
+    assert Reward.from_dict(old) == energy
+    with pytest.raises(ModelError, match="needs the step's energy price"):
+        rw(StepOutcome(step.level_m, full))
+    with pytest.raises(ConfigError, match="has no tariff"):
+        Reward.for_station(station, {"objective": "cost"})

@@ -187,3 +187,13 @@ def test_demand_charge_takes_each_local_months_peak():
     tariff = Tariff.model_validate({**LISBON_TOU, "demand_charge_per_kw_month": 2.0})
     t = pd.date_range("2024-01-31 22:00", periods=4, freq="1h", tz="UTC")  # Lisbon = UTC in winter
     assert demand_charge(tariff, t, [100.0, 300.0, 50.0, 80.0]) == 2.0 * (300 + 80)
+
+
+def test_price_feed_gives_an_observation_the_prices_ahead():
+    from wetwell.tariff import price_feed
+
+    tariff = Tariff.model_validate(LISBON_TOU)
+    feed = price_feed(PriceBook.of(tariff), pd.Timestamp("2024-04-01 05:30", tz="UTC"), 1800, 3)
+    # 06:30, 07:00, 07:30, 08:00 local (WEST): off-peak, then the 08:00-22:00 peak from 07:00 UTC
+    assert np.allclose(feed(0), [0.10, 0.10, 0.10, 0.20])
+    assert np.allclose(feed(2), [0.10, 0.20, 0.20, 0.20])

@@ -21,7 +21,14 @@ column              unit         meaning
 ``fc_qQ_kK``        [m³/h]       ``"probabilistic"``: intake forecast, quantile Q ∈ {25, 50,
                                  75}, K = 1…H steps ahead (3·H columns)
 ``fc_true_kK``      [m³/h]       ``"perfect"``: the actual intake K steps ahead
+``tod_sin/cos``     [-]          ``clock=True``: local time of day (the tariff's zone, else
+                                 UTC) on the unit circle, sin and cos of 2π·hour/24
+``price_kK``        [cur./kWh]   ``price_steps=P``: the energy price of this step (K = 0) and
+                                 the next P, as known then (``wetwell.tariff.prices_ahead``)
 ================== ============ ==========================================================
+
+The last two are optional and come after the others, so a policy saved without them keeps
+its layout (:meth:`ObsLayout.for_names` reads which are present from the names).
 """
 
 from __future__ import annotations
@@ -33,6 +40,7 @@ from typing import TYPE_CHECKING, Final, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
+import pandas as pd
 
 from wetwell.config import Station
 from wetwell.errors import ConfigError, ModelError
@@ -48,6 +56,9 @@ QUANTILES: Final = (25, 50, 75)
 FORECAST_ROWS: Final = {"none": 0, "probabilistic": len(QUANTILES), "perfect": 1}
 #: Upper bound of the flow columns [m³/h]: finite, far above any station.
 FLOW_BOUND_M3H: Final = 1.0e6
+#: Bound of the price columns [currency/kWh]: day-ahead prices can be negative, never near this.
+PRICE_BOUND_PER_KWH: Final = 100.0
+CLOCK_NAMES: Final = ("tod_sin", "tod_cos")
 
 
 def forecast_names(variant: str, horizon: int) -> list[str]:
@@ -76,7 +87,9 @@ class ObsSource(NamedTuple):
 
     ``level_m`` (n,) [m]; ``online`` (n, n_pumps) [0/1]; ``inflow_m3h`` (n,) [m³/h];
     ``setpoint`` (n, n_pumps) power drawn last step / rated [-]; ``forecast_m3h`` (n, F)
-    [m³/h], the forecast rows flattened in the order of :func:`forecast_names`.
+    [m³/h], the forecast rows flattened in the order of :func:`forecast_names`; ``hour_h``
+    (n,) local hour of day [h] and ``price_per_kwh`` (n, P + 1) [currency/kWh] where the
+    layout has a clock or prices.
     """
 
     level_m: npt.NDArray[np.floating]
@@ -84,6 +97,21 @@ class ObsSource(NamedTuple):
     inflow_m3h: npt.NDArray[np.floating]
     setpoint: npt.NDArray[np.floating]
     forecast_m3h: npt.NDArray[np.floating]
+    hour_h: npt.NDArray[np.floating] | None = None  # (n,) local hour of day [h]
+    price_per_kwh: npt.NDArray[np.floating] | None = None  # (n, P + 1) [currency/kWh]
+
+
+def _clock(s: ObsSource) -> npt.NDArray[np.floating]:
+    if s.hour_h is None:
+        raise ConfigError("this observation layout has a clock; its source gives no hour_h")
+    a = 2.0 * np.pi * np.asarray(s.hour_h, dtype=float) / 24.0
+    return np.column_stack([np.sin(a), np.cos(a)])
+
+
+def _prices(s: ObsSource) -> npt.NDArray[np.floating]:
+    if s.price_per_kwh is None:
+        raise ConfigError("this observation layout has prices; its source gives no price_per_kwh")
+    return np.asarray(s.price_per_kwh)
 
 
 @dataclass(frozen=True)
@@ -109,11 +137,21 @@ class ObsLayout:
     variant: str
     horizon: int
     rated_kw: tuple[float, ...]
+    timezone: str = "UTC"
 
     # ------------------------------------------------------------------ build
     @classmethod
-    def standard(cls, station: Station, variant: str, horizon: int) -> ObsLayout:
-        """DIGEST §6: level, pumps online, intake, set-points, forecasts of ``variant``."""
+    def standard(
+        cls,
+        station: Station,
+        variant: str,
+        horizon: int,
+        *,
+        clock: bool = False,
+        price_steps: int | None = None,
+    ) -> ObsLayout:
+        """DIGEST §6: level, pumps online, intake, set-points, forecasts of ``variant``; then,
+        if asked, the local time of day (``clock``) and the prices now and ``price_steps`` ahead."""
         n = station.n_pumps
         fc = tuple(forecast_names(variant, horizon))
         feats = [
@@ -124,13 +162,35 @@ class ObsLayout:
         ]
         if fc:
             feats.append(Feature("forecast", fc, 0.0, FLOW_BOUND_M3H, lambda s: s.forecast_m3h))
+        if clock:
+            feats.append(Feature("clock", CLOCK_NAMES, -1.0, 1.0, _clock))
+        if price_steps is not None:
+            if price_steps < 0:
+                raise ConfigError(f"price_steps must be ≥ 0, got {price_steps}")
+            if station.tariff is None:
+                raise ConfigError(
+                    f"an observation with prices needs a tariff: in station {station.name!r} (docs/tariffs.md)"
+                )
+            names = tuple(f"price_k{k}" for k in range(price_steps + 1))
+            feats.append(Feature("price", names, -PRICE_BOUND_PER_KWH, PRICE_BOUND_PER_KWH, _prices))
         rated = tuple(float(p.rated_power_kw) for p in station.pumps)
-        return cls(tuple(feats), variant, horizon if fc else 0, rated)
+        tz = station.tariff.timezone if station.tariff is not None else "UTC"
+        return cls(tuple(feats), variant, horizon if fc else 0, rated, tz)
 
     @classmethod
     def for_names(cls, station: Station, names: Sequence[str]) -> ObsLayout:
         """The standard layout a saved policy's ``obs_names`` describe; refuses any other."""
-        layout = cls.standard(station, *variant_of(names))
+        names = list(names)
+        n_price = sum(1 for n in names if n.startswith("price_k"))
+        clock = CLOCK_NAMES[0] in names
+        try:
+            layout = cls.standard(
+                station, *variant_of(names), clock=clock, price_steps=n_price - 1 if n_price else None
+            )
+        except ConfigError as err:
+            raise ModelError(
+                f"the policy's observation layout does not fit station {station.name!r}: {err}"
+            ) from None
         if layout.names != tuple(names):
             raise ModelError(
                 f"the policy's observation layout ({len(names)} columns, starting {list(names)[:3]}) is not "
@@ -200,11 +260,30 @@ class ObsLayout:
             forecast = np.asarray(fc, dtype=float).reshape(1, -1)
         else:
             forecast = np.zeros((1, 0))
+        keys = self.slices
+        hour = None
+        if "clock" in keys:
+            if obs.time_utc is None:
+                raise ConfigError("the policy reads the time of day, but the observation has no time_utc")
+            t = pd.Timestamp(obs.time_utc)
+            local = (t.tz_localize("UTC") if t.tzinfo is None else t).tz_convert(self.timezone)
+            hour = np.array([local.hour + local.minute / 60.0 + local.second / 3600.0])
+        prices = None
+        if "price" in keys:
+            width = keys["price"].stop - keys["price"].start
+            if obs.price_per_kwh is None or np.shape(obs.price_per_kwh) != (width,):
+                raise ConfigError(
+                    f"the policy reads {width} prices (now and {width - 1} ahead), got "
+                    f"{None if obs.price_per_kwh is None else np.shape(obs.price_per_kwh)}"
+                )
+            prices = np.asarray(obs.price_per_kwh, dtype=float)[None, :]
         source = ObsSource(
             level_m=np.array([obs.level_m], dtype=float),
             online=np.asarray(obs.online, dtype=float)[None, :],
             inflow_m3h=np.array([obs.inflow_m3h], dtype=float),
             setpoint=(np.asarray(obs.power_kw, dtype=float) / np.asarray(self.rated_kw))[None, :],
             forecast_m3h=forecast,
+            hour_h=hour,
+            price_per_kwh=prices,
         )
         return self.fill(np.empty((1, self.obs_dim)), source)[0]

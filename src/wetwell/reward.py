@@ -7,6 +7,12 @@ else R−, and r_power = −ΣP / P_installed (P the power each pump draws [kW],
 Ours, both 0 in the paper: ``start_cost`` per pump that starts (draws power after a step
 without), and ``c_price`` × price [per kWh] × energy [kWh] once a price of energy is given.
 
+``objective`` chooses what the power term weighs: ``energy`` (the paper's, above) or ``cost``
+— r_power = −ΣP / P_installed × price / price_ref, the step's energy priced at the tariff
+relative to its mean price ``price_ref_per_kwh`` (:func:`reference_price`), so a constant
+price gives the paper's term back and ``c2`` keeps its meaning. ``cost`` needs the step's
+price in :class:`StepOutcome` and a station with a ``tariff:``.
+
 * :class:`RewardWeights` — the numbers a training config sets (``reward:`` of a PPO config);
 * :class:`Reward` — the weights bound to a station's band and installed power: a frozen
   callable every environment takes, that training records beside the policy
@@ -21,15 +27,17 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
+import pandas as pd
 from pydantic import BaseModel, ConfigDict, Field
 
 from wetwell.alarm import in_band
 from wetwell.config import Station
-from wetwell.errors import ModelError
+from wetwell.errors import ConfigError, ModelError
+from wetwell.tariff import PriceBook
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -50,6 +58,9 @@ class RewardWeights(BaseModel):
     )
     c_price: float = Field(
         0.0, ge=0, description="*ours*: weight of price × energy, when the step has a price of energy [-]"
+    )
+    objective: Literal["energy", "cost"] = Field(
+        "energy", description="*ours*: the power term weighs energy (the paper) or its cost at the tariff"
     )
 
 
@@ -77,20 +88,37 @@ class Reward:
     band_low_m: float
     band_high_m: float
     installed_power_kw: float
+    price_ref_per_kwh: float | None = None
 
     @classmethod
     def for_station(cls, station: Station, weights: RewardWeights | dict[str, Any] | None = None) -> Reward:
         """The reward with ``weights`` (default: the paper's) on ``station``'s band and installed power."""
         w = weights if isinstance(weights, RewardWeights) else RewardWeights.model_validate(weights or {})
         lv = station.levels
-        return cls(w, float(lv.band_low_m), float(lv.band_high_m), float(station.installed_power_kw))
+        ref = None
+        if w.objective == "cost":
+            if station.tariff is None:
+                raise ConfigError(
+                    f"reward.objective = 'cost' but station {station.name!r} has no tariff:; add one to the "
+                    "station file (docs/tariffs.md) or use objective: energy"
+                )
+            ref = reference_price(station)
+        return cls(w, float(lv.band_low_m), float(lv.band_high_m), float(station.installed_power_kw), ref)
 
     def terms(self, step: StepOutcome) -> dict[str, FloatArray]:
         """Each weighted term of the reward, (n,) each; the reward is their sum."""
         w = self.weights
+        power = -np.asarray(step.total_power_kw) / self.installed_power_kw
+        if w.objective == "cost":
+            if step.price_per_kwh is None or self.price_ref_per_kwh is None:
+                raise ModelError(
+                    "reward.objective = 'cost' needs the step's energy price (StepOutcome.price_per_kwh) "
+                    "and the tariff's reference price; this environment provides none"
+                )
+            power = power * np.asarray(step.price_per_kwh) / self.price_ref_per_kwh
         out = {
             "level": w.c1 * np.where(in_band(step.level_m, self), w.r_plus, w.r_minus),
-            "power": w.c2 * (-np.asarray(step.total_power_kw) / self.installed_power_kw),
+            "power": w.c2 * power,
         }
         if w.start_cost and step.started is not None:
             out["start"] = -w.start_cost * np.asarray(step.started, dtype=float)
@@ -116,12 +144,32 @@ class Reward:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Reward:
+        ref = d.get("price_ref_per_kwh")  # absent in reward.json files written before prices
         return cls(
             RewardWeights.model_validate(d["weights"]),
             float(d["band_low_m"]),
             float(d["band_high_m"]),
             float(d["installed_power_kw"]),
+            None if ref is None else float(ref),
         )
+
+
+def reference_price(station: Station) -> float:
+    """The tariff's mean price [currency/kWh]: a series' mean, or a table's over one year of hours (2024)."""
+    tariff = station.tariff
+    if tariff is None:
+        raise ConfigError(f"station {station.name!r} has no tariff: to take a reference price from")
+    book = PriceBook.of(tariff)
+    if book.series is not None:
+        ref = float(book.series.mean())
+    else:
+        hours = pd.date_range("2024-01-01", "2025-01-01", freq="1h", inclusive="left", tz=tariff.timezone)
+        ref = float(book.price_at(hours).mean())
+    if not ref > 0:
+        raise ConfigError(
+            f"station {station.name!r}: the tariff's mean price is {ref:g}; objective: cost needs a positive one"
+        )
+    return ref
 
 
 def started_pumps(power_kw: npt.ArrayLike, prev_power_kw: npt.ArrayLike) -> npt.NDArray[np.int64]:

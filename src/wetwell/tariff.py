@@ -20,6 +20,7 @@ column name (``price_eur_per_mwh``), ready for ``tariff.series``.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -335,3 +336,17 @@ def write_price_series(frame: pd.DataFrame, path: str | Path) -> Path:
         out.to_csv(tmp, index=False)
     tmp.replace(p)
     return p
+
+
+def price_feed(
+    book: PriceBook, start_utc: pd.Timestamp, dt_s: float, steps_ahead: int
+) -> Callable[[int], FloatArray]:
+    """``k → prices_ahead(...)[0]`` for a run that starts at ``start_utc``: the ``price_fn`` of
+    :func:`wetwell.station.simulate.run_closed_loop` and the ``price_kK`` columns of an observation."""
+    t0 = pd.Timestamp(start_utc)
+    t0 = t0.tz_localize("UTC") if t0.tzinfo is None else t0.tz_convert("UTC")
+
+    def feed(k: int) -> FloatArray:
+        return prices_ahead(book, t0 + pd.Timedelta(seconds=k * dt_s), dt_s, steps_ahead)[0]
+
+    return feed

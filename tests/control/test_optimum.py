@@ -119,3 +119,33 @@ def test_action_set_respects_availability(station):
     assert not feasible[k > 3].any() and feasible[k <= 3].all() is not None
     uses_fixed = spec[:, 2] > 0
     assert not feasible[uses_fixed].any(), "the fixed-speed pump is offline"
+
+
+def test_on_a_station_of_two_sizes_the_optimum_chooses_which_pumps_run():
+    """Tunnel station (4 × 185 kW, 4 × 350 kW, P8 out): actions count pumps per size, and the
+    DP over them is never worse — and here better — than running the first k pumps."""
+    from wetwell.config import default_station_path, load_station
+
+    tunnel = load_station(default_station_path().parent / "tunnel.yaml")
+    model = PhysicsStepModel(tunnel)
+    opt = PerfectInformationOptimum(model, level_step_m=0.02, power_levels=(0.5, 0.75, 1.0))
+    assert opt.spec.shape[1] == 3 + 2  # (k, p, n_fixed, k_small, k_large)
+    online = np.tile(tunnel.available, (1, 1))[0]
+    frac, feasible = assign_online(opt.spec, tunnel.is_vfd, online, tunnel.pump_types)
+    one_large = np.flatnonzero((opt.spec[:, 3] == 0) & (opt.spec[:, 4] == 1) & (opt.spec[:, 1] == 1.0))[0]
+    assert feasible[one_large] and frac[one_large].tolist() == [0, 0, 0, 0, 1, 0, 0, 0]
+    assert not feasible[(opt.spec[:, 4] == 4)].any()  # P8 is out of service
+    inflow = np.array([20000.0, 22000.0, 9000.0, 5000.0])
+    avail = np.tile(tunnel.available, (inflow.size, 1))
+    typed = opt.backward(inflow, avail)
+    # the same DP restricted to the first k pumps in station order (small ones first)
+    first_k = PerfectInformationOptimum(model, level_step_m=0.02, power_levels=(0.5, 0.75, 1.0))
+    k, p = np.meshgrid(np.arange(1, 8), (0.5, 0.75, 1.0), indexing="ij")
+    first_k.spec = np.vstack([[0, 0, 0], np.column_stack([k.ravel(), p.ravel(), np.zeros(k.size)])]).astype(
+        float
+    )
+    first_k.spec = first_k.spec[:, :3]
+    restricted = first_k.backward(inflow, avail)
+    assert (typed[0] <= restricted[0] + 1e-9).all()
+    mid = slice(len(opt.levels_m) // 4, 3 * len(opt.levels_m) // 4)
+    assert (typed[0][mid] < restricted[0][mid] - 1.0).any()

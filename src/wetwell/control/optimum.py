@@ -13,8 +13,15 @@ Method
   ``levels.overflow_m``; the value function between grid points is linearly interpolated.
 * Actions: ``k`` variable-speed pumps sharing one power set-point ``p`` (``k`` = 0 … the
   VFD pumps online, ``p`` on a grid of ``power_levels``), with the fixed-speed pump on or
-  off. Equal sharing is optimal for identical pumps with convex power curves; for a station
-  whose pumps differ it is a restriction, stated in the result.
+  off. On a station of several pump types (sizes, ``station.pump_types``) the action is the
+  number of pumps of each type, so the optimum chooses which sizes run; the VFD pumps share
+  one power fraction. Equal sharing is optimal for identical pumps with convex power curves;
+  across sizes it is a restriction.
+* ``outflow_max_m3h`` (what the downstream plant accepts): a step above it costs as an alarm
+  record does.
+* ``price_per_kwh`` (optional, per step): the stage cost is energy × price / the episode's
+  highest price, so the value stays in kWh at the dearest price and alarms still come first
+  (the ``cost`` objective); without it, energy (the paper's).
 * Stage cost: energy [kWh] plus ``alarm_cost_kwh`` for an end-of-step level outside the
   band; ``alarm_cost_kwh`` exceeds any episode's energy, so alarms are minimised first.
   An episode that starts above the alarm level keeps its unavoidable alarm records.
@@ -30,6 +37,7 @@ check the plan against brute-force enumeration on short episodes.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -63,36 +71,78 @@ class StepModel(Protocol):
         ...
 
 
-def action_set(station: Station, power_levels: npt.ArrayLike) -> tuple[FloatArray, npt.NDArray[np.int64]]:
-    """Candidate power set-point vectors (A, n_pumps) and, per action, the VFD pumps it needs.
+def _typed(station: Station) -> bool:
+    """True when the station needs per-type counts: VFD pumps of several types, or several fixed-speed pumps."""
+    types, vfd = station.pump_types, station.is_vfd
+    return len(set(types[vfd].tolist())) > 1 or int((~vfd).sum()) > 1
 
-    Action ``(k, p, fixed)``: the first ``k`` VFD pumps *in online order* at set-point ``p``
-    — the concrete pumps are chosen per step by :func:`assign_online`.
+
+def action_set(station: Station, power_levels: npt.ArrayLike) -> tuple[FloatArray, npt.NDArray[np.int64]]:
+    """Candidate actions (A, m) and, per action, the VFD pumps it needs.
+
+    A station with one VFD type and at most one fixed-speed pump (the paper's): rows
+    ``(k, p, fixed)`` — ``k`` VFD pumps at set-point ``p``, the fixed-speed pump on or off.
+    A station of several pump types (sizes): rows ``(k, p, n_fixed, k_0, …, k_{T-1})`` — how
+    many pumps of each type (``station.pump_types``) run, the VFD pumps at the shared set-point
+    ``p``; so the optimum chooses the combination of sizes, not the first ``k`` pumps. The
+    concrete pumps of each type are chosen per step by :func:`assign_online`.
     """
     levels = np.asarray(power_levels, dtype=float)
-    n_vfd = int(station.is_vfd.sum())
-    has_fixed = bool((~station.is_vfd).any())
-    rows: list[tuple[int, float, bool]] = [(0, 0.0, False)]
-    for fixed in (False, True) if has_fixed else (False,):
-        for k in range(0, n_vfd + 1):
-            if k == 0:
-                if fixed:
-                    rows.append((0, 0.0, True))
-                continue
-            rows.extend((k, float(p), fixed) for p in levels)
-    k_arr = np.array([r[0] for r in rows])
-    p_arr = np.array([r[1] for r in rows])
-    f_arr = np.array([r[2] for r in rows])
-    return np.column_stack([k_arr, p_arr, f_arr]).astype(float), k_arr
+    vfd = station.is_vfd
+    if not _typed(station):
+        n_vfd = int(vfd.sum())
+        has_fixed = bool((~vfd).any())
+        rows: list[tuple[int, float, bool]] = [(0, 0.0, False)]
+        for fixed in (False, True) if has_fixed else (False,):
+            for k in range(0, n_vfd + 1):
+                if k == 0:
+                    if fixed:
+                        rows.append((0, 0.0, True))
+                    continue
+                rows.extend((k, float(p), fixed) for p in levels)
+        k_arr = np.array([r[0] for r in rows])
+        p_arr = np.array([r[1] for r in rows])
+        f_arr = np.array([r[2] for r in rows])
+        return np.column_stack([k_arr, p_arr, f_arr]).astype(float), k_arr
+    types = station.pump_types
+    n_types = int(types.max()) + 1
+    type_vfd = [bool(vfd[types == t][0]) for t in range(n_types)]
+    counts = [range(int((types == t).sum()) + 1) for t in range(n_types)]
+    out: list[list[float]] = []
+    for combo in itertools.product(*counts):
+        k_vfd = sum(c for c, v in zip(combo, type_vfd, strict=True) if v)
+        n_fix = sum(c for c, v in zip(combo, type_vfd, strict=True) if not v)
+        for p in levels if k_vfd else (0.0,):
+            out.append([k_vfd, float(p), n_fix, *combo])
+    spec = np.array(out, dtype=float)
+    return spec, spec[:, 0].astype(np.int64)
 
 
-def assign_online(spec: FloatArray, is_vfd: BoolArray, online: BoolArray) -> tuple[FloatArray, BoolArray]:
-    """Concrete set-points (A, n_pumps) for action specs ``(k, p, fixed)`` given the pumps online,
-    and which actions are feasible (enough VFD pumps online; the fixed pump online if used)."""
-    vfd_online = np.flatnonzero(is_vfd & online)
-    fixed_online = np.flatnonzero(~is_vfd & online)
+def assign_online(
+    spec: FloatArray, is_vfd: BoolArray, online: BoolArray, types: npt.ArrayLike | None = None
+) -> tuple[FloatArray, BoolArray]:
+    """Concrete set-points (A, n_pumps) for action specs given the pumps online, and which actions
+    are feasible (enough pumps of each kind online).
+
+    Rows ``(k, p, fixed)``: the first ``k`` VFD pumps online at ``p``, the first fixed-speed
+    pump online if ``fixed``. Rows with per-type counts (:func:`action_set` of a station of
+    several types) need ``types`` (``station.pump_types``): the first ``k_t`` online pumps of
+    each type; without ``types`` they are read as ``(k, p, n_fixed)`` only.
+    """
     n_actions, n_pumps = spec.shape[0], is_vfd.size
     out = np.zeros((n_actions, n_pumps))
+    if spec.shape[1] > 3 and types is not None:
+        t_of = np.asarray(types, dtype=int)
+        feasible = np.ones(n_actions, dtype=bool)
+        for t in range(spec.shape[1] - 3):
+            members = np.flatnonzero((t_of == t) & online)
+            k = spec[:, 3 + t].astype(int)
+            feasible &= k <= members.size
+            for j, idx in enumerate(members):
+                out[:, idx] = np.where(k > j, spec[:, 1] if is_vfd[idx] else 1.0, 0.0)
+        return out, feasible
+    vfd_online = np.flatnonzero(is_vfd & online)
+    fixed_online = np.flatnonzero(~is_vfd & online)
     k = spec[:, 0].astype(int)
     feasible = k <= vfd_online.size
     for j, idx in enumerate(vfd_online):
@@ -148,11 +198,31 @@ class PerfectInformationOptimum:
         """(set-points, outflow, energy, feasible) of every level × action for a pattern of online pumps."""
         key = np.asarray(online, dtype=bool).tobytes()
         if key not in self._tables:
-            frac, feasible = assign_online(self.spec, self.station.is_vfd, np.asarray(online, dtype=bool))
+            frac, feasible = assign_online(
+                self.spec, self.station.is_vfd, np.asarray(online, dtype=bool), self.station.pump_types
+            )
             q, p = self.model.outflow_power(self.levels_m, frac, np.asarray(online, dtype=bool))
             energy = p * self.station.step_s / 3600.0
             self._tables[key] = (frac, q, energy, feasible)
         return self._tables[key]
+
+    def _over_max(self, q: FloatArray) -> FloatArray:
+        """1 where the outflow [m³/h] exceeds what the downstream plant accepts (``outflow_max_m3h``)."""
+        q_max = self.station.outflow_max_m3h
+        if q_max is None:
+            return np.zeros_like(q)
+        return (q > q_max).astype(float)
+
+    @staticmethod
+    def price_weights(price_per_kwh: npt.ArrayLike | None, n: int) -> FloatArray:
+        """(n,) weight of each step's energy: price / the highest price (1 without prices)."""
+        if price_per_kwh is None:
+            return np.ones(n)
+        p = np.asarray(price_per_kwh, dtype=float)
+        if p.shape != (n,) or not np.isfinite(p).all() or (p < 0).any():
+            raise ValueError(f"price_per_kwh must be {n} finite prices ≥ 0, got shape {p.shape}")
+        top = float(p.max())
+        return p / top if top > 0 else np.zeros(n)
 
     def interp_value(self, level_m: FloatArray, value_kwh: FloatArray) -> FloatArray:
         """``np.interp(level_m, self.levels_m, value_kwh)`` on the uniform grid, by index arithmetic
@@ -164,23 +234,39 @@ class PerfectInformationOptimum:
         lo = value_kwh[i]
         return lo + w * (value_kwh[i + 1] - lo)
 
+    def interp_rows(self, level_m: FloatArray, value_rows: FloatArray) -> FloatArray:
+        """Each column's level interpolated on its own value row: ``level_m`` (L, A), ``value_rows``
+        (A, n_levels) → (L, A) — in the constrained DP the next state differs by action."""
+        lv = self.levels_m
+        x = np.clip((level_m - lv[0]) * (1.0 / (lv[1] - lv[0])), 0.0, lv.size - 1.0)
+        i = np.minimum(x.astype(np.intp), lv.size - 2)
+        w = x - i
+        a = np.arange(level_m.shape[-1])[None, :]
+        lo = value_rows[a, i]
+        return lo + w * (value_rows[a, i + 1] - lo)
+
     def _out_of_band(self, level: FloatArray) -> FloatArray:
         # wetwell.alarm's alarm (with the discretisation margin) and dry running.
         lv = self.station.levels
         return (above_alarm(level, lv, self.alarm_margin_m) | dry_running(level, lv)).astype(float)
 
     def backward(
-        self, inflow_m3h: npt.ArrayLike, online: npt.ArrayLike, terminal_kwh: npt.ArrayLike | None = None
+        self,
+        inflow_m3h: npt.ArrayLike,
+        online: npt.ArrayLike,
+        terminal_kwh: npt.ArrayLike | None = None,
+        price_per_kwh: npt.ArrayLike | None = None,
     ) -> FloatArray:
         """Cost-to-go tables (N + 1, L) [kWh] for an intake series (N,) and online pumps (N, n_pumps).
 
         ``terminal_kwh`` (L,) is the value of ending at each grid level (0 when not given): the
         receding-horizon controller (:mod:`wetwell.control.mpc`) prices the water left in the tank
-        there.
+        there. ``price_per_kwh`` (N,): the cost objective (module docstring).
         """
         q_in = np.asarray(inflow_m3h, dtype=float)
         avail = np.asarray(online, dtype=bool)
         n = q_in.size
+        weight = self.price_weights(price_per_kwh, n)
         value = np.zeros((n + 1, self.levels_m.size))
         if terminal_kwh is not None:
             value[n] = np.asarray(terminal_kwh, dtype=float)
@@ -189,7 +275,9 @@ class PerfectInformationOptimum:
             _, q, energy, feasible = self._table(avail[t])
             nxt = self.model.next_level(lv[:, None], float(q_in[t]), q)  # broadcasts to (L, A)
             cost = (
-                energy + self.alarm_cost_kwh * self._out_of_band(nxt) + self.interp_value(nxt, value[t + 1])
+                weight[t] * energy
+                + self.alarm_cost_kwh * (self._out_of_band(nxt) + self._over_max(q))
+                + self.interp_value(nxt, value[t + 1])
             )
             cost[:, ~feasible] = np.inf
             value[t] = cost.min(axis=1)
@@ -240,12 +328,18 @@ class PerfectInformationOptimum:
         return frac[int(np.argmin(cost))]
 
     def action_costs(
-        self, value_next_kwh: FloatArray, level_m: float, inflow_m3h: float, online: BoolArray
+        self,
+        value_next_kwh: FloatArray,
+        level_m: float,
+        inflow_m3h: float,
+        online: BoolArray,
+        price_weight: float = 1.0,
     ) -> tuple[FloatArray, FloatArray]:
         """Every action's set-points (A, n_pumps) and its stage cost + value of the next level (A,).
 
-        ``value_next_kwh`` (L,) is the cost-to-go on the level grid after this step; infeasible
-        actions cost ``inf``.
+        ``value_next_kwh`` (L,) is the cost-to-go on the level grid after this step (or (A, L),
+        one row per action); infeasible actions cost ``inf``; ``price_weight`` weighs the energy
+        (:meth:`price_weights`).
         """
         frac, q_tab, e_tab, feasible = self._table(online)
         lv = self.levels_m
@@ -254,7 +348,11 @@ class PerfectInformationOptimum:
         q = (1 - w) * q_tab[i] + w * q_tab[i + 1]
         energy = (1 - w) * e_tab[i] + w * e_tab[i + 1]
         nxt = self.model.next_level(np.full((1, q.size), level_m), inflow_m3h, q[None, :])[0]
-        cost = energy + self.alarm_cost_kwh * self._out_of_band(nxt) + self.interp_value(nxt, value_next_kwh)
+        v = np.asarray(value_next_kwh)
+        after = self.interp_value(nxt, v) if v.ndim == 1 else self.interp_rows(nxt[None, :], v)[0]
+        cost = (
+            price_weight * energy + self.alarm_cost_kwh * (self._out_of_band(nxt) + self._over_max(q)) + after
+        )
         cost[~feasible] = np.inf
         return frac, cost
 

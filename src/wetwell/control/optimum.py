@@ -284,7 +284,11 @@ class PerfectInformationOptimum:
         return value
 
     def solve(
-        self, inflow_m3h: npt.ArrayLike, online: npt.ArrayLike, initial_level_m: float | None = None
+        self,
+        inflow_m3h: npt.ArrayLike,
+        online: npt.ArrayLike,
+        initial_level_m: float | None = None,
+        price_per_kwh: npt.ArrayLike | None = None,
     ) -> OptimumPlan:
         """Backward recursion over the episode; ``online`` is (N, n_pumps).
 
@@ -295,11 +299,11 @@ class PerfectInformationOptimum:
         """
         q_in = np.asarray(inflow_m3h, dtype=float)
         avail = np.asarray(online, dtype=bool)
-        value = self.backward(q_in, avail)
+        value = self.backward(q_in, avail, price_per_kwh=price_per_kwh)
         coarse = PerfectInformationOptimum(
             self.model, self.level_step_m, self.power_levels[::2], self.alarm_cost_kwh, self.alarm_margin_m
         )
-        v_coarse = coarse.backward(q_in, avail)
+        v_coarse = coarse.backward(q_in, avail, price_per_kwh=price_per_kwh)
         l0 = self.station.levels.setpoint_m if initial_level_m is None else initial_level_m
         _, e_fine = self.split_cost(float(np.interp(l0, self.levels_m, value[0])))
         _, e_coarse = self.split_cost(float(np.interp(l0, coarse.levels_m, v_coarse[0])))
@@ -317,14 +321,20 @@ class PerfectInformationOptimum:
         return n, value_kwh - n * self.alarm_cost_kwh
 
     def best_action(
-        self, plan: OptimumPlan, t: int, level_m: float, inflow_m3h: float, online: BoolArray
+        self,
+        plan: OptimumPlan,
+        t: int,
+        level_m: float,
+        inflow_m3h: float,
+        online: BoolArray,
+        price_weight: float = 1.0,
     ) -> FloatArray:
         """The set-points minimising stage cost + value of the next level, from ``level_m``.
 
         Outflow and energy at ``level_m`` are interpolated between the two grid rows of the
         table around it, so acting costs no model evaluation.
         """
-        frac, cost = self.action_costs(plan.value_kwh[t + 1], level_m, inflow_m3h, online)
+        frac, cost = self.action_costs(plan.value_kwh[t + 1], level_m, inflow_m3h, online, price_weight)
         return frac[int(np.argmin(cost))]
 
     def action_costs(
@@ -361,7 +371,7 @@ class OptimumController:
     """The optimum as a controller: one-step lookahead on the DP value tables, closed loop.
 
     It is given the episode's actual intake and pump availability up front (perfect
-    information) and solves at :meth:`reset`; :meth:`act` then works from the observed level,
+    information), and the step prices when it minimises cost, and solves at :meth:`reset`; :meth:`act` then works from the observed level,
     so the same plan can be run on the model it was solved on or on another plant.
     """
 
@@ -371,21 +381,31 @@ class OptimumController:
         inflow_m3h: npt.ArrayLike,
         online: npt.ArrayLike,
         initial_level_m: float | None = None,
+        price_per_kwh: npt.ArrayLike | None = None,
     ) -> None:
         self.optimum = optimum
         self.initial_level_m = initial_level_m
         self.inflow_m3h = np.asarray(inflow_m3h, dtype=float)
         self.online = np.asarray(online, dtype=bool)
+        self.price_per_kwh = None if price_per_kwh is None else np.asarray(price_per_kwh, dtype=float)
+        self._weight = optimum.price_weights(self.price_per_kwh, self.inflow_m3h.size)
         self.plan: OptimumPlan | None = None
 
     def reset(self, station: Station) -> None:
         if self.plan is None:
-            self.plan = self.optimum.solve(self.inflow_m3h, self.online, self.initial_level_m)
+            self.plan = self.optimum.solve(
+                self.inflow_m3h, self.online, self.initial_level_m, self.price_per_kwh
+            )
 
     def act(self, obs: Observation) -> PumpCommand:
         assert self.plan is not None, "reset() solves the plan first"
         t = min(obs.step, self.inflow_m3h.size - 1)
         frac = self.optimum.best_action(
-            self.plan, t, obs.level_m, float(self.inflow_m3h[t]), np.asarray(obs.online, dtype=bool)
+            self.plan,
+            t,
+            obs.level_m,
+            float(self.inflow_m3h[t]),
+            np.asarray(obs.online, dtype=bool),
+            float(self._weight[t]),
         )
         return PumpCommand(power_frac=frac)

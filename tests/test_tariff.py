@@ -197,3 +197,25 @@ def test_price_feed_gives_an_observation_the_prices_ahead():
     # 06:30, 07:00, 07:30, 08:00 local (WEST): off-peak, then the 08:00-22:00 peak from 07:00 UTC
     assert np.allclose(feed(0), [0.10, 0.10, 0.10, 0.20])
     assert np.allclose(feed(2), [0.10, 0.20, 0.20, 0.20])
+
+
+def test_prices_command_writes_a_series_the_station_file_can_read(tmp_path):
+    from typer.testing import CliRunner
+
+    from wetwell.cli import app
+
+    out = tmp_path / "prices.csv"
+    res = CliRunner().invoke(
+        app, ["prices", "--out", str(out), "--days", "3", "--step-s", "3600", "--seed", "2"]
+    )
+    assert res.exit_code == 0, res.output
+    tariff = Tariff.model_validate(
+        {
+            "timezone": "Europe/Madrid",
+            "series": {"file": str(out), "column": "price_eur_per_mwh", "unit": "per_mwh"},
+        }
+    )
+    book = PriceBook.of(tariff)
+    assert len(book.series) == 72 and 0.02 < book.series.mean() < 0.2  # EUR/kWh
+    bad = CliRunner().invoke(app, ["prices", "--out", str(out), "--step-s", "7"])
+    assert bad.exit_code != 0 and "dt_s divide a day" in str(bad.exception)

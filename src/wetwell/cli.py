@@ -6,6 +6,7 @@ import sys
 
 import typer
 
+from wetwell import tariff_commands
 from wetwell.control.ppo import commands as ppo_commands
 from wetwell.dashboard import commands as dashboard_commands
 from wetwell.data import commands as data_commands
@@ -34,6 +35,7 @@ for _module in (
     evaluate_commands,
     sweep_commands,
     dashboard_commands,
+    tariff_commands,
 ):
     _module.register(app)
 

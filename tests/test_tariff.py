@@ -219,3 +219,18 @@ def test_prices_command_writes_a_series_the_station_file_can_read(tmp_path):
     assert len(book.series) == 72 and 0.02 < book.series.mean() < 0.2  # EUR/kWh
     bad = CliRunner().invoke(app, ["prices", "--out", str(out), "--step-s", "7"])
     assert bad.exit_code != 0 and "dt_s divide a day" in str(bad.exception)
+
+
+def test_price_rows_agree_with_prices_ahead_at_every_moment(tmp_path):
+    from wetwell.tariff import price_rows
+
+    frame = day_ahead_prices("2024-10-24", 6, 900, np.random.default_rng(4), timezone="Europe/Brussels")
+    path = write_price_series(frame, tmp_path / "da.csv")
+    tariff = Tariff.model_validate(
+        {"series": {"file": str(path), "column": "price_eur_per_mwh"}, "timezone": "Europe/Brussels"}
+    )
+    book = PriceBook.of(tariff)
+    moments = pd.date_range("2024-10-26 00:00", "2024-10-27 23:00", freq="37min", tz="UTC")  # across DST
+    rows = price_rows(book, moments, 900, 40)
+    for i, m in enumerate(moments):
+        np.testing.assert_allclose(rows[i], prices_ahead(book, m, 900, 40)[0])

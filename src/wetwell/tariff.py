@@ -350,3 +350,36 @@ def price_feed(
         return prices_ahead(book, t0 + pd.Timedelta(seconds=k * dt_s), dt_s, steps_ahead)[0]
 
     return feed
+
+
+def price_rows(
+    book: PriceBook, start_utc: pd.DatetimeIndex | npt.ArrayLike, dt_s: float, steps_ahead: int
+) -> FloatArray:
+    """:func:`prices_ahead` for many moments at once: (N, steps_ahead + 1) [currency/kWh].
+
+    Row i holds the step prices from ``start_utc[i]`` on, each as known at ``start_utc[i]``
+    (an unpublished step shown as the price 24 h earlier, repeated back until known) — what an
+    environment gives its agent at every recorded step.
+    """
+    t = _utc(start_utc)
+    lead = pd.to_timedelta(np.arange(steps_ahead + 1) * dt_s, unit="s").as_unit("ns").asi8
+    starts = t.as_unit("ns").asi8[:, None] + lead[None, :]
+    if book.tariff.rule == "all":
+        shown = starts
+    else:
+        local = t.tz_convert(book.tariff.timezone)
+        hour = local.hour.to_numpy() + local.minute.to_numpy() / 60.0 + local.second.to_numpy() / 3600.0
+        days = np.where(hour >= book.tariff.publish_h, 2, 1)
+        midnight = local.tz_localize(None).normalize() + pd.to_timedelta(days, unit="D")
+        limit = (
+            pd.DatetimeIndex(midnight)
+            .tz_localize(book.tariff.timezone, nonexistent="shift_forward", ambiguous=False)
+            .tz_convert("UTC")
+            .as_unit("ns")
+            .asi8
+        )
+        day_ns = 86400 * 10**9
+        late = np.maximum(starts - limit[:, None], 0)
+        shown = starts - np.ceil(late / day_ns).astype(np.int64) * day_ns  # back whole days until known
+    flat = pd.DatetimeIndex(shown.ravel(), tz="UTC")
+    return book.step_prices(flat, dt_s).reshape(starts.shape)

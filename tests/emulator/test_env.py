@@ -285,3 +285,34 @@ def test_motor_limits_mask_the_agent_in_training(fitted):
         on = np.array([o for _, o in logs[id(e)]])
         total = sum(sum(violations(st, run[:, s], on[:, s]).values()) for s in range(4))
         assert (total == 0) if want_zero else (total > 20), total
+
+
+def test_prices_and_clock_reach_the_agent_and_the_cost_reward(fitted):
+    """The bank's timestamps give each step its local hour and its known prices; the cost
+    objective prices the power term with them."""
+    import pandas as pd
+
+    from wetwell.config import load_station
+    from wetwell.observation import ObsLayout
+    from wetwell.tariff import PriceBook, price_rows
+
+    st = fitted.station.model_copy(update={"tariff": load_station("stations/default_motors.yaml").tariff})
+    layout = ObsLayout.standard(st, "none", 0, clock=True, price_steps=3)
+    kw = {"forecasts": "none", "n_envs": 4, "station": st, "layout": layout, "terminate_on_alarm": False}
+    cost, energy = _batched(fitted, objective="cost", **kw), _batched(fitted, **kw)
+    obs = cost.reset(np.random.default_rng(6))
+    energy.reset(np.random.default_rng(6))
+    rows = cost.core.pos
+    times = pd.to_datetime(cost.core.bank.timestamp_ns[rows], unit="ns", utc=True)
+    want = price_rows(PriceBook.of(st.tariff), times, st.step_s, 3)
+    np.testing.assert_allclose(obs[:, layout.slices["price"]], want, rtol=1e-6)
+    hour = times.tz_convert("Europe/Lisbon").hour + times.tz_convert("Europe/Lisbon").minute / 60
+    np.testing.assert_allclose(obs[:, layout.slices["clock"]][:, 0], np.sin(2 * np.pi * hour / 24), atol=1e-6)
+    a = np.full((4, 5), 0.6, dtype=np.float32)
+    _, r_cost, *_, info = cost.step(a)
+    _, r_energy, *_ = energy.step(a)
+    ref = cost.core.reward.price_ref_per_kwh
+    total_kw = info["energy_kwh"] / (st.step_s / 3600)
+    np.testing.assert_allclose(
+        r_energy - r_cost, 0.4 * total_kw / st.installed_power_kw * (want[:, 0] / ref - 1), atol=1e-9
+    )

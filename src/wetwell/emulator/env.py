@@ -23,6 +23,7 @@ from typing import Any, Literal
 import gymnasium as gym
 import numpy as np
 import numpy.typing as npt
+import pandas as pd
 
 from wetwell.alarm import above_alarm, in_band
 from wetwell.config import Station
@@ -35,6 +36,7 @@ from wetwell.emulator.model import Emulator, load_emulator
 from wetwell.errors import ConfigError
 from wetwell.observation import ObsLayout, ObsSource, variant_of
 from wetwell.reward import Reward, RewardWeights, StepOutcome
+from wetwell.tariff import PriceBook, price_rows
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -131,6 +133,7 @@ class EmulatorCore:
         self.motors = MotorLimiter(self.station, n) if self.station.has_motor_limits else None
         stop = self.station.control.power_stop_frac
         self._hold_frac = np.where(self.station.is_vfd, max(stop, 1e-3), 1.0)
+        self._hour, self._prices = bank_time_features(self.station, bank, self.layout, self.reward)
 
     def start(
         self,
@@ -168,7 +171,15 @@ class EmulatorCore:
 
     def obs(self) -> ObsArray:
         b, p = self.bank, self.pos
-        source = ObsSource(self.level_m, b.online[p], b.inflow_m3h[p], self.setpoint, b.forecast[p])
+        source = ObsSource(
+            self.level_m,
+            b.online[p],
+            b.inflow_m3h[p],
+            self.setpoint,
+            b.forecast[p],
+            None if self._hour is None else self._hour[p],
+            None if self._prices is None else self._prices[p],
+        )
         out = np.empty((self.n_envs, self.obs_dim), dtype=np.float32)
         self.layout.fill(out, source)
         return out
@@ -193,7 +204,8 @@ class EmulatorCore:
         total_kw = power_kw.sum(axis=1)
         energy_kwh = total_kw * self._dt_h
         started = ((power_kw > 0) & (self.setpoint <= 0)).sum(axis=1) if self._counts_starts else None
-        r = self.reward(StepOutcome(h_next, total_kw, started, energy_kwh))
+        price = None if self._prices is None else self._prices[self.pos, 0]
+        r = self.reward(StepOutcome(h_next, total_kw, started, energy_kwh, price))
         left_band = ~in_band(h_next, st.levels)
         self.level_m = h_next
         self.setpoint = power_kw / self._rated_kw
@@ -470,6 +482,37 @@ def observation_encoder(
     :meth:`wetwell.observation.ObsLayout.encode` of the standard layout (the service calls this).
     """
     return ObsLayout.standard(station, forecasts, horizon).encode
+
+
+def bank_time_features(
+    station: Station, bank: EpisodeBank, layout: ObsLayout, reward: Reward
+) -> tuple[FloatArray | None, FloatArray | None]:
+    """Per bank row, the local hour of day [h] and the step prices now and ahead as known then
+    (N, P + 1) [currency/kWh] — only what the layout or the reward reads (None otherwise)."""
+    cols = layout.slices
+    w = reward.weights
+    need_clock = "clock" in cols
+    need_price = "price" in cols or w.objective == "cost" or bool(w.c_price)
+    if not (need_clock or need_price):
+        return None, None
+    if bank.timestamp_ns is None:
+        raise ConfigError(
+            "the observation or the reward needs the time of each step; this episode bank has none"
+        )
+    times = pd.DatetimeIndex(pd.to_datetime(bank.timestamp_ns, unit="ns", utc=True))
+    hour = None
+    if need_clock:
+        local = times.tz_convert(layout.timezone)
+        hour = local.hour.to_numpy() + local.minute.to_numpy() / 60.0 + local.second.to_numpy() / 3600.0
+    prices = None
+    if need_price:
+        if station.tariff is None:
+            raise ConfigError(
+                f"prices in the observation or the reward need a tariff: in station {station.name!r}"
+            )
+        ahead = cols["price"].stop - cols["price"].start - 1 if "price" in cols else 0
+        prices = price_rows(PriceBook.of(station.tariff), times, station.step_s, ahead)
+    return hour, prices
 
 
 def bank_layout(station: Station, bank: EpisodeBank, layout: ObsLayout | None = None) -> ObsLayout:

@@ -64,6 +64,7 @@ class EpisodeBank:
     forecast_columns: tuple[str, ...]
     variant: str
     horizon: int
+    timestamp_ns: npt.NDArray[np.int64] | None = None  # (N,) step start, UTC [ns since 1970]
 
     @property
     def n_episodes(self) -> int:
@@ -184,4 +185,7 @@ def load_bank(
         forecast_columns=tuple(names),
         variant=variant,
         horizon=h,
+        timestamp_ns=pd.DatetimeIndex(pd.to_datetime(frame["timestamp"], utc=True)).as_unit("ns").asi8
+        if "timestamp" in frame.columns
+        else None,
     )

@@ -515,10 +515,17 @@ class Cleanout(_Strict):
 
 
 class Alternation(_Strict):
-    """Which pump leads: ``run_hours`` — the one with the fewest run hours within its pump type
-    (same rated power and drive); ``none`` — the rule control's own order (stopped longest first)."""
+    """Which pump the rules start and stop.
+
+    ``by``: within a pump type (same rated power, drive and curve), ``run_hours`` starts the
+    one with the fewest run hours and stops the one with the most; ``none`` keeps the rules' own
+    order (stopped longest first, running longest first). ``sizes``: which type, on a station of
+    several sizes — ``smallest_first`` starts the smallest type first and stops the largest
+    first; ``none`` takes the type of the pump the rules' own order picks.
+    """
 
     by: Literal["run_hours", "none"] = "run_hours"
+    sizes: Literal["smallest_first", "none"] = "none"
 
 
 # ---------------------------------------------------------------- virtual station only

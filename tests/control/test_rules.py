@@ -252,6 +252,9 @@ def test_rules_start_the_smaller_pumps_first_on_a_station_of_two_sizes():
     from wetwell.config import default_station_path, load_station
 
     tunnel = load_station(default_station_path().parent / "tunnel.yaml")
+    tunnel = tunnel.model_copy(
+        update={"alternation": tunnel.alternation.model_copy(update={"sizes": "smallest_first"})}
+    )
     rng = np.random.default_rng(2)
     n = int(3 * 86400 / tunnel.step_s)
     intake = generate_intake(tunnel.virtual.intake, "2024-01-05", n, tunnel.step_s, rng)[

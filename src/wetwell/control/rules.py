@@ -4,16 +4,18 @@ A PI law turns the level error into the frequency of the modulating pumps; pumps
 staged in and out around it:
 
 * level above set-point and the modulating pumps at maximum frequency for
-  ``rules.start_delay_s`` → start one more pump: the smallest pump type first (rated power;
-  one size at the paper's station), within it the pump stopped longest — or, with
-  ``alternation: {by: run_hours}``, the one with the fewest run hours;
+  ``rules.start_delay_s`` → start one more pump: of the type of the pump stopped longest (or,
+  with ``alternation.sizes: smallest_first``, of the smallest type; one type of VFD at the
+  paper's station), within it the pump stopped longest — or, with ``alternation.by:
+  run_hours``, the one with the fewest run hours;
 * with one or two pumps running all modulate together; from three on, the two most
   recently started variable-speed pumps modulate and the others hold maximum frequency;
 * the fixed-speed pump is a candidate only when three or more pumps are needed, and it is
   the first to stop when fewer are;
 * level below set-point and the modulating pumps at minimum frequency for
-  ``rules.stop_delay_s`` → stop a pump of the largest type running: the one running longest
-  (with alternation, the one with the most run hours);
+  ``rules.stop_delay_s`` → stop a pump of the type of the pump running longest (``sizes:
+  smallest_first``: the largest type running): the one running longest (``by: run_hours``: the
+  one with the most run hours);
 * motor limits (``pumps[].limits``): a pump whose start would break a limit is passed over
   for the next candidate (none: the start waits), a pump that has not run its minimum is not
   stopped (the stop waits) — the same :class:`~wetwell.control.limits.MotorLimiter` the
@@ -78,6 +80,8 @@ class RuleController:
         self.interlock = False
         self._rated_kw = np.array([p.rated_power_kw for p in station.pumps])
         self._by_hours = station.alternation.by == "run_hours"
+        self._smallest_first = station.alternation.sizes == "smallest_first"
+        self._types = station.pump_types
         self.run_hours = np.zeros(n)
         self._motors = MotorLimiter(station, 1) if station.has_motor_limits else None
         self._first = True
@@ -104,23 +108,32 @@ class RuleController:
         ]
         if not cand:
             return None
-        # Smallest type first; within it the fewest run hours (alternation) or the longest stopped.
+        # The type: the smallest (sizes: smallest_first) or that of the pump stopped longest.
+        if self._smallest_first:
+            t = self._types[min(cand, key=lambda i: (self._rated_kw[i], self._stopped_at_s[i], i))]
+        else:
+            t = self._types[min(cand, key=lambda i: (self._stopped_at_s[i], i))]
+        cand = [i for i in cand if self._types[i] == t]
+        # Within it: the fewest run hours (alternation) or the longest stopped.
         key = self.run_hours if self._by_hours else self._stopped_at_s
-        return min(cand, key=lambda i: (self._rated_kw[i], key[i], i))
+        return min(cand, key=lambda i: (key[i], i))
 
     def _stop_candidate(self) -> int | None:
         _, may_stop = self._may()
         fixed = [i for i in self.running if not self._is_vfd[i] and may_stop[i]]
         if fixed and len(self.running) - 1 < 3:
             return fixed[0]
-        cand = [i for i in self.running if may_stop[i]]
+        cand = [i for i in self.running if may_stop[i]]  # in start order: running longest first
         if not cand:
             return None
-        top = max(self._rated_kw[i] for i in cand)
-        cand = [i for i in cand if self._rated_kw[i] == top]  # the largest type running
+        if self._smallest_first:  # the largest type running
+            t = self._types[max(cand, key=lambda i: (self._rated_kw[i], -self.running.index(i)))]
+        else:
+            t = self._types[cand[0]]
+        cand = [i for i in cand if self._types[i] == t]
         if self._by_hours:
             return max(cand, key=lambda i: (self.run_hours[i], -self.running.index(i)))
-        return cand[0]  # running longest (self.running is in start order)
+        return cand[0]
 
     def _start(self, i: int) -> None:
         self.running.append(i)

@@ -6,7 +6,7 @@ import sys
 
 import typer
 
-from wetwell import stage_commands
+from wetwell import stage_commands, tariff_commands
 from wetwell.dashboard import commands as dashboard_commands
 from wetwell.data import commands as data_commands
 from wetwell.emulator import commands as emulator_commands
@@ -34,6 +34,7 @@ for _module in (
     evaluate_commands,
     sweep_commands,
     dashboard_commands,
+    tariff_commands,
 ):
     _module.register(app)
 

@@ -251,3 +251,68 @@ def test_a_new_observation_feature_touches_only_the_layout(fitted):
     # A layout for another forecast variant than the bank's is refused.
     with pytest.raises(ConfigError, match="observation layout"):
         _batched(fitted, forecasts="none", n_envs=3, layout=layout)
+
+
+def test_motor_limits_mask_the_agent_in_training(fitted):
+    """A chattering agent in the batched env: the pumps' on/off log breaks no motor limit."""
+    from wetwell.control.limits import violations
+
+    limits = {"max_starts_per_hour": 4, "min_run_s": 600, "min_rest_s": 480}
+    st = fitted.station.model_copy(
+        update={
+            "pumps": [
+                p.model_copy(update={"limits": p.limits.model_copy(update=limits)})
+                for p in fitted.station.pumps
+            ]
+        }
+    )
+    env = _batched(
+        fitted, forecasts="none", n_envs=4, station=st, terminate_on_alarm=False, max_episode_steps=150
+    )
+    free = _batched(fitted, forecasts="none", n_envs=4, terminate_on_alarm=False, max_episode_steps=150)
+    rng = np.random.default_rng(9)
+    logs = {id(e): [] for e in (env, free)}
+    for e in (env, free):
+        e.reset(np.random.default_rng(5))
+    acts = np.where(rng.random((140, 4, 5)) < 0.5, 0.0, 0.7).astype(np.float32)
+    for a in acts:
+        for e in (env, free):
+            online = e.core.bank.online[e.core.pos].copy()
+            e.step(a)
+            logs[id(e)].append((e.core.setpoint > 0, online))
+    for e, want_zero in ((env, True), (free, False)):
+        run = np.array([x for x, _ in logs[id(e)]])
+        on = np.array([o for _, o in logs[id(e)]])
+        total = sum(sum(violations(st, run[:, s], on[:, s]).values()) for s in range(4))
+        assert (total == 0) if want_zero else (total > 20), total
+
+
+def test_prices_and_clock_reach_the_agent_and_the_cost_reward(fitted):
+    """The bank's timestamps give each step its local hour and its known prices; the cost
+    objective prices the power term with them."""
+    import pandas as pd
+
+    from wetwell.config import load_station
+    from wetwell.observation import ObsLayout
+    from wetwell.tariff import PriceBook, price_rows
+
+    st = fitted.station.model_copy(update={"tariff": load_station("stations/default_motors.yaml").tariff})
+    layout = ObsLayout.standard(st, "none", 0, clock=True, price_steps=3)
+    kw = {"forecasts": "none", "n_envs": 4, "station": st, "layout": layout, "terminate_on_alarm": False}
+    cost, energy = _batched(fitted, objective="cost", **kw), _batched(fitted, **kw)
+    obs = cost.reset(np.random.default_rng(6))
+    energy.reset(np.random.default_rng(6))
+    rows = cost.core.pos
+    times = pd.to_datetime(cost.core.bank.timestamp_ns[rows], unit="ns", utc=True)
+    want = price_rows(PriceBook.of(st.tariff), times, st.step_s, 3)
+    np.testing.assert_allclose(obs[:, layout.slices["price"]], want, rtol=1e-6)
+    hour = times.tz_convert("Europe/Lisbon").hour + times.tz_convert("Europe/Lisbon").minute / 60
+    np.testing.assert_allclose(obs[:, layout.slices["clock"]][:, 0], np.sin(2 * np.pi * hour / 24), atol=1e-6)
+    a = np.full((4, 5), 0.6, dtype=np.float32)
+    _, r_cost, *_, info = cost.step(a)
+    _, r_energy, *_ = energy.step(a)
+    ref = cost.core.reward.price_ref_per_kwh
+    total_kw = info["energy_kwh"] / (st.step_s / 3600)
+    np.testing.assert_allclose(
+        r_energy - r_cost, 0.4 * total_kw / st.installed_power_kw * (want[:, 0] / ref - 1), atol=1e-9
+    )

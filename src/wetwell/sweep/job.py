@@ -92,13 +92,27 @@ def build_envs(
     model = emulator_dir or job.config.get("emulator")
     if data is None or model is None:
         raise ConfigError(f"job {job.label!r}: no data/emulator folders (source {job.source!r})")
+    options = dict(job.config["env_options"])
+    inputs = options.pop("forecast_inputs", None)
+    if inputs is not None:  # another form of the forecast block (wetwell.sweep.inputs)
+        from wetwell.emulator.episodes import read_forecasts
+        from wetwell.sweep.inputs import forecast_input_layout
+
+        if job.config["forecasts"] != "probabilistic":
+            raise ConfigError(
+                f"job {job.label!r}: env_options.forecast_inputs={inputs!r} needs forecasts: probabilistic, "
+                f"the job has {job.config['forecasts']!r}"
+            )
+        _, horizon = read_forecasts(data, options.get("horizon"))
+        options["horizon"] = horizon
+        options["layout"] = forecast_input_layout(job.station, horizon, inputs)
     return build(
         job.ppo,
         station=job.station,
         data_dir=data,
         emulator_dir=model,
         forecasts=job.config["forecasts"],
-        **job.config["env_options"],
+        **options,
     )
 
 

@@ -26,12 +26,14 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from wetwell.control.ppo.network import NetLayout
 from wetwell.emulator.episodes import load_bank
 from wetwell.emulator.model import load_emulator
 from wetwell.forecast import features as ft
 from wetwell.forecast import io
 from wetwell.forecast.episodes import STATE_QUANTILES, episode_positions, fc_columns
 from wetwell.forecast.forecaster import load_forecaster
+from wetwell.observation import ObsLayout, ObsSource
 
 OBS_CLIP = 5.0
 
@@ -152,6 +154,49 @@ def capacity_view(emulator_dir: Path, data_dir: Path) -> dict[str, Any]:
     return out
 
 
+def init_shares(data_dir: Path, emulator_dir: Path, rows: int = 20_000, seed: int = 0) -> dict[str, Any]:
+    """Per observation variant: the share of a first-layer unit's input variance that comes from the
+    level column and from the intake-like columns (intake + forecasts), at the trainer's
+    initialisation, on normalised training observations (set-points from the record)."""
+    station = load_emulator(emulator_dir).station
+    out: dict[str, Any] = {}
+    for variant in ("none", "probabilistic", "perfect"):
+        bank = load_bank(data_dir, station, variant).select("train")
+        idx = np.concatenate([np.arange(a, a + n) for a, n in zip(bank.start, bank.length, strict=True)])
+        idx = np.random.default_rng(seed).choice(idx, size=min(rows, idx.size), replace=False)
+        layout = ObsLayout.standard(station, variant, bank.horizon)
+        src = ObsSource(
+            bank.level_m[idx],
+            bank.online[idx].astype(float),
+            bank.inflow_m3h[idx],
+            bank.power_kw[idx] / np.asarray(layout.rated_kw),
+            bank.forecast[idx],
+        )
+        x = layout.fill(np.empty((idx.size, layout.obs_dim)), src)
+        z = np.clip((x - x.mean(axis=0)) / np.sqrt(x.var(axis=0) + 1e-8), -OBS_CLIP, OBS_CLIP)
+        net = NetLayout(layout.obs_dim, station.n_pumps, (64, 64))
+        w0 = net.policy_weights(net.init(np.random.default_rng(seed), np.float64))["pi_w0"]
+        sl = layout.slices
+        intake = np.zeros(layout.obs_dim, dtype=bool)
+        intake[sl["inflow"]] = True
+        if "forecast" in sl:
+            intake[sl["forecast"]] = True
+        level = np.zeros(layout.obs_dim, dtype=bool)
+        level[sl["level"]] = True
+        total = (z @ w0).var(axis=0)
+        out[variant] = {
+            "obs_dim": layout.obs_dim,
+            "intake_like_columns": int(intake.sum()),
+            "level_share_of_unit_input_variance": float(
+                np.mean((z[:, level] @ w0[level]).var(axis=0) / total)
+            ),
+            "intake_share_of_unit_input_variance": float(
+                np.mean((z[:, intake] @ w0[intake]).var(axis=0) / total)
+            ),
+        }
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", type=Path, required=True)
@@ -176,14 +221,27 @@ def main() -> None:
     fc = merged[cols].to_numpy(dtype=float)
     doc: dict[str, Any] = {"data": str(args.data), "horizon": horizon, "splits": {}}
     masks = {sp: (merged["split"] == sp).to_numpy() for sp in ("train", "test")}
+    # the out-of-fold blocks as episode_forecasts cuts them (consecutive in time, by rows)
+    train_eps = merged[masks["train"]]
+    starts = train_eps.groupby("episode_id")["timestamp"].min().sort_values()
+    sizes = train_eps.groupby("episode_id").size().reindex(starts.index).to_numpy()
+    cum = np.cumsum(sizes) / sizes.sum()
+    n_folds = int(json.loads((args.forecast / "episodes_forecasts.json").read_text())["n_folds"])
+    fold_of = np.minimum((np.concatenate([[0.0], cum[:-1]]) * n_folds).astype(int), n_folds - 1)
+    row_fold = merged["episode_id"].map(dict(zip(starts.index, fold_of, strict=True))).to_numpy()
+    for b in range(n_folds):
+        masks[f"train fold {b + 1}/{n_folds}"] = masks["train"] & (row_fold == b)
     for sp, m in masks.items():
         imp = imputed_mask(w, t0, pos[m], args.forecast, horizon)
         doc["splits"][sp] = split_figures(w, pos[m], fc[m], horizon, imp)
+        ts = pd.DatetimeIndex(merged.loc[m, "timestamp"])
+        doc["splits"][sp]["period"] = [str(ts.min().date()), str(ts.max().date())]
     inflow = merged["inflow_m3h"].to_numpy(dtype=float)
     doc["normaliser"] = normaliser_view(
         fc[masks["train"]], fc[masks["test"]], inflow[masks["train"]], inflow[masks["test"]]
     )
     doc["capacity"] = capacity_view(args.emulator, args.data)
+    doc["init_shares"] = init_shares(args.data, args.emulator)
     rep = args.forecast / "episodes_forecasts.json"
     if rep.is_file():
         doc["episode_forecasts_report"] = {
@@ -195,7 +253,7 @@ def main() -> None:
     args.out.write_text(json.dumps(doc, indent=1) + "\n")
     for sp, d in doc["splits"].items():
         print(
-            f"{sp}: rows {d['rows']}, intake {d['intake_mean_m3h']:.0f}±{d['intake_std_m3h']:.0f} m3/h; "
+            f"{sp} ({d['period'][0]} … {d['period'][1]}): rows {d['rows']}, intake {d['intake_mean_m3h']:.0f}±{d['intake_std_m3h']:.0f} m3/h; "
             f"below q25/q50/q75 at k=1 {d['below_q25'][0]:.3f}/{d['below_q50'][0]:.3f}/{d['below_q75'][0]:.3f}, "
             f"at k=H {d['below_q25'][-1]:.3f}/{d['below_q50'][-1]:.3f}/{d['below_q75'][-1]:.3f}; "
             f"q50 MAE k=1 {d['q50_mae_m3h'][0]:.0f} k=H {d['q50_mae_m3h'][-1]:.0f} "
@@ -206,6 +264,7 @@ def main() -> None:
         )
     print(json.dumps(doc["normaliser"], indent=1))
     print(json.dumps(doc["capacity"], indent=1))
+    print(json.dumps(doc["init_shares"], indent=1))
 
 
 if __name__ == "__main__":

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from wetwell.alarm import above_alarm
 from wetwell.config import Station
 from wetwell.control.ppo.policy import PolicyController, load_policy
 from wetwell.control.rules import RuleController
@@ -36,6 +37,7 @@ from wetwell.station.plant import VirtualStation
 from wetwell.sweep.inputs import forecast_input_layout
 
 KEEP = ("alarm_records", "alarm_events", "energy_mwh", "level_mean_m", "level_std_m", "starts_per_day")
+COLS = (*KEEP, "episodes_with_alarm")
 CACHE = "physics_eval.json"
 SIDES = ("emulator", "physics")
 
@@ -50,7 +52,12 @@ def run_both(
             plant = EmulatorPlant(emulator) if side == "emulator" else VirtualStation(station)
             rs.append(run_episode(plant, make(), ep, variant, estimates_spill=side == "physics"))
         f = figures(station, rs)
-        out[side] = {k: f[k] for k in KEEP} | {"takeovers_per_day": f["takeovers_per_day"]}
+        out[side] = {k: f[k] for k in KEEP} | {
+            "takeovers_per_day": f["takeovers_per_day"],
+            # the paper's count (its episodes end at the first alarm): test episodes with one
+            "episodes_with_alarm": int(sum(bool(above_alarm(r.level_m, station.levels).any()) for r in rs)),
+            "episodes": len(rs),
+        }
     return out
 
 
@@ -129,30 +136,33 @@ def cell(values: list[float], fmt: str) -> str:
 
 def table(docs: list[dict[str, Any]], rules: dict[str, Any], order: list[str]) -> str:
     rows = [
-        "| setting | seeds | emulator: alarm records | emulator: MWh | emulator: level [m] | emulator: starts/day "
-        "| physics: alarm records | physics: MWh | physics vs rules | physics: starts/day "
+        "| setting | seeds | emulator: alarm records | emulator: episodes with an alarm | emulator: MWh "
+        "| emulator: level [m] | emulator: starts/day | physics: alarm records | physics: episodes with an alarm "
+        "| physics: MWh | physics vs rules | physics: starts/day "
         "| training tail (raw, emulator): alarm records q50 / MWh q50 |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     r_e, r_p = rules["emulator"], rules["physics"]
     rows.append(
-        f"| rules | – | {r_e['alarm_records']} | {r_e['energy_mwh']:.1f} | {r_e['level_mean_m']:.2f} | "
-        f"{r_e['starts_per_day']:.1f} | {r_p['alarm_records']} | {r_p['energy_mwh']:.1f} | – | "
+        f"| rules | – | {r_e['alarm_records']} | {r_e['episodes_with_alarm']} of {r_e['episodes']} | "
+        f"{r_e['energy_mwh']:.1f} | {r_e['level_mean_m']:.2f} | {r_e['starts_per_day']:.1f} | "
+        f"{r_p['alarm_records']} | {r_p['episodes_with_alarm']} of {r_p['episodes']} | {r_p['energy_mwh']:.1f} | – | "
         f"{r_p['starts_per_day']:.1f} | – |"
     )
     by = {s: [d for d in docs if d["setting"] == s] for s in order}
     for s, ds in by.items():
         if not ds:
             continue
-        e = {k: [d["emulator"][k] for d in ds] for k in KEEP}
-        p = {k: [d["physics"][k] for d in ds] for k in KEEP}
+        e = {k: [d["emulator"][k] for d in ds] for k in COLS}
+        p = {k: [d["physics"][k] for d in ds] for k in COLS}
         vs = [100.0 * (x / r_p["energy_mwh"] - 1.0) for x in p["energy_mwh"]]
         tail_a = [d["tail"]["alarms_q50"] for d in ds]
         tail_e = [d["tail"]["energy_kwh_q50"] / 1000.0 for d in ds]
         rows.append(
-            f"| {s} | {len(ds)} | {cell(e['alarm_records'], '.0f')} | {cell(e['energy_mwh'], '.1f')} | "
-            f"{cell(e['level_mean_m'], '.2f')} | {cell(e['starts_per_day'], '.1f')} | "
-            f"{cell(p['alarm_records'], '.0f')} | {cell(p['energy_mwh'], '.1f')} | {cell(vs, '+.1f')} % | "
+            f"| {s} | {len(ds)} | {cell(e['alarm_records'], '.0f')} | {cell(e['episodes_with_alarm'], '.1f')} | "
+            f"{cell(e['energy_mwh'], '.1f')} | {cell(e['level_mean_m'], '.2f')} | {cell(e['starts_per_day'], '.1f')} | "
+            f"{cell(p['alarm_records'], '.0f')} | {cell(p['episodes_with_alarm'], '.1f')} | "
+            f"{cell(p['energy_mwh'], '.1f')} | {cell(vs, '+.1f')} % | "
             f"{cell(p['starts_per_day'], '.1f')} | {cell(tail_a, '.0f')} / {cell(tail_e, '.1f')} |"
         )
     return "\n".join(rows) + "\n"

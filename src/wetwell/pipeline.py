@@ -39,6 +39,9 @@ DEMO_TRAINING: dict[str, Any] = {
     "reward.c2": 4.0,
     "reward.start_cost": 0.5,
 }
+#: What ``--full`` is: the paper's configuration as written, run for comparison. It does not
+#: reproduce the paper's result here (issue 23; docs/ppo.md, "Appendix B here").
+FULL_TITLE = "the paper's Appendix B as written, for comparison (not the demo's training; docs/ppo.md)"
 
 
 def _stage(console: Console, title: str) -> float:
@@ -104,7 +107,9 @@ def run_demo(
     fit_emulator(root / "data", st, root / "emulator", progress=con.log)
     timings["emulator"] = time.perf_counter() - t
 
-    t = _stage(con, f"5/6 PPO: three agents × {iterations:,} iterations")
+    t = _stage(
+        con, f"5/6 PPO: three agents × {iterations:,} iterations" + (f", {FULL_TITLE}" if full else "")
+    )
     run_dirs = []
     for variant in ("none", "probabilistic", "perfect"):
         cfg = PPOConfig.validated(
@@ -128,6 +133,13 @@ def run_demo(
     doc = evaluate(root / "data", root / "emulator", run_dirs, root / "report", st, progress=None)
     timings["evaluate"] = time.perf_counter() - t
     timings["total"] = sum(timings.values())
-    doc["demo"] = {"days": days, "iterations_per_agent": iterations, "seed": seed, "seconds": timings}
+    doc["demo"] = {
+        "days": days,
+        "iterations_per_agent": iterations,
+        "seed": seed,
+        "training": FULL_TITLE if full else "the demo's: Appendix B with the overrides in training_overrides",
+        "training_overrides": {} if full else dict(DEMO_TRAINING),
+        "seconds": timings,
+    }
     (root / "report" / "evaluation.json").write_text(json.dumps(doc, indent=2, default=float) + "\n")
     return doc

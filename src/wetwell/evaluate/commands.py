@@ -114,7 +114,11 @@ def register(app: typer.Typer) -> None:
         ),
         seed: int = typer.Option(0, "--seed", help="fixes every random draw of the chain"),
         full: bool = typer.Option(
-            False, "--full", help="the paper's configuration: 15k iterations per agent, a year of history"
+            False,
+            "--full",
+            help="the paper's configuration as written, for comparison: Appendix B (15k iterations per agent, "
+            "c2 = 0.4, no start price), a year of history; it does not reproduce the paper's result here "
+            "(docs/ppo.md)",
         ),
     ) -> None:
         """Run the whole chain on the built-in station: simulate → ingest → forecast → emulate → train → evaluate."""

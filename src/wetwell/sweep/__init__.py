@@ -4,6 +4,7 @@
 |---|---|
 | ``spec.py`` | the sweep file (grid × list), job resolution, stable job ids |
 | ``job.py`` | one job on a worker: station preparation (fleet), environments, train, evaluate |
+| ``inputs.py`` | other forms of the forecast inputs (``env_options.forecast_inputs``), for experiments |
 | ``runner.py`` | Ray tasks, bounded retries, skip-if-done, failures, progress |
 | ``tables.py`` | results table, quartiles across seeds, trade-off points, fleet summary |
 | ``plots.py`` | the trade-off (Pareto) figure |

@@ -80,3 +80,37 @@ def test_a_control_run_logs_the_trained_reward(
         next(iter(rows(db, "SELECT config_json FROM runs ORDER BY run_id DESC LIMIT 1")))["config_json"]
     )
     assert config["reward"] == doc
+
+
+def test_a_station_with_a_tariff_sees_and_logs_its_prices(tagmap: TagMap, pki: Path, tmp_path: Path) -> None:
+    """The observation carries the station time and this step's price as published (the tariff's)."""
+    import pandas as pd
+
+    from wetwell.config import load_station
+    from wetwell.tariff import step_prices
+
+    station = load_station(Path(__file__).parents[2] / "stations" / "default_motors.yaml")
+    assert station.tariff is not None
+    db = tmp_path / "log.sqlite"
+    start = pd.Timestamp("2024-01-15 06:30", tz="UTC")  # a Monday, across 07:00 local (the day rate)
+
+    async def main() -> None:
+        async with make_server(station, pki) as server:
+            service = build_service(
+                station=station,
+                tags=tagmap,
+                policy="rules",
+                log=db,
+                endpoint=server.endpoint,
+                steps=40,
+                speedup=2400.0,
+                clock_start=start,
+            )
+            await service.run()
+
+    asyncio.run(main())
+    got = rows(db)
+    times = pd.DatetimeIndex([json.loads(r["state_json"])["station_time"] for r in got])
+    logged = np.array([json.loads(r["state_json"])["price_per_kwh"][0] for r in got])
+    np.testing.assert_allclose(logged, step_prices(station.tariff, times, station.step_s))
+    assert len(np.unique(logged)) == 2, "the run crosses a change of rate"

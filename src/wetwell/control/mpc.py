@@ -136,7 +136,7 @@ class ModelPredictiveController:
         st = self.station
         top = st.levels.alarm_m - self.dp.alarm_margin_m
         avail = np.ones(st.n_pumps, dtype=bool) if online is None else np.asarray(online, dtype=bool)
-        frac, feasible = assign_online(self.dp.spec, st.is_vfd, avail)
+        frac, feasible = assign_online(self.dp.spec, st.is_vfd, avail, st.pump_types)
         q, p = self.model.outflow_power(np.array([top]), frac, avail)
         moving = (q[0] > 1e-6) & feasible
         if not moving.any():

@@ -106,6 +106,12 @@ class ControlService:
         # for the rules and for controllers that carry none
         self.reward = reward if reward is not None else Reward.for_station(station)
         self._last_power: np.ndarray | None = None  # per pump on the previous valid step [kW]
+        # the station's energy prices (its tariff), as published at each step: in the observation
+        self._prices = None
+        if station.tariff is not None:
+            from wetwell.tariff import PriceBook
+
+            self._prices = PriceBook.of(station.tariff)
         self.validator = ReadingValidator(tagmap, config.speedup, station)
         self.backoff = Backoff(config.backoff_initial_s, config.backoff_max_s)
         self._retry_at = 0.0
@@ -351,6 +357,18 @@ class ControlService:
         if self.forecast is not None:
             self.forecast.push(inflow)
             forecast = self.forecast.forecast(self.station_time(step))
+        now = self.station_time(step)
+        prices = None
+        if self._prices is not None:
+            from wetwell.tariff import prices_ahead
+
+            ahead = 0  # the forecast's horizon: the steps a policy sees ahead
+            if self.forecast is not None:
+                sel = self.forecast.selection
+                ahead = (
+                    len(sel.leads) if sel is not None else len(getattr(self.forecast.forecaster, "leads", ()))
+                )
+            prices = prices_ahead(self._prices, now, self.station.step_s, ahead)[0]
         obs = Observation(
             step=step,
             level_m=val("level_m"),
@@ -359,6 +377,8 @@ class ControlService:
             power_kw=power,
             freq_hz=freq,
             forecast_m3h=forecast,
+            time_utc=now,
+            price_per_kwh=prices,
         )
         return obs, invalid
 
@@ -404,6 +424,7 @@ class ControlService:
             "freq_hz": obs.freq_hz,
             "forecast_m3h": obs.forecast_m3h,
             "station_time": self.station_time(step).isoformat(),
+            **({"price_per_kwh": obs.price_per_kwh} if obs.price_per_kwh is not None else {}),
         }
         self.log.append(
             StepRecord(

@@ -241,11 +241,20 @@ def test_same_commands_on_a_three_pump_station_with_15_minute_steps(tmp_path):
         str(tmp_path / "run"),
         "--out",
         str(tmp_path / "rep"),
-        "--no-mpc",
+        "--mpc-replan-every",
+        "2",
     )
     doc = json.loads((tmp_path / "rep" / "evaluation.json").read_text())
     assert doc["station"] == "small"
     assert np.isfinite(doc["scenarios"]["ppo_perfect"]["plant"]["energy_mwh"])
+    # MPC on three pumps of two kinds at 15-min steps, under the supervisor, on both sides
+    for side in ("emulator", "plant"):
+        mpc = doc["scenarios"]["mpc_perfect"][side]
+        assert np.isfinite(mpc["energy_mwh"]) and mpc["plans"] > 0
+        assert (
+            mpc["dry_records"] == 0
+            and mpc["alarm_records"] <= doc["scenarios"]["rules"][side]["alarm_records"]
+        )
 
 
 def test_an_unfit_emulator_and_runs_outside_its_envelope_carry_a_banner(pipeline, tmp_path):

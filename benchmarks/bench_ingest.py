@@ -209,7 +209,7 @@ def main() -> None:
         "Versions: " + ", ".join(f"{k} {v}" for k, v in versions.items()) + "  ",
         f"Load average (1 min) before / after: {load_before:.1f} / {os.getloadavg()[0]:.1f} "
         "(a shared machine: other jobs slow every row alike)  ",
-        "Command: `nice -n 10 .venv/bin/python benchmarks/bench_ingest.py`",
+        "Command: `.venv/bin/python benchmarks/bench_ingest.py`",
         "",
         f"Input: {args.records:,} synthetic records (`wetwell.data.synthetic`, seed {args.seed}), "
         f"canonical columns, {station.n_pumps} pumps, CSV {size_mb:.0f} MB; sampling "

@@ -118,3 +118,27 @@ def test_loaders_name_the_missing_file_and_columns(tmp_path):
     pd.DataFrame({"episode_id": [0], "step": [0]}).to_parquet(tmp_path / "episodes.parquet")
     with pytest.raises(DataError, match="missing column.*timestamp.*split"):
         load_episodes(tmp_path)
+
+
+def test_cap_runs_cuts_long_stretches_into_near_equal_episodes():
+    from wetwell.data.episodes import cap_runs
+
+    rng = np.random.default_rng(4)
+    for _ in range(50):
+        lengths = rng.integers(1, 500, size=rng.integers(1, 8))
+        gaps = rng.integers(1, 20, size=lengths.size)
+        starts = np.cumsum(np.concatenate([[0], (lengths + gaps)[:-1]]))
+        ends = starts + lengths
+        cap = int(rng.integers(1, 300))
+        s, e = cap_runs(starts, ends, cap)
+        n = e - s
+        assert (n >= 1).all() and (n <= cap).all()
+        # the same steps, in order, no step lost or shared: each run a concatenation of pieces
+        covered = np.concatenate([np.arange(a, b) for a, b in zip(s, e, strict=True)])
+        expected = np.concatenate([np.arange(a, b) for a, b in zip(starts, ends, strict=True)])
+        np.testing.assert_array_equal(covered, expected)
+        for a, b in zip(starts, ends, strict=True):
+            inside = n[(s >= a) & (e <= b)]
+            assert inside.size == -(-(b - a) // cap) and inside.max() - inside.min() <= 1
+    s, e = cap_runs([0, 10], [5, 20], None)
+    assert s.tolist() == [0, 10] and e.tolist() == [5, 20]

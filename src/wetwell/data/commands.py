@@ -94,6 +94,12 @@ def register(app: typer.Typer) -> None:
             help=f"shortest episode, in grid steps [default: {MIN_STEPS} at a 2-min step, the same "
             f"{MIN_EPISODE_S / 3600:.3g} h at the station's step, at least {MIN_EPISODE_STEPS}]",
         ),
+        max_steps: int | None = typer.Option(
+            None,
+            "--max-steps",
+            help="longest episode, in grid steps: longer stretches without a gap are cut into "
+            "near-equal episodes, so a history with few outages can still be split [default: no cut]",
+        ),
         split: str = typer.Option(
             DEFAULT_SPLIT, "--split", help="chronological (test after train) or random"
         ),
@@ -121,6 +127,7 @@ def register(app: typer.Typer) -> None:
                     st,
                     out,
                     min_steps=min_steps,
+                    max_steps=max_steps,
                     split=split,  # type: ignore[arg-type]
                     seed=seed,
                     test_frac=test_frac,

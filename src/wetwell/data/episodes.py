@@ -71,6 +71,26 @@ def valid_runs(valid: npt.ArrayLike) -> tuple[npt.NDArray[np.int64], npt.NDArray
     return np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
 
 
+def cap_runs(
+    starts: npt.ArrayLike, ends: npt.ArrayLike, max_steps: int | None
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+    """Runs ``[start, end)`` longer than ``max_steps`` cut into ``ceil(length / max_steps)``
+    consecutive runs of near-equal length (a historian without outages writes one long run,
+    which no split can share between train and test). ``None``: the runs as they are."""
+    s0, e0 = np.asarray(starts, dtype=np.int64), np.asarray(ends, dtype=np.int64)
+    if max_steps is None:
+        return s0, e0
+    if max_steps < 1:
+        raise ValueError(f"max_steps must be at least 1, got {max_steps}")
+    pieces = np.maximum(-(-(e0 - s0) // max_steps), 1)
+    owner = np.repeat(np.arange(s0.size), pieces)
+    k = np.arange(int(pieces.sum())) - np.repeat(np.cumsum(pieces) - pieces, pieces)
+    length = (e0 - s0)[owner]
+    cut_s = s0[owner] + (k * length) // pieces[owner]
+    cut_e = s0[owner] + ((k + 1) * length) // pieces[owner]
+    return cut_s.astype(np.int64), cut_e.astype(np.int64)
+
+
 def cut_episodes(grid: pd.DataFrame, min_steps: int = MIN_STEPS) -> pd.DataFrame:
     """Episodes of ``grid`` in long format: ``episode_id``, ``step``, then the grid's columns.
 
@@ -170,7 +190,8 @@ def split_warnings_of(
     if abs(share - test_frac) > share_tolerance:
         out.append(
             f"the test episodes hold {share:.0%} of the steps, far from --test-frac {test_frac:.0%}: "
-            f"the history has few, long episodes"
+            f"the history has few, long episodes (cut them shorter with `wetwell ingest --max-steps N`, "
+            f"e.g. --max-steps {max(test.size // 10, 1)} for about ten)"
         )
     for i, pump in enumerate(station.pumps):
         power = column(station.pump_columns(i)[0])

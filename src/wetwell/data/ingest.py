@@ -45,6 +45,7 @@ from wetwell.data.episodes import (
     TEST_FRAC,
     VIEW_FILE,
     SplitMethod,
+    cap_runs,
     episodes_summary_of,
     min_steps_for,
     split_episodes,
@@ -63,7 +64,7 @@ from wetwell.data.quality import (
 from wetwell.data.resample import VIEW_STEP_S, HoldGrid, grid_edges_ns, steps_touched
 from wetwell.data.source import Source
 from wetwell.data.tables import read_export, strip_header_rows
-from wetwell.errors import DataError
+from wetwell.errors import ConfigError, DataError
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -277,6 +278,7 @@ def ingest(
     out_dir: str | Path,
     *,
     min_steps: int | None = None,
+    max_steps: int | None = None,
     split: SplitMethod = DEFAULT_SPLIT,
     seed: int = 0,
     test_frac: float = TEST_FRAC,
@@ -289,7 +291,9 @@ def ingest(
     """Ingest the SCADA export ``path`` for ``station`` into ``out_dir``.
 
     ``min_steps``: shortest episode [grid steps], default the paper's 200 steps of 2 min as a
-    duration at the station's step (:func:`wetwell.data.episodes.min_steps_for`); ``split``:
+    duration at the station's step (:func:`wetwell.data.episodes.min_steps_for`); ``max_steps``:
+    longest episode [grid steps], longer valid stretches cut into near-equal episodes (default:
+    none, the stretches between gaps as they are; at least 2 × ``min_steps``); ``split``:
     ``"chronological"`` (test after train, the default) or ``"random"`` (seeded by ``seed``);
     ``test_frac``: share of the steps put in test (whole episodes, docs/ingest.md §6);
     ``view_step_s`` [s]: step of the smoothed view for the outflow model (default: 240 s, or
@@ -301,6 +305,11 @@ def ingest(
     rules = QualityRules.from_station(station) if rules is None else rules
     if min_steps is None:
         min_steps = min_steps_for(station.step_s)
+    if max_steps is not None and max_steps < 2 * min_steps:
+        raise ConfigError(
+            f"--max-steps {max_steps}: an episode cut that short could fall below the shortest "
+            f"episode ({min_steps} steps, --min-steps); give at least {2 * min_steps}"
+        )
     if view_step_s is None:
         # The paper's 4-min view; a station whose step is coarser than 4 min views at its step.
         view_step_s = max(VIEW_STEP_S, station.step_s)
@@ -415,10 +424,19 @@ def ingest(
         short = (ends - starts) < min_steps
         if short.all():
             raise DataError(_no_episode_message(source, valid, uncovered, min_steps, station))
-        ep_starts, ep_lengths = starts[~short], (ends - starts)[~short]
+        ep_starts, ep_ends = cap_runs(starts[~short], ends[~short], max_steps)
+        ep_lengths = ep_ends - ep_starts
         labels = split_episodes(ep_lengths, split, seed, test_frac)
         summary: dict[str, Any] = episodes_summary_of(ep_lengths, labels)
-        summary.update({"step_s": station.step_s, "min_steps": min_steps, "split": split, "seed": seed})
+        summary.update(
+            {
+                "step_s": station.step_s,
+                "min_steps": min_steps,
+                "max_steps": max_steps,
+                "split": split,
+                "seed": seed,
+            }
+        )
         summary["test_frac"] = test_frac
         episode_id = np.repeat(np.arange(ep_lengths.size, dtype=np.int64), ep_lengths)
         step = np.arange(episode_id.size, dtype=np.int64)

@@ -60,6 +60,11 @@ def ray_session(
         yield
         return
     os.environ.setdefault("RAY_DEDUP_LOGS", "0")
+    # A local Ray starts its workers at niceness 15, so on a shared machine any other process
+    # starves the sweep's jobs (tenfold slower beside a loaded neighbour). The jobs are the
+    # work the user asked for: they run at the niceness of the command (`nice -n 10 wetwell
+    # sweep …` still lowers them all).
+    os.environ.setdefault("RAY_worker_niceness", str(os.nice(0)))
     if address:
         ray.init(address=address, log_to_driver=False, configure_logging=False)
     else:

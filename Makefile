@@ -32,8 +32,12 @@ browser:
 	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver; \
 	else echo "browser tests need chromium and chromedriver: sudo apt-get install chromium chromium-driver" >&2; fi
 
+# Two workers, one test file each (module fixtures are built once): much of the suite waits on
+# sockets, browsers and served clocks, so two processes use the two cores.
+PYTEST_WORKERS ?= 2
+
 test: lint typecheck browser
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n $(PYTEST_WORKERS) --dist loadfile
 
 demo: $(STAMP)
 	$(BIN)/wetwell demo --out demo-out

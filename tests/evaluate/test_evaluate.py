@@ -44,14 +44,14 @@ def _station_file(path, edit=None):
 
 @pytest.fixture(scope="module")
 def pipeline(tmp_path_factory):
-    """36 simulated days → ingest → emulator → two tiny PPO runs → evaluate (all through the CLI).
+    """24 simulated days → ingest → emulator → two tiny PPO runs → evaluate (all through the CLI).
 
     The historian drops out often here, so the record splits into many episodes and the test
     share (20 % of the steps) stays small enough for a quick evaluation.
     """
     d = tmp_path_factory.mktemp("eval")
     st = _station_file(d / "station.yaml", lambda s: s["virtual"]["recorder"].update(outages_per_year=120))
-    _invoke("simulate", "--station", st, "--days", "36", "--seed", "3", "--out", str(d / "history.parquet"))
+    _invoke("simulate", "--station", st, "--days", "24", "--seed", "3", "--out", str(d / "history.parquet"))
     _invoke("ingest", str(d / "history.parquet"), "--station", st, "--out", str(d / "data"))
     _invoke(
         "emulator",

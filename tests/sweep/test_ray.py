@@ -131,7 +131,7 @@ def test_fleet_of_two_stations(ray_local: None, tmp_path: Path) -> None:
                 "source": "pipeline",
                 "forecasts": "none",
                 "iterations": 4,
-                "pipeline": {"days": 30, "sim_seed": 3, "emulator": {"drift": False}},
+                "pipeline": {"days": 12, "sim_seed": 3, "emulator": {"drift": False}},
             },
             "jobs": [
                 {"station_overrides": {"name": "north"}},

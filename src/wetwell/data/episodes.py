@@ -180,6 +180,7 @@ def split_warnings_of(
     station: Station,
     test_frac: float,
     share_tolerance: float = 0.1,
+    min_steps: int = 1,
 ) -> list[str]:
     """:func:`split_warnings` on the episode steps: ``test`` (steps,) marks the test steps and
     ``column(name)`` gives a canonical signal on the same steps (read one at a time)."""
@@ -191,7 +192,7 @@ def split_warnings_of(
         out.append(
             f"the test episodes hold {share:.0%} of the steps, far from --test-frac {test_frac:.0%}: "
             f"the history has few, long episodes (cut them shorter with `wetwell ingest --max-steps N`, "
-            f"e.g. --max-steps {max(test.size // 10, 1)} for about ten)"
+            f"e.g. --max-steps {max(test.size // 10, 2 * min_steps)})"
         )
     for i, pump in enumerate(station.pumps):
         power = column(station.pump_columns(i)[0])

@@ -443,7 +443,9 @@ def ingest(
         step -= np.repeat(np.cumsum(ep_lengths) - ep_lengths, ep_lengths)
         rows = np.repeat(ep_starts, ep_lengths) + step
         test = labels[episode_id] == "test"
-        quality["split_warnings"] = split_warnings_of(test, lambda c: grid[c][rows], station, test_frac)
+        quality["split_warnings"] = split_warnings_of(
+            test, lambda c: grid[c][rows], station, test_frac, min_steps=min_steps
+        )
         quality["grid"] = {
             "step_s": station.step_s,
             "steps": int(valid.size),

@@ -63,6 +63,23 @@ def combinations(spec: FloatArray) -> tuple[npt.NDArray[np.int64], int]:
     return combo.astype(np.int64), int(combo.max()) + 1
 
 
+def running_key(spec: FloatArray, running: BoolArray, is_vfd: BoolArray, types: npt.ArrayLike) -> FloatArray:
+    """The combination key (a row of the spec without ``p``) of a set of running pumps (n_pumps,).
+
+    Rows ``(k, p, fixed)``: VFD pumps running, and whether a fixed-speed one runs; rows with
+    per-type counts (:func:`~wetwell.control.optimum.action_set`): VFD pumps running,
+    fixed-speed pumps running, then the pumps running of each type.
+    """
+    r = np.asarray(running, dtype=bool)
+    k_vfd = float(np.count_nonzero(r & is_vfd))
+    n_fix = float(np.count_nonzero(r & ~is_vfd))
+    if spec.shape[1] == 3:
+        return np.array([k_vfd, min(n_fix, 1.0)])
+    t_of = np.asarray(types, dtype=int)
+    counts = [float(np.count_nonzero(r & (t_of == t))) for t in range(spec.shape[1] - 3)]
+    return np.array([k_vfd, n_fix, *counts])
+
+
 class ConstrainedOptimum(PerfectInformationOptimum):
     """The perfect-information DP with the pumps' combination and hold time in the state."""
 
@@ -73,6 +90,15 @@ class ConstrainedOptimum(PerfectInformationOptimum):
             raise ValueError(f"hold must be at least 1 step, got {self.hold}")
         self.combo, self.n_combos = combinations(self.spec)
         self._members = [np.flatnonzero(self.combo == c) for c in range(self.n_combos)]
+        self._keys = np.delete(self.spec, 1, axis=1)
+
+    def combination_of(self, running: npt.ArrayLike) -> int:
+        """The index of the combination a set of running pumps (n_pumps,) is in; a set no action
+        makes (more pumps of a kind than its actions run) maps to the nearest by count."""
+        st = self.station
+        key = running_key(self.spec, np.asarray(running, dtype=bool), st.is_vfd, st.pump_types)
+        a = int(np.argmin(np.abs(self._keys - key[None, :]).sum(axis=1)))
+        return int(self.combo[a])
 
     def backward_states(
         self,

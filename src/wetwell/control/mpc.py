@@ -34,9 +34,27 @@ so a plan that rides the top of the band just under the alarm — where the head
 the energy per m³ lowest — would be taken over again and again. :func:`supervised_margin_m`
 gives the planning margin that puts the ceiling one grid step below the guard.
 
+**Motor limits.** On a station whose pumps have limits (starts per hour and day, minimum run
+and rest; :func:`~wetwell.control.constrained.hold_steps` > 1) the plan is the constrained
+optimum's DP (:class:`~wetwell.control.constrained.ConstrainedOptimum`): the combination of
+running pumps and how long it has been held are in the state, so no plan changes a combination
+before it has been held ``hold_steps`` steps. The controller tracks that state itself: the
+combination is read from the pumps the observation shows drawing power (``obs.power_kw``), the
+time held from its own history of observations (free at the start of an episode, and again
+when the pumps online change: a pump going offline frees the combination), and the move is the
+cheapest allowed one (:meth:`~wetwell.control.constrained.ConstrainedOptimum.step_costs`).
+Without limits the planner is the unconstrained DP, move for move as before.
+
+**Tariff.** Where the observation carries prices (``obs.price_per_kwh``: now and the next steps
+as known), each step's energy is weighted by its price, as the optimum's ``cost`` objective
+does (:meth:`~wetwell.control.optimum.PerfectInformationOptimum.price_weights`); past the last
+price given the last is held, and the water left at the plan's end is priced at the plan's
+last step's price. Without prices the objective is energy.
+
 ``docs/mpc.md`` compares them on the evaluation's test days. The DP needs no warm start: its
-cost is fixed by the grid (levels × actions × horizon), and the outflow/power tables per
-pattern of pumps online are computed once and reused at every step.
+cost is fixed by the grid (levels × actions × horizon, × combinations × hold steps under motor
+limits), and the outflow/power tables per pattern of pumps online are computed once and reused
+at every step.
 """
 
 from __future__ import annotations
@@ -49,6 +67,7 @@ import numpy.typing as npt
 
 from wetwell.config import Station
 from wetwell.control.base import Observation, PumpCommand
+from wetwell.control.constrained import ConstrainedOptimum, hold_steps
 from wetwell.control.optimum import PerfectInformationOptimum, StepModel, assign_online
 from wetwell.control.safety import SafetyLimits
 
@@ -87,7 +106,17 @@ class ModelPredictiveController:
         Plan again after this many steps (or at once when the pumps online change); in between
         the last plan's cost-to-go tables choose the move from the observed level.
     start_cost_kwh
-        Price [kWh] of starting a stopped pump, charged on the move being taken (0: none).
+        Price [kWh] of starting a stopped pump, charged on the move being taken (0: none); not
+        weighted by the tariff (it stands for motor wear, not energy).
+    hold
+        Steps a combination of running pumps must be held before it changes; ``None`` reads the
+        motor limits of ``limits_station`` (:func:`~wetwell.control.constrained.hold_steps`).
+    limits_station
+        The station whose motor limits apply (``None``: the model's); the evaluation and the
+        service pass the station file's, which an emulator's own copy may lack.
+    constrained
+        Plan with the constrained DP; ``None``: exactly when ``hold`` > 1 (``True`` with a hold
+        of 1 is the unconstrained plan by another route, for tests).
     """
 
     def __init__(
@@ -101,6 +130,9 @@ class ModelPredictiveController:
         alarm_margin_m: float | None = None,
         replan_every_steps: int = 1,
         start_cost_kwh: float = 0.0,
+        hold: int | None = None,
+        limits_station: Station | None = None,
+        constrained: bool | None = None,
     ) -> None:
         if uncertainty not in UNCERTAINTIES:
             raise ValueError(f"uncertainty must be one of {UNCERTAINTIES}, got {uncertainty!r}")
@@ -116,8 +148,15 @@ class ModelPredictiveController:
         self.station = model.station
         self.horizon_steps = horizon_steps
         self.uncertainty: Uncertainty = uncertainty
-        self.dp = PerfectInformationOptimum(
-            model, level_step_m=level_step_m, power_levels=power_levels, alarm_margin_m=alarm_margin_m
+        self.hold = hold_steps(limits_station or self.station) if hold is None else int(hold)
+        if self.hold < 1:
+            raise ValueError(f"hold must be at least 1 step, got {self.hold}")
+        self.constrained = self.hold > 1 if constrained is None else bool(constrained)
+        grids = {"level_step_m": level_step_m, "power_levels": power_levels, "alarm_margin_m": alarm_margin_m}
+        self.dp: PerfectInformationOptimum = (
+            ConstrainedOptimum(model, hold=self.hold, **grids)
+            if self.constrained
+            else PerfectInformationOptimum(model, **grids)  # type: ignore[arg-type]
         )
         if terminal_kwh_per_m3 is None:
             terminal_kwh_per_m3 = self.least_specific_energy_kwh_m3()
@@ -127,9 +166,15 @@ class ModelPredictiveController:
         self._terminal = self.terminal_value_kwh()
         self.solve_s: list[float] = []  # wall time of each plan [s]
         self.solve_cpu_s: list[float] = []  # CPU time of each plan [s]
-        self._plan: list[FloatArray] = []  # per scenario: cost-to-go (n, L) after each planned move
+        # per scenario: cost-to-go after each planned move, (n, L), or (n, C, D, L) when constrained
+        self._plan: list[FloatArray] = []
         self._plan_age = 0
         self._plan_online: BoolArray | None = None
+        self._plan_weight = np.ones(1)  # price weight of each planned step (step 0: now)
+        # pump state under motor limits: the combination last seen running, steps seen in it
+        self._seen_combo = -1
+        self._seen_steps = 0
+        self._seen_online: BoolArray | None = None
 
     def least_specific_energy_kwh_m3(self, online: BoolArray | None = None) -> float:
         """Least energy per m³ pumped [kWh/m³] over the actions at the top of the band."""
@@ -159,6 +204,48 @@ class ModelPredictiveController:
     def reset(self, station: Station) -> None:
         self.solve_s, self.solve_cpu_s = [], []
         self._plan = []
+        self._seen_combo, self._seen_steps, self._seen_online = -1, 0, None
+
+    def plan_prices(self, obs: Observation, n: int) -> FloatArray | None:
+        """(n,) price [currency/kWh] of each planned step (step 0: now) from ``obs.price_per_kwh``,
+        the last one held past its end; None without prices."""
+        if obs.price_per_kwh is None:
+            return None
+        p = np.asarray(obs.price_per_kwh, dtype=float).reshape(-1)
+        if p.size == 0 or not np.isfinite(p).all() or (p < 0).any():
+            raise ValueError(f"price_per_kwh must be finite prices ≥ 0, got {p!r}")
+        return p[:n] if p.size >= n else np.concatenate([p, np.full(n - p.size, p[-1])])
+
+    @staticmethod
+    def step_weights(prices: FloatArray | None, n: int) -> FloatArray:
+        """(n,) weight of each planned step's energy: its price over the highest price of steps
+        1 … n − 1 — the normalisation the optimum's ``backward`` applies to the plan — so step 0,
+        weighted outside the plan, is on the same scale (it may exceed 1)."""
+        if prices is None:
+            return np.ones(n)
+        ahead = PerfectInformationOptimum.price_weights(prices[1:], n - 1) if n > 1 else np.ones(0)
+        top = float(prices[1:].max()) if n > 1 else 0.0
+        now = prices[0] / top if top > 0 else (1.0 if prices[0] > 0 or n == 1 else 0.0)
+        return np.concatenate([[now], ahead])
+
+    def pump_state(self, obs: Observation) -> tuple[int, int]:
+        """The constrained DP's state now: (combination running, steps held − 1, capped at hold − 1).
+
+        The combination is that of the pumps drawing power; the time held counts the
+        observations in a row that showed it. Nothing is known before the first observation of
+        an episode, and a change of the pumps online frees the combination: both start free.
+        """
+        assert isinstance(self.dp, ConstrainedOptimum)
+        combo = self.dp.combination_of(np.asarray(obs.power_kw, dtype=float) > 0.0)
+        online = np.asarray(obs.online, dtype=bool)
+        if self._seen_online is None or not np.array_equal(online, self._seen_online):
+            self._seen_steps = self.hold
+        elif combo == self._seen_combo:
+            self._seen_steps += 1
+        else:
+            self._seen_steps = 1
+        self._seen_combo, self._seen_online = combo, online.copy()
+        return combo, min(self._seen_steps, self.hold) - 1
 
     def intake_scenarios(self, obs: Observation) -> FloatArray:
         """(S, N) intake [m³/h] of each planned scenario: now, then the forecast leads."""
@@ -197,15 +284,32 @@ class ModelPredictiveController:
             scenarios = self.intake_scenarios(obs)
             n = scenarios.shape[1]
             avail = np.broadcast_to(online, (n - 1, online.size))
+            prices = self.plan_prices(obs, n)
+            self._plan_weight = self.step_weights(prices, n)
+            ahead = prices[1:] if prices is not None and n > 1 else None
+            # the water left is pumped later, at about the price of the plan's last step
+            terminal = self._terminal * (self._plan_weight[-1] if n > 1 else 1.0)
+            solve = self.dp.backward_states if isinstance(self.dp, ConstrainedOptimum) else self.dp.backward
             # per scenario, the cost-to-go after each move of the plan (row 0: after the first)
-            self._plan = [self.dp.backward(row[1:], avail, self._terminal) for row in scenarios]
+            self._plan = [solve(row[1:], avail, terminal, ahead) for row in scenarios]
             self._plan_age, self._plan_online = 0, online.copy()
             self.solve_s.append(time.perf_counter() - t0)
             self.solve_cpu_s.append(time.process_time() - c0)
+        # the move is weighted at the price the plan gave its step (1 without prices)
+        weight = float(self._plan_weight[min(self._plan_age, self._plan_weight.size - 1)])
         total: FloatArray | None = None
         frac: FloatArray | None = None
+        state = self.pump_state(obs) if isinstance(self.dp, ConstrainedOptimum) else None
         for value in self._plan:
-            frac, cost = self.dp.action_costs(value[self._plan_age], obs.level_m, obs.inflow_m3h, online)
+            if isinstance(self.dp, ConstrainedOptimum):
+                assert state is not None
+                frac, cost, _ = self.dp.step_costs(
+                    value[self._plan_age], state, obs.level_m, obs.inflow_m3h, online, weight
+                )
+            else:
+                frac, cost = self.dp.action_costs(
+                    value[self._plan_age], obs.level_m, obs.inflow_m3h, online, weight
+                )
             total = cost if total is None else total + cost
         assert total is not None and frac is not None
         if self.start_cost_kwh > 0:

@@ -299,6 +299,7 @@ def scenario_controllers(
                 uncertainty=mpc.uncertainty,
                 replan_every_steps=mpc.replan_every_steps,
                 start_cost_kwh=mpc.start_cost_kwh,
+                limits_station=station,  # the station file's motor limits, not the emulator's copy
             )
             out[f"mpc_{variant}"] = (_supervised_factory(ctl, lim), variant)
     out["optimum"] = (

@@ -73,6 +73,7 @@ def load_mpc(
         EmulatorStepModel(model),
         uncertainty=uncertainty,  # type: ignore[arg-type]
         alarm_margin_m=supervised_margin_m(station, limits),
+        limits_station=station,  # plan under the station file's motor limits
     )
 
 

@@ -6,7 +6,10 @@
   is missing.
 * :func:`run_job` — build the training and evaluation environments (:func:`build_envs`),
   train (:func:`wetwell.control.ppo.train.train`), evaluate the final policy on the test
-  episodes, and write ``DIR/jobs/<id>/result.json`` atomically.
+  episodes, and write ``DIR/jobs/<id>/result.json`` atomically. An MPC job
+  (``controller: mpc``) skips training: :func:`controller_evaluation` runs model-predictive
+  control on the same emulator over the same test episodes, from their recorded levels, and
+  its result has the same ``eval`` figures, so it sits in the same tables and figure.
 
 Both count their attempts in ``attempts.jsonl`` beside their output (the folder must be on a
 filesystem every worker sees: this machine, or a shared mount on a cluster).
@@ -183,6 +186,79 @@ def tail_quartiles(curves_csv: Path, iterations: int) -> dict[str, float]:
     return out
 
 
+def mpc_controller(job: Job, emulator: Any) -> Any:
+    """The job's :class:`~wetwell.control.mpc.ModelPredictiveController`, planning on ``emulator``
+    under the station file's motor limits."""
+    from wetwell.control.mpc import ModelPredictiveController
+    from wetwell.emulator.plant import EmulatorStepModel
+
+    m = job.config["mpc"]
+    return ModelPredictiveController(
+        EmulatorStepModel(emulator),
+        horizon_steps=m["horizon_steps"],
+        uncertainty=m["uncertainty"],
+        alarm_margin_m=m["alarm_margin_m"],
+        replan_every_steps=m["replan_every_steps"],
+        start_cost_kwh=m["start_cost_kwh"],
+        limits_station=job.station,
+    )
+
+
+def controller_evaluation(
+    make: Any, data_dir: str | Path, emulator_dir: str | Path, station: Station, forecasts: str
+) -> dict[str, Any]:
+    """A controller (``make(emulator)`` builds it) on the emulator over the test episodes of
+    ``data_dir``, each from its recorded level with its recorded intake and pumps online, seeing
+    the ``forecasts`` variant — the episodes and steps the PPO jobs' evaluation environment runs.
+
+    Returns the ``eval`` figures of a result (alarm records and entries into alarm by
+    :mod:`wetwell.alarm`, energy [kWh], steps, level mean and spread; ``reward`` NaN: no PPO
+    reward applies) and, for MPC, the CPU time of its plans.
+    """
+    from wetwell.alarm import above_alarm
+    from wetwell.control.mpc import ModelPredictiveController
+    from wetwell.emulator.model import load_emulator
+    from wetwell.emulator.plant import EmulatorPlant
+    from wetwell.evaluate.scenarios import load_test_episodes, run_episode
+
+    emulator = load_emulator(emulator_dir, station)
+    variant = None if forecasts == "none" else forecasts
+    episodes = load_test_episodes(data_dir, station, [variant] if variant else [])
+    ctl = make(emulator)
+    levels, energy, events, solve = [], 0.0, 0, []
+    for ep in episodes:
+        res = run_episode(EmulatorPlant(emulator), ctl, ep, variant, estimates_spill=False)
+        above = above_alarm(res.level_m, station.levels)
+        levels.append(res.level_m[1:])
+        energy += float(res.energy_kwh.sum())
+        events += int(np.count_nonzero(above[1:] & ~above[:-1]))
+        if isinstance(ctl, ModelPredictiveController):
+            solve.extend(ctl.solve_cpu_s)
+    lv = np.concatenate(levels)
+    out: dict[str, Any] = {
+        "reward": math.nan,
+        "alarms": float(np.count_nonzero(above_alarm(lv, station.levels))),
+        "alarm_events": float(events),
+        "energy_kwh": energy,
+        "steps": int(lv.size),
+        "level_mean_m": float(lv.mean()),
+        "level_std_m": float(lv.std()),
+        "episodes": len(episodes),
+    }
+    if solve:
+        c = np.asarray(solve)
+        out |= {"plans": int(c.size), "solve_cpu_ms_p50": float(np.median(c) * 1e3)}
+        out["solve_cpu_ms_p99"] = float(np.quantile(c, 0.99) * 1e3)
+    return out
+
+
+def run_mpc_job(job: Job, folder: Path, data: str | Path, model: str | Path) -> dict[str, Any]:
+    """The ``eval`` figures of an MPC job (:func:`controller_evaluation` of :func:`mpc_controller`)."""
+    return controller_evaluation(
+        lambda emulator: mpc_controller(job, emulator), data, model, job.station, job.config["forecasts"]
+    )
+
+
 def run_job(job: Job, job_dir: str | Path, prepared: dict[str, str] | None = None) -> dict[str, Any]:
     """Train and evaluate ``job`` in ``job_dir``; write and return its result (``status: done``).
 
@@ -198,6 +274,10 @@ def run_job(job: Job, job_dir: str | Path, prepared: dict[str, str] | None = Non
     try:
         data = prepared["data"] if prepared else None
         model = prepared["emulator"] if prepared else None
+        if job.controller == "mpc":
+            return _finish_mpc_job(
+                job, folder, data or job.config["data"], model or job.config["emulator"], attempt, t0
+            )
         env, eval_env = build_envs(job, data, model)
         # A retried job (its worker died) continues from its last checkpoint, bit-identically.
         resume = (folder / "run" / "checkpoint.pkl").is_file()
@@ -222,6 +302,7 @@ def run_job(job: Job, job_dir: str | Path, prepared: dict[str, str] | None = Non
         "axes": job.axes,
         "station": job.station.name,
         "source": job.source,
+        "controller": "ppo",
         "forecasts": job.config["forecasts"] if job.source != "toy" else "toy",
         "seed": job.ppo.seed,
         "c1": job.ppo.reward.c1,
@@ -243,6 +324,42 @@ def run_job(job: Job, job_dir: str | Path, prepared: dict[str, str] | None = Non
         "pid": os.getpid(),
         "finished_at": datetime.now(UTC).isoformat(),
         "run_dir": str(folder / "run"),
+    }
+    write_json_atomic(folder / RESULT_JSON, doc)
+    return doc
+
+
+def _finish_mpc_job(
+    job: Job, folder: Path, data: str | Path, model: str | Path, attempt: int, t0: float
+) -> dict[str, Any]:
+    """Evaluate an MPC job and write its ``result.json`` (the PPO result's keys; no training)."""
+    t_cpu = time.process_time()
+    evaluation = run_mpc_job(job, folder, data, model)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - t_cpu
+    doc = {
+        "status": "done",
+        "job_id": job.job_id,
+        "label": job.label,
+        "axes": job.axes,
+        "station": job.station.name,
+        "source": job.source,
+        "controller": "mpc",
+        "mpc": job.config["mpc"],
+        "forecasts": job.config["forecasts"],
+        "seed": None,
+        "c1": math.nan,
+        "c2": math.nan,
+        "eval": evaluation,
+        "tail": None,
+        "rules": rules_point(data, model, job.station),
+        "train": {"iterations": 0, "env_steps": 0, "wall_s": wall, "cpu_s": cpu, "steps_per_s": math.nan},
+        "job_wall_s": wall,
+        "resumed": False,
+        "attempts": attempt,
+        "host": socket.gethostname(),
+        "pid": os.getpid(),
+        "finished_at": datetime.now(UTC).isoformat(),
+        "run_dir": None,
     }
     write_json_atomic(folder / RESULT_JSON, doc)
     return doc

@@ -4,7 +4,8 @@ Reference markers come from the evaluation report (``REPORT_DIR/evaluation.json`
 ``{"scenarios": {NAME: {"emulator": FIGURES, "plant": FIGURES}}}`` with ``alarm_records`` and
 ``energy_mwh`` in FIGURES): ``rules`` and ``optimum`` (the perfect-information optimum). Without
 a report, the rules point is the one the sweep's own jobs measured on the emulator
-(``rules_*`` columns); the optimum is then not drawn.
+(``rules_*`` columns); the optimum is then not drawn. The sweep's MPC jobs (``controller: mpc``)
+are drawn as points of their own beside the trade-off line, labelled by their setting.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from wetwell.errors import DataError
-from wetwell.sweep.tables import as_table, pareto_points
+from wetwell.sweep.tables import as_table, controller_points, pareto_points
 
 
 def load_reference(
@@ -72,7 +73,8 @@ def pareto_figure(
     table = as_table(results_table)
     name = station if station is not None else str(table["station"].iloc[0])
     pts, issues = pareto_points(table, name, metric)
-    if pts.empty:
+    mpc = controller_points(table, name)
+    if pts.empty and mpc.empty:
         raise DataError(f"no finished jobs of station {name!r} in the results table; nothing to plot")
     refs = load_reference(reference)
     sub = table[table["station"] == name]
@@ -132,7 +134,28 @@ def pareto_figure(
     ax.set_ylabel("alarm records (level > alarm) [count]")
     what = "late-training median" if metric == "tail" else "final policy"
     ax.set_title(f"Reward trade-off, station {name} ({what}): median across seeds, bars q25–q75", fontsize=10)
-    fig.colorbar(sc, ax=ax, label="weight on energy c2/(c1+c2)")
+    for i, row in enumerate(mpc.itertuples()):
+        ax.scatter(
+            [row.energy_mwh],
+            [row.alarms],
+            marker="D",
+            s=60,
+            color="tab:purple",
+            edgecolors="k",
+            lw=0.5,
+            zorder=5,
+            label="MPC (sweep jobs)" if i == 0 else None,
+        )
+        ax.annotate(
+            f"MPC {row.setting}",
+            (row.energy_mwh, row.alarms),
+            textcoords="offset points",
+            xytext=(5, -9),
+            fontsize=7,
+            color="tab:purple",
+        )
+    if not pts.empty:
+        fig.colorbar(sc, ax=ax, label="weight on energy c2/(c1+c2)")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8, loc="best")
     if issues:

@@ -16,8 +16,14 @@ A sweep file (YAML, examples in ``stations/sweeps/``) has four parts::
 
 Every job is ``base ⊕ one grid point ⊕ one list entry`` (later wins). Keys of :class:`JobSpec`
 (``source``, ``station``, ``station_overrides``, ``data``, ``emulator``, ``forecasts``,
-``env_options``, ``pipeline``) describe the environment; every other key is a
-:class:`~wetwell.control.ppo.train.PPOConfig` field, validated by it.
+``env_options``, ``pipeline``, ``controller``, ``mpc``) describe the environment and the
+controller; every other key is a :class:`~wetwell.control.ppo.train.PPOConfig` field, validated by it.
+
+A job with ``controller: mpc`` is model-predictive control instead of a PPO training run
+(:class:`MpcJobSpec`: ``mpc.uncertainty``, ``mpc.start_cost_kwh``, ``mpc.alarm_margin_m``, …),
+evaluated on the same test episodes and emulator as the PPO jobs beside it. PPO keys do not
+apply to it and are left out of its identity, so crossing it with a grid of seeds or reward
+weights gives one MPC job, not copies.
 
 A job's identity is the SHA-256 of its fully resolved configuration — the PPO config with all
 defaults filled in, absolute paths, the station file's own hash — so the same job in another
@@ -44,7 +50,18 @@ from wetwell.errors import ConfigError
 ID_CHARS = 12
 #: Keys of a job that describe its environment; everything else goes to PPOConfig.
 JOB_KEYS = frozenset(
-    {"source", "station", "station_overrides", "data", "emulator", "forecasts", "env_options", "pipeline"}
+    {
+        "source",
+        "station",
+        "station_overrides",
+        "data",
+        "emulator",
+        "forecasts",
+        "env_options",
+        "pipeline",
+        "controller",
+        "mpc",
+    }
 )
 
 
@@ -72,6 +89,23 @@ class PipelineSpec(_Strict):
     emulator: dict[str, Any] = Field(default_factory=lambda: {"drift": False})
 
 
+class MpcJobSpec(_Strict):
+    """How an MPC job plans (:class:`wetwell.control.mpc.ModelPredictiveController` on the job's
+    emulator, against the job's ``forecasts``; the station file's motor limits apply).
+
+    ``uncertainty``: how the probabilistic rows are used; ``start_cost_kwh``: the price of a
+    pump start [kWh]; ``alarm_margin_m``: the planning margin below the alarm level [m] (None:
+    one level-grid step, the DP's default); ``replan_every_steps``; ``horizon_steps`` (None: the
+    forecast's horizon).
+    """
+
+    uncertainty: Literal["median", "upper", "scenarios"] = "upper"
+    start_cost_kwh: float = Field(0.0, ge=0)
+    alarm_margin_m: float | None = Field(None, ge=0)
+    replan_every_steps: int = Field(1, ge=1)
+    horizon_steps: int | None = Field(None, ge=1)
+
+
 class JobSpec(_Strict):
     """One training + evaluation job before resolution (paths still as written).
 
@@ -81,6 +115,8 @@ class JobSpec(_Strict):
     ``station``, then as ``emulator``. ``forecasts``: the state variant (DIGEST §6).
     ``station_overrides``: dotted station-file keys replaced for this job (a synthetic fleet
     from one file). ``env_options``: :class:`wetwell.emulator.env.EnvConfig` fields.
+    ``controller``: ``ppo`` (train and evaluate a policy) or ``mpc`` (evaluate model-predictive
+    control with the settings ``mpc``; needs an emulator: ``source`` emulator or pipeline).
     """
 
     source: Literal["toy", "emulator", "pipeline"] = "toy"
@@ -91,6 +127,8 @@ class JobSpec(_Strict):
     forecasts: Literal["none", "probabilistic", "perfect"] = "probabilistic"
     env_options: dict[str, Any] = Field(default_factory=dict)
     pipeline: PipelineSpec = PipelineSpec()
+    controller: Literal["ppo", "mpc"] = "ppo"
+    mpc: MpcJobSpec = MpcJobSpec()
 
 
 @dataclass(frozen=True)
@@ -112,6 +150,11 @@ class Job:
     @property
     def source(self) -> str:
         return str(self.config["source"])
+
+    @property
+    def controller(self) -> str:
+        """``ppo`` or ``mpc`` (:class:`JobSpec`)."""
+        return str(self.config.get("controller", "ppo"))
 
     @property
     def prepare_id(self) -> str | None:
@@ -257,6 +300,8 @@ def expand(spec: SweepSpec, root: str | Path, source: str = "<sweep>") -> list[J
         for entry in spec.jobs:
             varied = {**flatten(point), **flatten(entry)}
             job = resolve_job({**base, **varied}, varied, root, source)
+            if job.job_id in seen and job.controller == "mpc":
+                continue  # the same MPC job again, crossed with PPO keys that do not apply to it
             if job.job_id in seen:
                 raise ConfigError(
                     f"{source}: jobs {seen[job.job_id]!r} and {job.label!r} resolve to the same configuration "
@@ -290,6 +335,15 @@ def resolve_job(flat: dict[str, Any], axes: dict[str, Any], root: Path, source: 
         "env_options": js.env_options,
         "ppo": ppo.model_dump(mode="json"),
     }
+    if js.controller == "mpc":
+        if js.source == "toy":
+            raise ConfigError(
+                f"{source}: job {_axis_label(axes)!r} has controller 'mpc' on source 'toy'; MPC plans on "
+                "a fitted emulator: give source: emulator (data:, emulator:) or source: pipeline"
+            )
+        # a PPO job's identity is unchanged; an MPC job's holds no PPO settings (they do not apply)
+        del config["ppo"], config["env_options"]
+        config |= {"controller": "mpc", "mpc": js.mpc.model_dump(mode="json")}
     if js.source == "emulator":
         if js.data is None or js.emulator is None:
             raise ConfigError(

@@ -7,7 +7,9 @@ so the evaluation report can call them on any sweep folder:
 * :func:`seed_quartiles` — per setting (every axis but the seed), q25/q50/q75 across seeds of
   the final evaluation's alarm records and energy (DIGEST §7 reports quartiles);
 * :func:`pareto_points` — the trade-off: one point per reward setting (c1, c2), ordered by
-  the weight on energy, and where it is not monotone;
+  the weight on energy, and where it is not monotone (PPO jobs only);
+* :func:`controller_points` — the MPC jobs' points beside it (``controller: mpc``: no reward
+  weights, no seeds; one evaluation each);
 * :func:`fleet_summary` — per station the setting a utility would deploy and what it saves;
 * :func:`sweep_tables` — all of them; :func:`write_tables` — ``results.csv`` and ``results.md``.
 """
@@ -28,6 +30,7 @@ RESULT_COLUMNS = (
     "station",
     "setting",
     "source",
+    "controller",
     "forecasts",
     "seed",
     "c1",
@@ -66,8 +69,9 @@ def results_table(results: list[dict[str, Any]]) -> pd.DataFrame:
                 "station": r["station"],
                 "setting": _setting(r.get("axes", {})),
                 "source": r["source"],
+                "controller": r.get("controller", "ppo"),
                 "forecasts": r["forecasts"],
-                "seed": r["seed"],
+                "seed": math.nan if r["seed"] is None else r["seed"],
                 "c1": r["c1"],
                 "c2": r["c2"],
                 "alarms": ev["alarms"],
@@ -90,7 +94,8 @@ def results_table(results: list[dict[str, Any]]) -> pd.DataFrame:
 
 def seed_quartiles(table: pd.DataFrame) -> pd.DataFrame:
     """Per station and setting: seeds, and q25/q50/q75 across seeds of alarms and energy [MWh]."""
-    keys = ["station", "setting", "forecasts", "c1", "c2"]
+    keys = ["station", "setting", "controller", "forecasts", "c1", "c2"]
+    table = _with_controller(table)
     if table.empty:
         return pd.DataFrame(columns=[*keys, "seeds"])
     rows = []
@@ -107,6 +112,41 @@ def seed_quartiles(table: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def _with_controller(table: pd.DataFrame) -> pd.DataFrame:
+    """The table with its ``controller`` column (a results.csv from before MPC jobs has none: PPO)."""
+    return table if "controller" in table.columns else table.assign(controller="ppo")
+
+
+def is_mpc(table: pd.DataFrame) -> pd.Series:
+    """Rows of MPC jobs."""
+    return _with_controller(table)["controller"].eq("mpc")
+
+
+def controller_points(table: pd.DataFrame, station: str | None = None) -> pd.DataFrame:
+    """The MPC jobs of one station (all: None): a row per setting with its alarm records and
+    energy [MWh] (the median over jobs of that setting on other axes; MPC is deterministic, so
+    one job gives the point), beside the reward trade-off of :func:`pareto_points`."""
+    t = table[is_mpc(table)]
+    if station is not None:
+        t = t[t["station"] == station]
+    cols = ["station", "setting", "forecasts", "jobs", "alarms", "energy_mwh"]
+    if t.empty:
+        return pd.DataFrame(columns=cols)
+    rows = []
+    for (name, setting, fc), g in t.groupby(["station", "setting", "forecasts"], sort=False):
+        rows.append(
+            {
+                "station": name,
+                "setting": setting,
+                "forecasts": fc,
+                "jobs": len(g),
+                "alarms": float(g["alarms"].median()),
+                "energy_mwh": float(g["energy_mwh"].median()),
+            }
+        )
+    return pd.DataFrame(rows, columns=cols)
+
+
 def pareto_points(
     table: pd.DataFrame, station: str | None = None, metric: str = "tail"
 ) -> tuple[pd.DataFrame, list[str]]:
@@ -121,7 +161,8 @@ def pareto_points(
     """
     if metric not in ("tail", "final"):
         raise ValueError(f"metric must be 'tail' or 'final', got {metric!r}")
-    t = table if station is None else table[table["station"] == station]
+    t = table[~is_mpc(table)]  # the reward trade-off is the PPO jobs'
+    t = t if station is None else t[t["station"] == station]
     if t.empty:
         return pd.DataFrame(), []
     if metric == "tail":
@@ -178,6 +219,8 @@ def fleet_summary(quartiles: pd.DataFrame) -> pd.DataFrame:
         "alarms_avoided",
     ]
     q = quartiles.dropna(subset=["rules_energy_mwh"]) if not quartiles.empty else quartiles
+    if not q.empty and "controller" in q.columns:
+        q = q[q["controller"] != "mpc"]  # the PPO setting to deploy; MPC stands beside it in the tables
     if q.empty:
         return pd.DataFrame(columns=cols)
     rows = []
@@ -289,6 +332,14 @@ def write_tables(out_dir: str | Path, results: list[dict[str, Any]]) -> dict[str
         parts += [f"## Station {name}: settings (quartiles across seeds)\n"]
         parts.append(_md(settings[settings["station"] == name].drop(columns="station")))
         pts, issues = pareto_points(tables["jobs"], name)
+        mpc = controller_points(tables["jobs"], name)
+        if not mpc.empty:
+            parts += [
+                f"### MPC, station {name}\n",
+                "Model-predictive control on the same emulator and test episodes as the PPO jobs "
+                "(no training; one deterministic evaluation per setting).\n",
+                _md(mpc.drop(columns="station")),
+            ]
         if len(pts) > 1:
             parts += [
                 f"### Trade-off, station {name}\n",

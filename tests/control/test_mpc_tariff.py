@@ -70,6 +70,12 @@ def test_a_price_step_ahead_moves_pumping_to_the_cheap_hour():
         runs[name] = run_closed_loop(
             VirtualStation(st), mpc, q[:n], online, 6.0, fc, start_utc=t0, price_fn=feed
         )
+    # a run replaying records (observations without prices) feeds them instead: the same moves
+    fed = ModelPredictiveController(model, horizon_steps=horizon, replan_every_steps=2)
+    fed.price_feed = price_feed(book, t0, st.step_s, horizon)
+    runs["fed"] = run_closed_loop(VirtualStation(st), fed, q[:n], online, 6.0, fc)
+    cmd = [f"pump{i + 1}_command" for i in range(st.n_pumps)]
+    np.testing.assert_array_equal(runs["fed"][cmd].to_numpy(), runs["cost"][cmd].to_numpy())
     e, c = runs["energy"], runs["cost"]
     cost_e, cost_c = energy_cost(e["energy_kwh"], price), energy_cost(c["energy_kwh"], price)
     # the water left at the end is within a few cm for both, so the bills compare like for like
@@ -80,3 +86,34 @@ def test_a_price_step_ahead_moves_pumping_to_the_cheap_hour():
     assert (c["level_m"] > st.levels.alarm_m).sum() == 0 and (c["level_m"] < st.levels.band_low_m).sum() == 0
     # it pays for the shift in energy: pumping from a lower level lifts higher
     assert c["energy_kwh"].sum() > e["energy_kwh"].sum()
+
+
+def test_the_evaluation_feeds_each_episode_its_prices():
+    """``wetwell evaluate`` replays records (no prices in them): on a station with a tariff its MPC
+    scenarios get the prices of each episode's own start, as the service's observation carries them."""
+    from wetwell.control.safety import SafetyLimits
+    from wetwell.evaluate.scenarios import Supervised, TestEpisode, priced_mpc_factory
+    from wetwell.tariff import prices_ahead
+
+    st = two_rate_station()
+    mpc = ModelPredictiveController(PhysicsStepModel(st))
+    make = priced_mpc_factory(mpc, SafetyLimits(), st)
+    n, h = 5, 20
+    for start in ("2024-02-12T06:00Z", "2024-02-13T22:30Z"):
+        t = pd.date_range(start, periods=n, freq=pd.Timedelta(seconds=st.step_s))
+        ep = TestEpisode(
+            episode_id=0,
+            inflow_m3h=np.full(n, 5000.0),
+            online=np.ones((n, st.n_pumps), dtype=bool),
+            level_m=np.full(n, 6.0),
+            power_kw=np.zeros((n, st.n_pumps)),
+            outflow_m3h=np.zeros(n),
+            timestamp=t,
+            forecasts={"perfect": np.full((n, 1, h), 5000.0)},
+        )
+        ctl = make(ep, "plant")
+        assert isinstance(ctl, Supervised) and ctl.supervisor.primary is mpc
+        assert mpc.price_feed is not None
+        for k in (0, 3):
+            want, _ = prices_ahead(PriceBook.of(st.tariff), t[k], st.step_s, h)
+            np.testing.assert_array_equal(mpc.price_feed(k), want)

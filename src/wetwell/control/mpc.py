@@ -49,7 +49,9 @@ Without limits the planner is the unconstrained DP, move for move as before.
 as known), each step's energy is weighted by its price, as the optimum's ``cost`` objective
 does (:meth:`~wetwell.control.optimum.PerfectInformationOptimum.price_weights`); past the last
 price given the last is held, and the water left at the plan's end is priced at the plan's
-last step's price. Without prices the objective is energy.
+last step's price. Without prices the objective is energy. A run that replays records, whose
+observations carry no prices, sets :attr:`ModelPredictiveController.price_feed` (the step →
+the prices now and ahead as the service's observation would carry them).
 
 ``docs/mpc.md`` compares them on the evaluation's test days. The DP needs no warm start: its
 cost is fixed by the grid (levels × actions × horizon, × combinations × hold steps under motor
@@ -60,6 +62,7 @@ at every step.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Literal
 
 import numpy as np
@@ -171,6 +174,9 @@ class ModelPredictiveController:
         self._plan_age = 0
         self._plan_online: BoolArray | None = None
         self._plan_weight = np.ones(1)  # price weight of each planned step (step 0: now)
+        #: step → prices [currency/kWh] now and ahead, for observations that carry none (None: off);
+        #: e.g. :func:`wetwell.tariff.price_feed` of an episode's start
+        self.price_feed: Callable[[int], FloatArray] | None = None
         # pump state under motor limits: the combination last seen running, steps seen in it
         self._seen_combo = -1
         self._seen_steps = 0
@@ -207,11 +213,14 @@ class ModelPredictiveController:
         self._seen_combo, self._seen_steps, self._seen_online = -1, 0, None
 
     def plan_prices(self, obs: Observation, n: int) -> FloatArray | None:
-        """(n,) price [currency/kWh] of each planned step (step 0: now) from ``obs.price_per_kwh``,
-        the last one held past its end; None without prices."""
-        if obs.price_per_kwh is None:
+        """(n,) price [currency/kWh] of each planned step (step 0: now) from ``obs.price_per_kwh``
+        (else :attr:`price_feed`), the last one held past its end; None without prices."""
+        given = obs.price_per_kwh
+        if given is None and self.price_feed is not None:
+            given = self.price_feed(obs.step)
+        if given is None:
             return None
-        p = np.asarray(obs.price_per_kwh, dtype=float).reshape(-1)
+        p = np.asarray(given, dtype=float).reshape(-1)
         if p.size == 0 or not np.isfinite(p).all() or (p < 0).any():
             raise ValueError(f"price_per_kwh must be finite prices ≥ 0, got {p!r}")
         return p[:n] if p.size >= n else np.concatenate([p, np.full(n - p.size, p[-1])])

@@ -262,6 +262,24 @@ def _supervised_factory(ctl: Controller, limits: SafetyLimits) -> Callable[[Test
     return make
 
 
+def priced_mpc_factory(
+    ctl: ModelPredictiveController, limits: SafetyLimits, station: Station
+) -> Callable[[TestEpisode, str], Controller]:
+    """MPC under the supervisor, fed the tariff's prices from each episode's start as known then
+    (:func:`wetwell.tariff.price_feed`, the forecast's horizon ahead, as the service does)."""
+    from wetwell.tariff import PriceBook, price_feed
+
+    assert station.tariff is not None
+    book = PriceBook.of(station.tariff)
+
+    def make(ep: TestEpisode, side: str) -> Controller:
+        ahead = max((f.shape[-1] for f in ep.forecasts.values()), default=0)
+        ctl.price_feed = price_feed(book, pd.Timestamp(ep.timestamp[0]), station.step_s, ahead)
+        return Supervised(ctl, limits)
+
+    return make
+
+
 def scenario_controllers(
     station: Station,
     emulator: Emulator,
@@ -301,7 +319,10 @@ def scenario_controllers(
                 start_cost_kwh=mpc.start_cost_kwh,
                 limits_station=station,  # the station file's motor limits, not the emulator's copy
             )
-            out[f"mpc_{variant}"] = (_supervised_factory(ctl, lim), variant)
+            # with a tariff, the prices the service's observation carries, per episode
+            priced = station.tariff is not None
+            make = priced_mpc_factory(ctl, lim, station) if priced else _supervised_factory(ctl, lim)
+            out[f"mpc_{variant}"] = (make, variant)
     out["optimum"] = (
         lambda ep, side: OptimumController(
             optima[side], ep.inflow_m3h[:-1], ep.online[:-1], float(ep.level_m[0])

@@ -118,3 +118,34 @@ def test_an_mpc_job_lands_on_the_table_and_the_figure(folders: tuple[Path, Path]
     write_tables(tmp_path, [*ppo, doc])
     md = (tmp_path / "results.md").read_text()
     assert "### MPC, station" in md and "controller=mpc" in md
+
+
+STEEP = {
+    "currency": "EUR",
+    "timezone": "Europe/Lisbon",
+    "time_of_use": {
+        "default_per_kwh": 0.05,
+        "periods": [
+            {"days": ["mon", "tue", "wed", "thu", "fri"], "from_h": 7, "to_h": 23, "price_per_kwh": 0.25}
+        ],
+    },
+}
+
+
+def test_an_mpc_job_can_plan_on_the_tariff(folders: tuple[Path, Path], tmp_path: Path) -> None:
+    data, model = folders
+    base = {"source": "emulator", "data": str(data), "emulator": str(model), "forecasts": "perfect"}
+    with pytest.raises(ConfigError, match="mpc.prices: true but station 'default'.*no tariff"):
+        expand(parse_sweep({"base": {**base, "controller": "mpc", "mpc": {"prices": True}}}), tmp_path)
+    spec = {
+        "base": {**base, "controller": "mpc", "station_overrides": {"tariff": STEEP}},
+        "jobs": [{"mpc": {"replan_every_steps": 4}}, {"mpc": {"replan_every_steps": 4, "prices": True}}],
+    }
+    energy_job, priced_job = expand(parse_sweep(spec), tmp_path)
+    assert energy_job.job_id != priced_job.job_id
+    got = {
+        j.config["mpc"]["prices"]: run_job(j, tmp_path / j.job_id)["eval"] for j in (energy_job, priced_job)
+    }
+    print("MPC-job costs", {k: (v["cost"], v["energy_kwh"], v["alarms"]) for k, v in got.items()})
+    assert got[False]["cost"] > 0 and got[True]["cost"] < got[False]["cost"], got
+    assert got[True]["alarms"] <= got[False]["alarms"] + 2

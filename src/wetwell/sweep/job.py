@@ -205,29 +205,49 @@ def mpc_controller(job: Job, emulator: Any) -> Any:
 
 
 def controller_evaluation(
-    make: Any, data_dir: str | Path, emulator_dir: str | Path, station: Station, forecasts: str
+    make: Any,
+    data_dir: str | Path,
+    emulator_dir: str | Path,
+    station: Station,
+    forecasts: str,
+    prices: bool = False,
 ) -> dict[str, Any]:
     """A controller (``make(emulator)`` builds it) on the emulator over the test episodes of
     ``data_dir``, each from its recorded level with its recorded intake and pumps online, seeing
     the ``forecasts`` variant — the episodes and steps the PPO jobs' evaluation environment runs.
 
-    Returns the ``eval`` figures of a result (alarm records and entries into alarm by
-    :mod:`wetwell.alarm`, energy [kWh], steps, level mean and spread; ``reward`` NaN: no PPO
-    reward applies) and, for MPC, the CPU time of its plans.
+    ``prices``: an MPC is fed each episode's prices as known at each step (the forecast's
+    horizon ahead, :func:`wetwell.tariff.price_feed`). Returns the ``eval`` figures of a result
+    (alarm records and entries into alarm by :mod:`wetwell.alarm`, energy [kWh], steps, level
+    mean and spread; ``reward`` NaN: no PPO reward applies; with a tariff, ``cost`` — the energy
+    of each step at its price [currency]) and, for MPC, the CPU time of its plans.
     """
+    import pandas as pd
+
     from wetwell.alarm import above_alarm
     from wetwell.control.mpc import ModelPredictiveController
     from wetwell.emulator.model import load_emulator
     from wetwell.emulator.plant import EmulatorPlant
     from wetwell.evaluate.scenarios import load_test_episodes, run_episode
+    from wetwell.tariff import PriceBook, energy_cost, price_feed
 
     emulator = load_emulator(emulator_dir, station)
     variant = None if forecasts == "none" else forecasts
     episodes = load_test_episodes(data_dir, station, [variant] if variant else [])
     ctl = make(emulator)
-    levels, energy, events, solve = [], 0.0, 0, []
+    book = PriceBook.of(station.tariff) if station.tariff is not None else None
+    levels, energy, events, solve, cost = [], 0.0, 0, [], 0.0
     for ep in episodes:
+        t0 = pd.Timestamp(ep.timestamp[0])
+        if prices and isinstance(ctl, ModelPredictiveController):
+            assert book is not None, "mpc.prices needs a tariff (checked when the job is resolved)"
+            ahead = max((f.shape[-1] for f in ep.forecasts.values()), default=0)
+            ctl.price_feed = price_feed(book, t0, station.step_s, ahead)
         res = run_episode(EmulatorPlant(emulator), ctl, ep, variant, estimates_spill=False)
+        if book is not None:
+            cost += energy_cost(
+                res.energy_kwh, book.step_prices(ep.timestamp[: res.energy_kwh.size], station.step_s)
+            )
         above = above_alarm(res.level_m, station.levels)
         levels.append(res.level_m[1:])
         energy += float(res.energy_kwh.sum())
@@ -245,6 +265,8 @@ def controller_evaluation(
         "level_std_m": float(lv.std()),
         "episodes": len(episodes),
     }
+    if book is not None:
+        out["cost"] = cost
     if solve:
         c = np.asarray(solve)
         out |= {"plans": int(c.size), "solve_cpu_ms_p50": float(np.median(c) * 1e3)}
@@ -255,7 +277,12 @@ def controller_evaluation(
 def run_mpc_job(job: Job, folder: Path, data: str | Path, model: str | Path) -> dict[str, Any]:
     """The ``eval`` figures of an MPC job (:func:`controller_evaluation` of :func:`mpc_controller`)."""
     return controller_evaluation(
-        lambda emulator: mpc_controller(job, emulator), data, model, job.station, job.config["forecasts"]
+        lambda emulator: mpc_controller(job, emulator),
+        data,
+        model,
+        job.station,
+        job.config["forecasts"],
+        prices=bool(job.config["mpc"].get("prices", False)),
     )
 
 

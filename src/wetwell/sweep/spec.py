@@ -96,7 +96,8 @@ class MpcJobSpec(_Strict):
     ``uncertainty``: how the probabilistic rows are used; ``start_cost_kwh``: the price of a
     pump start [kWh]; ``alarm_margin_m``: the planning margin below the alarm level [m] (None:
     one level-grid step, the DP's default); ``replan_every_steps``; ``horizon_steps`` (None: the
-    forecast's horizon).
+    forecast's horizon); ``prices``: plan on the station's tariff (each episode's prices as known
+    at each step; the station file needs a ``tariff:``), else on energy.
     """
 
     uncertainty: Literal["median", "upper", "scenarios"] = "upper"
@@ -104,6 +105,7 @@ class MpcJobSpec(_Strict):
     alarm_margin_m: float | None = Field(None, ge=0)
     replan_every_steps: int = Field(1, ge=1)
     horizon_steps: int | None = Field(None, ge=1)
+    prices: bool = False
 
 
 class JobSpec(_Strict):
@@ -340,6 +342,11 @@ def resolve_job(flat: dict[str, Any], axes: dict[str, Any], root: Path, source: 
             raise ConfigError(
                 f"{source}: job {_axis_label(axes)!r} has controller 'mpc' on source 'toy'; MPC plans on "
                 "a fitted emulator: give source: emulator (data:, emulator:) or source: pipeline"
+            )
+        if js.mpc.prices and station.tariff is None:
+            raise ConfigError(
+                f"{source}: job {_axis_label(axes)!r} has mpc.prices: true but station {station.name!r} "
+                f"({station_path}) has no tariff:; add one (docs/tariffs.md) or drop mpc.prices"
             )
         # a PPO job's identity is unchanged; an MPC job's holds no PPO settings (they do not apply)
         del config["ppo"], config["env_options"]

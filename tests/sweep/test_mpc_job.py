@@ -146,6 +146,9 @@ def test_an_mpc_job_can_plan_on_the_tariff(folders: tuple[Path, Path], tmp_path:
     got = {
         j.config["mpc"]["prices"]: run_job(j, tmp_path / j.job_id)["eval"] for j in (energy_job, priced_job)
     }
-    print("MPC-job costs", {k: (v["cost"], v["energy_kwh"], v["alarms"]) for k, v in got.items()})
+    # measured: 901.2 → 897.6 EUR (−0.4 %) for 0.8 % more energy; the plan sees only the forecast's 40 min
     assert got[False]["cost"] > 0 and got[True]["cost"] < got[False]["cost"], got
+    assert (
+        got[True]["energy_kwh"] > got[False]["energy_kwh"]
+    )  # the shift costs energy: lower levels lift higher
     assert got[True]["alarms"] <= got[False]["alarms"] + 2

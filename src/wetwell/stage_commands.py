@@ -25,6 +25,32 @@ class Forecasts(StrEnum):
     all = "all"
 
 
+class Objective(StrEnum):
+    energy = "energy"
+    cost = "cost"
+
+
+def train_layout(
+    emulator_dir: Path, data_dir: Path, variant: str, clock: bool, price_steps: int | None
+) -> Any | None:
+    """The observation layout ``--clock`` / ``--price-steps`` ask for (None: the standard one).
+
+    :meth:`wetwell.observation.ObsLayout.standard` of the emulator's station, with the
+    forecast horizon the episode bank will have (the file's for ``probabilistic``).
+    """
+    if not clock and price_steps is None:
+        return None
+    from wetwell.emulator.episodes import DEFAULT_HORIZON, read_forecasts
+    from wetwell.emulator.model import load_emulator
+    from wetwell.observation import ObsLayout
+
+    station = load_emulator(emulator_dir).station
+    horizon = {"none": 0, "perfect": DEFAULT_HORIZON}.get(variant)
+    if horizon is None:
+        horizon = read_forecasts(data_dir)[1]
+    return ObsLayout.standard(station, variant, horizon, clock=clock, price_steps=price_steps)
+
+
 def _parse_sets(sets: list[str]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for item in sets:
@@ -60,6 +86,21 @@ def register(app: typer.Typer) -> None:
         accept_unfit: bool = typer.Option(
             False, "--accept-unfit", help="train even on an emulator its fitness checks call unfit"
         ),
+        objective: Objective | None = typer.Option(
+            None,
+            "--objective",
+            help="what the reward's power term weighs: energy (the paper) or cost at the station's tariff "
+            "(shortcut for --set reward.objective=…; docs/tariffs.md)",
+        ),
+        clock: bool = typer.Option(
+            False, "--clock", help="observe the local time of day (tod_sin, tod_cos; the tariff's zone)"
+        ),
+        price_steps: int | None = typer.Option(
+            None,
+            "--price-steps",
+            min=0,
+            help="observe the energy price of this step and the next P as published (price_k0 … price_kP)",
+        ),
     ) -> None:
         """Train the PPO controller (DIGEST §6) on the learned emulator; writes RUN_DIR."""
         from wetwell.control.ppo.train import PPOConfig, train
@@ -71,6 +112,12 @@ def register(app: typer.Typer) -> None:
                 overrides["iterations"] = iterations
             if seed is not None:
                 overrides["seed"] = seed
+            if objective is not None:
+                overrides["reward.objective"] = objective.value
+            if toy and (clock or price_steps is not None):
+                raise ConfigError(
+                    "--clock and --price-steps need the emulator's episodes (timestamps); not --toy"
+                )
             cfg = (
                 PPOConfig.from_yaml(config, overrides)
                 if config is not None
@@ -85,8 +132,13 @@ def register(app: typer.Typer) -> None:
                     from wetwell.emulator.checks import require_fit
 
                     require_fit(emulator, accept_unfit)  # emulator.json → fitness (issue 15)
+                options: dict[str, Any] = {}
+                if not toy and emulator is not None and data is not None:
+                    layout = train_layout(emulator, data, variant, clock, price_steps)
+                    if layout is not None:
+                        options["layout"] = layout
                 env, eval_env = build_envs(
-                    cfg, toy=toy, data_dir=data, emulator_dir=emulator, forecasts=variant
+                    cfg, toy=toy, data_dir=data, emulator_dir=emulator, forecasts=variant, **options
                 )
                 watch = None
                 if not toy and getattr(getattr(env, "core", None), "emulator", None) is not None:
@@ -99,6 +151,8 @@ def register(app: typer.Typer) -> None:
                 summary = {
                     "run": str(run_dir),
                     "forecasts": variant,
+                    "objective": cfg.reward.objective,
+                    "time_features": [n for n in env.obs_names if n.startswith(("tod_", "price_k"))],
                     "iterations": result.iterations,
                     "env_steps": result.env_steps,
                     "steps_per_s": round(result.steps_per_s),

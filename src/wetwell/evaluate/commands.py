@@ -50,6 +50,27 @@ def headline_table(doc: dict, side: str = "emulator") -> Table:
     return table
 
 
+def money_table(doc: dict, side: str = "emulator") -> Table:
+    """The report's money table of one side (``evaluation.json → money``), empty columns left out."""
+    from wetwell.evaluate.report import MONEY_BRIEF, money_rows
+
+    headers, rows = money_rows(doc["money"], side, MONEY_BRIEF, labels=False)
+    table = Table(title=f"money and motors, on the {side}")
+    for h in headers:
+        table.add_column(h, justify="left" if h == "scenario" else "right", no_wrap=h == "scenario")
+    for r in rows:
+        table.add_row(*(_cell(v) for v in r))
+    return table
+
+
+def _cell(v: object) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, float):
+        return f"{v:,.3g}" if abs(v) < 1000 else f"{v:,.0f}"
+    return str(v)
+
+
 def print_warnings(console: Console, doc: dict) -> None:
     """The report's warnings (an unfit emulator, runs outside its envelope), in red."""
     for w in doc.get("warnings", []):
@@ -125,5 +146,8 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(2) from None
         console.print(headline_table(doc, "emulator"))
         console.print(headline_table(doc, "plant"))
+        if "money" in doc:
+            console.print(money_table(doc, "emulator"))
+            console.print(money_table(doc, "plant"))
         print_warnings(console, doc)
         console.print(f"report: {out / 'index.html'} and {out / 'evaluation.json'}")

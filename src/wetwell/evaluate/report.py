@@ -25,7 +25,15 @@ import pandas as pd  # noqa: E402
 
 from wetwell.config import Station  # noqa: E402
 from wetwell.emulator.checks import FITNESS_THRESHOLDS, unfit_message  # noqa: E402
-from wetwell.evaluate.kpis import FIGURES, EpisodeResult, figures, quartiles, saving_captured  # noqa: E402
+from wetwell.evaluate.kpis import (  # noqa: E402
+    FIGURES,
+    MONEY_FIGURES,
+    EpisodeResult,
+    figures,
+    money_figures,
+    quartiles,
+    saving_captured,
+)
 from wetwell.evaluate.scenarios import TestEpisode  # noqa: E402
 
 #: DIGEST §7: the paper's test set (90 days), its emulator. Alarms as q25/q50/q75 where given.
@@ -79,7 +87,151 @@ SCENARIO_LABELS = {
     "mpc_probabilistic": "MPC, probabilistic forecasts",
     "mpc_perfect": "MPC, perfect forecasts",
     "optimum": "perfect-information optimum",
+    "optimum_cost": "perfect-information optimum, minimising cost",
+    "constrained_optimum": "constrained optimum (motor limits kept)",
+    "constrained_optimum_cost": "constrained optimum (motor limits kept), minimising cost",
 }
+
+#: Columns of the money table: key in the money figures, header, format.
+MONEY_COLUMNS: tuple[tuple[str, str], ...] = (
+    ("cost", "cost"),
+    ("cost_per_m3", "cost/m³"),
+    ("cost_vs_rules_pct", "cost vs rules [%]"),
+    ("saving_captured_constrained", "saving captured (constrained optimum)"),
+    ("starts_per_pump_day_mean", "starts/pump/day"),
+    ("starts_per_pump_day_max", "starts/pump/day (worst pump)"),
+    ("worst_hour_starts", "worst hour's starts"),
+    ("shortest_run_s", "shortest run [min]"),
+    ("shortest_rest_s", "shortest rest [min]"),
+    ("run_hour_spread_h", "run-hour spread [h]"),
+    ("cleanouts_done", "clean-outs done"),
+    ("cleanouts_missed", "clean-outs missed"),
+    ("limit_violations", "limit violations"),
+    ("outflow_limit_steps", "steps above the outflow limit"),
+)
+
+
+def has_money(station: Station) -> bool:
+    """Whether the station file prices energy or limits its motors, well or outflow (docs/tariffs.md)."""
+    return (
+        station.tariff is not None
+        or station.has_motor_limits
+        or station.cleanout is not None
+        or station.outflow_max_m3h is not None
+    )
+
+
+def money_section(
+    station: Station, results: dict[str, dict[str, list[EpisodeResult]]], run_dirs: dict[str, Path]
+) -> dict[str, Any]:
+    """``evaluation.json → money``: :data:`~wetwell.evaluate.kpis.MONEY_FIGURES` per scenario and side.
+
+    Beside them ``cost_vs_rules_pct`` (cost saved against the same side's rules) and
+    ``saving_captured_constrained``: (rules − this) / (rules − constrained optimum), on cost
+    against ``constrained_optimum_cost`` where the station has a tariff, else on energy against
+    ``constrained_optimum`` (the unconstrained optimum where the station has no motor limits).
+    ``agents_objective``: what each agent's reward weighed (its ``reward.json``).
+    """
+    from wetwell.reward import load_reward
+
+    priced = station.tariff is not None
+    on = "cost" if priced else "energy"
+    ref_name = next(
+        (
+            n
+            for n in (
+                ("constrained_optimum_cost", "optimum_cost") if priced else ("constrained_optimum", "optimum")
+            )
+            if n in results
+        ),
+        None,
+    )
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    energy: dict[str, dict[str, float]] = {}
+    for name, sides in results.items():
+        out[name] = {}
+        for side, rs in sides.items():
+            out[name][side] = money_figures(station, rs)
+            energy.setdefault(name, {})[side] = float(sum(r.energy_kwh.sum() for r in rs))
+    for side in ("emulator", "plant"):
+        rules = out.get("rules", {}).get(side)
+        for name, per_side in out.items():
+            f = per_side.get(side)
+            if f is None:
+                continue
+            f["cost_vs_rules_pct"] = (
+                100.0 * (rules["cost"] - f["cost"]) / rules["cost"]
+                if rules is not None and f["cost"] is not None and rules["cost"]
+                else None
+            )
+            f["saving_captured_constrained"] = None
+            if rules is None or ref_name is None or side not in out[ref_name]:
+                continue
+            if priced:
+                costs = (f["cost"], rules["cost"], out[ref_name][side]["cost"])
+                if all(c is not None for c in costs):
+                    f["saving_captured_constrained"] = saving_captured(*costs)
+            else:
+                f["saving_captured_constrained"] = saving_captured(
+                    energy[name][side], energy["rules"][side], energy[ref_name][side]
+                )
+    return {
+        "currency": station.tariff.currency if station.tariff is not None else None,
+        "tariff": station.tariff is not None,
+        "motor_limits": station.has_motor_limits,
+        "cleanout": station.cleanout is not None,
+        "outflow_max_m3h": station.outflow_max_m3h,
+        "saving_captured_on": on,
+        "saving_captured_against": ref_name,
+        "agents_objective": {
+            f"ppo_{v}": load_reward(rd, station).weights.objective for v, rd in run_dirs.items()
+        },
+        "figures": list(MONEY_FIGURES),
+        "scenarios": out,
+    }
+
+
+#: The money columns the CLI prints (the report has them all).
+MONEY_BRIEF = (
+    "cost",
+    "cost_vs_rules_pct",
+    "saving_captured_constrained",
+    "starts_per_pump_day_max",
+    "worst_hour_starts",
+    "shortest_run_s",
+    "cleanouts_done",
+    "cleanouts_missed",
+    "limit_violations",
+    "outflow_limit_steps",
+)
+
+
+def money_rows(
+    money: dict[str, Any], side: str, keys: Sequence[str] | None = None, labels: bool = True
+) -> tuple[list[str], list[list[Any]]]:
+    """The money table of one side: headers and rows, without a column that is empty for every
+    scenario. ``keys``: the columns to consider (default all); ``labels``: scenarios by their
+    long label (else by their key)."""
+    figs = {n: s[side] for n, s in money["scenarios"].items() if side in s}
+    keep = [
+        (k, h)
+        for k, h in MONEY_COLUMNS
+        if (keys is None or k in keys) and any(f.get(k) is not None for f in figs.values())
+    ]
+    cur = money.get("currency")
+    headers = ["scenario", *(f"{h} [{cur}]" if k == "cost" and cur else h for k, h in keep)]
+    rows = []
+    for name, f in figs.items():
+        row: list[Any] = [SCENARIO_LABELS.get(name, name) if labels else name]
+        for k, _ in keep:
+            v = f.get(k)
+            if v is not None and k in ("shortest_run_s", "shortest_rest_s"):
+                v = float(v) / 60.0
+            if v is not None and k == "cost_vs_rules_pct":
+                v = f"{v:+.1f} %"
+            row.append(v)
+        rows.append(row)
+    return headers, rows
 
 
 def scenario_figures(
@@ -305,6 +457,30 @@ def _table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
     return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
 
 
+def _money_section_html(money: dict[str, Any]) -> str:
+    """Money and motors: cost, starts, runs and rests, clean-outs, limit violations, per side."""
+    parts = []
+    if money["tariff"]:
+        against = money["saving_captured_against"]
+        objectives = ", ".join(
+            f"{SCENARIO_LABELS.get(k, k)}: {v}" for k, v in money["agents_objective"].items()
+        )
+        parts.append(
+            f"<p>Cost at the station's tariff ({html.escape(str(money['currency']))}). The saving captured is "
+            f"(rules − scenario) / (rules − {html.escape(SCENARIO_LABELS.get(against, str(against)))}) on cost. "
+            f"The agents were trained on: {html.escape(objectives) if objectives else 'no agents'}.</p>"
+        )
+    if money["motor_limits"]:
+        parts.append(
+            "<p>Limit violations are replayed from each run's command log against the pumps' limits "
+            "(they must be 0 for every controller but the unconstrained optima).</p>"
+        )
+    for side in ("emulator", "plant"):
+        headers, rows = money_rows(money, side)
+        parts.append(f"<h3>on the {side}</h3>" + _table(headers, rows))
+    return "<h2>Money and motors</h2>" + "".join(parts)
+
+
 def _sweep_section(sweep_dir: Path, doc: dict[str, Any], out: Path) -> str:
     """The trade-off of a reward sweep: Pareto figure (rules and optimum from ``doc``) and table."""
     from wetwell.sweep.plots import pareto_figure
@@ -390,6 +566,8 @@ def write_report(
         "training_quartiles": training_quartiles(run_dirs),
         "paper": PAPER_TABLE,
     }
+    if has_money(station):  # without a tariff or limits the report stays as it was
+        doc["money"] = money_section(station, results, run_dirs)
     tmp = out / "evaluation.json.tmp"
     tmp.write_text(json.dumps(doc, indent=2, default=float) + "\n")
     tmp.replace(out / "evaluation.json")
@@ -477,6 +655,7 @@ def write_report(
         for k, v in tq.items()
     ]
     extra = "" if sweep_dir is None else _sweep_section(Path(sweep_dir), doc, out)
+    money_html = "" if "money" not in doc else _money_section_html(doc["money"])
     page = f"""<!doctype html><html><head><meta charset="utf-8"><title>wetwell evaluation — {html.escape(station.name)}</title>
 <style>body{{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;color:#222}}table{{border-collapse:collapse;margin:0.5em 0 1.5em}}
 td,th{{border:1px solid #ccc;padding:3px 8px;text-align:right}}th{{background:#f2f2f2}}td:first-child{{text-align:left}}img{{max-width:100%}}</style></head><body>
@@ -495,6 +674,7 @@ left in the tank at each episode's end (priced at the scenario's own kWh/m³).</
 episodes here. Compare the relative columns.</p>
 {_table(["scenario", "paper alarms", "paper MWh", "paper vs rules", "paper level", "our alarm records", "our MWh", "our vs rules", "our level"], paper_rows)}
 <h2>All figures</h2>{side_tables}
+{money_html}
 <h2>Model versus plant</h2>
 <p>The same controllers on the learned emulator and on the physics; the gap is what a utility would see between the model and the real station.</p>
 {_table(["scenario", "MWh emulator", "MWh plant", "plant vs emulator", "alarms emulator", "alarms plant", "level emulator / plant"], gap_rows)}

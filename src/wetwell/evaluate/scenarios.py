@@ -9,7 +9,12 @@ the service's tag map and today's rules as the fallback, exactly as
 policies unsupervised, ``mpc_probabilistic`` / ``mpc_perfect`` (model-predictive control
 planning on the learned emulator — the only model a real station has — against the
 probabilistic or the perfect forecasts, under the same supervisor; :class:`MpcSettings`), and
-``optimum`` (the perfect-information optimum solved on the same model it runs on). Each runs
+``optimum`` (the perfect-information optimum solved on the same model it runs on). A station
+with motor limits adds ``constrained_optimum`` (:mod:`wetwell.control.constrained`: the
+optimum whose schedule honours them); one with a tariff adds ``optimum_cost`` and
+``constrained_optimum_cost``, the same optima minimising cost at the tariff's step prices
+instead of energy. Every step's start time and, with a tariff, its prices as published
+(:func:`wetwell.tariff.price_rows`) reach the controllers' observations. Each runs
 on the test
 episodes, full length, from their recorded initial level, with their recorded intake and
 pump availability — on the emulator (``EmulatorPlant``) and on the virtual station's
@@ -28,6 +33,7 @@ import pandas as pd
 
 from wetwell.config import Station
 from wetwell.control.base import Controller, Observation, PumpCommand
+from wetwell.control.constrained import ConstrainedOptimum, ConstrainedOptimumController
 from wetwell.control.mpc import ModelPredictiveController, Uncertainty, supervised_margin_m
 from wetwell.control.optimum import OptimumController, PerfectInformationOptimum, StepModel
 from wetwell.control.ppo.policy import load_policy, load_policy_controller
@@ -40,10 +46,11 @@ from wetwell.emulator.model import Emulator
 from wetwell.emulator.plant import EmulatorPlant, EmulatorStepModel
 from wetwell.errors import ModelError
 from wetwell.evaluate.kpis import EpisodeResult
-from wetwell.observation import variant_of
+from wetwell.observation import ObsLayout, variant_of
 from wetwell.plant import Plant
 from wetwell.station.plant import PhysicsStepModel, VirtualStation
 from wetwell.station.simulate import run_closed_loop
+from wetwell.tariff import PriceBook, price_rows
 
 FloatArray = npt.NDArray[np.float64]
 SIDES = ("emulator", "plant")
@@ -153,17 +160,32 @@ def load_test_episodes(
     return out
 
 
-def history_result(ep: TestEpisode, station: Station) -> EpisodeResult:
+def history_result(ep: TestEpisode, station: Station, book: PriceBook | None = None) -> EpisodeResult:
     """The record itself: recorded levels, and the recorded power over each step."""
     dt_h = station.step_s / 3600.0
     p = ep.power_kw[:-1]
+    prices = episode_prices(station, ep, 0, book)
     return EpisodeResult(
         level_m=ep.level_m,
         energy_kwh=p.sum(axis=1) * dt_h,
         outflow_m3h=np.nan_to_num(ep.outflow_m3h[:-1]),
         power_kw=p,
         overflow_m3=None,
+        price_per_kwh=None if prices is None else prices[:, 0],
+        start_utc=ep.timestamp[0],
+        online=ep.online[:-1],
     )
+
+
+def episode_prices(
+    station: Station, ep: TestEpisode, steps_ahead: int = 0, book: PriceBook | None = None
+) -> FloatArray | None:
+    """Per step of ``ep`` (N − 1, steps_ahead + 1) [currency/kWh]: the step's price and the next
+    ``steps_ahead`` as published at its start (:func:`wetwell.tariff.price_rows`); None without a tariff."""
+    if station.tariff is None:
+        return None
+    book = book if book is not None else PriceBook.of(station.tariff)
+    return price_rows(book, ep.timestamp[:-1], station.step_s, steps_ahead)
 
 
 def run_episode(
@@ -172,14 +194,29 @@ def run_episode(
     ep: TestEpisode,
     variant: str | None = None,
     estimates_spill: bool = True,
+    prices: FloatArray | None = None,
 ) -> EpisodeResult:
-    """One controller on one plant over one episode, from the recorded initial level."""
+    """One controller on one plant over one episode, from the recorded initial level.
+
+    The controller sees each step's start time (from the episode's timestamps) and, given
+    ``prices`` (:func:`episode_prices`), the prices as published then.
+    """
     st = plant.station
     n = ep.inflow_m3h.size - 1
     fc = ep.forecasts.get(variant) if variant else None
     forecast_fn: Callable[[int], FloatArray | None] | None = (lambda k: fc[k]) if fc is not None else None
+    price_fn: Callable[[int], FloatArray | None] | None = (
+        (lambda k: prices[k]) if prices is not None else None
+    )
     traj = run_closed_loop(
-        plant, controller, ep.inflow_m3h[:n], ep.online[:n], float(ep.level_m[0]), forecast_fn
+        plant,
+        controller,
+        ep.inflow_m3h[:n],
+        ep.online[:n],
+        float(ep.level_m[0]),
+        forecast_fn,
+        start_utc=ep.timestamp[0],
+        price_fn=price_fn,
     )
     power = traj[[st.pump_columns(i)[0] for i in range(st.n_pumps)]].to_numpy()
     return EpisodeResult(
@@ -189,6 +226,9 @@ def run_episode(
         power_kw=power,
         overflow_m3=traj["overflow_m3"].to_numpy() if estimates_spill else None,
         fallback=np.array(controller.fallback, dtype=bool) if isinstance(controller, Supervised) else None,
+        price_per_kwh=None if prices is None else prices[:n, 0],
+        start_utc=ep.timestamp[0],
+        online=ep.online[:n],
     )
 
 
@@ -307,7 +347,56 @@ def scenario_controllers(
         ),
         None,
     )
+    out.update(money_optima(station, models))
     return out
+
+
+def money_optima(
+    station: Station, models: dict[str, StepModel]
+) -> dict[str, tuple[Callable[[TestEpisode, str], Controller], str | None]]:
+    """The optima a station's money and motors add (module docstring): none without limits or tariff."""
+    out: dict[str, tuple[Callable[[TestEpisode, str], Controller], str | None]] = {}
+    book = PriceBook.of(station.tariff) if station.tariff is not None else None
+
+    def step_price(ep: TestEpisode) -> FloatArray | None:
+        rows = episode_prices(station, ep, 0, book) if book is not None else None
+        return None if rows is None else rows[:, 0]
+
+    if book is not None:
+        optima = {side: PerfectInformationOptimum(m) for side, m in models.items()}
+        out["optimum_cost"] = (
+            lambda ep, side: OptimumController(
+                optima[side], ep.inflow_m3h[:-1], ep.online[:-1], float(ep.level_m[0]), step_price(ep)
+            ),
+            None,
+        )
+    if station.has_motor_limits:
+        constrained = {side: ConstrainedOptimum(m) for side, m in models.items()}
+        out["constrained_optimum"] = (
+            lambda ep, side: ConstrainedOptimumController(
+                constrained[side], ep.inflow_m3h[:-1], ep.online[:-1]
+            ),
+            None,
+        )
+        if book is not None:
+            out["constrained_optimum_cost"] = (
+                lambda ep, side: ConstrainedOptimumController(
+                    constrained[side], ep.inflow_m3h[:-1], ep.online[:-1], step_price(ep)
+                ),
+                None,
+            )
+    return out
+
+
+def price_steps_needed(station: Station, runs: dict[str, PolicyRun]) -> int:
+    """The most prices ahead any run's policy reads (its ``price_k…`` columns less this step's); 0 for none."""
+    need = 0
+    for run in runs.values():
+        layout = ObsLayout.for_names(station, load_policy(run.run_dir / "policy").meta.obs_names)
+        cols = layout.slices.get("price")
+        if cols is not None:
+            need = max(need, cols.stop - cols.start - 1)
+    return need
 
 
 def run_scenarios(
@@ -320,15 +409,18 @@ def run_scenarios(
     mpc: MpcSettings | None = None,
 ) -> ScenarioRuns:
     """Every scenario on every test episode, on both sides (:class:`ScenarioRuns`)."""
-    out = ScenarioRuns({"history": {"plant": [history_result(e, station) for e in episodes]}})
+    book = PriceBook.of(station.tariff) if station.tariff is not None else None
+    out = ScenarioRuns({"history": {"plant": [history_result(e, station, book) for e in episodes]}})
+    ahead = price_steps_needed(station, runs) if book is not None else 0
+    prices = [episode_prices(station, ep, ahead, book) if book is not None else None for ep in episodes]
     for name, (make, variant) in scenario_controllers(station, emulator, runs, limits, mpc).items():
         out.results[name] = {}
         for side in SIDES:
             rs = []
-            for ep in episodes:
+            for ep, ep_prices in zip(episodes, prices, strict=True):
                 plant: Plant = EmulatorPlant(emulator) if side == "emulator" else VirtualStation(station)
                 ctl = make(ep, side)
-                res = run_episode(plant, ctl, ep, variant, estimates_spill=side == "plant")
+                res = run_episode(plant, ctl, ep, variant, estimates_spill=side == "plant", prices=ep_prices)
                 rs.append(res)
                 if side == "emulator" and emulator.envelope is not None:
                     share = envelope_share(emulator, res.level_m[:-1], res.power_kw, res.outflow_m3h)

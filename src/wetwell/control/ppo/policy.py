@@ -29,7 +29,7 @@ from __future__ import annotations
 import json
 import re
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -314,7 +314,11 @@ def load_policy_controller(path: str | Path, station: Station) -> PolicyControll
     The controller encodes each :class:`Observation` with the one observation layout
     (:class:`wetwell.observation.ObsLayout`) its ``obs_names`` describe, the layout the
     environments trained it on; a policy for another station or layout is refused by
-    :func:`load_policy`.
+    :func:`load_policy`. A policy that reads prices (``price_k0 … price_kP``, ``wetwell train
+    --price-steps P``) takes the first P + 1 of the observation's ``price_per_kwh``; where the
+    caller gives fewer (the service gives as many as its forecast's horizon), they are read
+    from the station's tariff as published at ``time_utc`` (:func:`wetwell.tariff.prices_ahead`,
+    the rule every caller uses).
     """
     from wetwell.observation import ObsLayout
 
@@ -323,4 +327,29 @@ def load_policy_controller(path: str | Path, station: Station) -> PolicyControll
         p = p / "policy"
     policy = load_policy(p, station=station)
     layout = ObsLayout.for_names(station, policy.meta.obs_names)
-    return PolicyController(policy, layout.encode, layout.names)
+    encode: Callable[[Observation], Array] = layout.encode
+    cols = layout.slices.get("price")
+    if cols is not None and station.tariff is not None:
+        encode = _with_prices(layout.encode, station, cols.stop - cols.start)
+    return PolicyController(policy, encode, layout.names)
+
+
+def _with_prices(
+    encode: Callable[[Observation], Array], station: Station, width: int
+) -> Callable[[Observation], Array]:
+    """``encode`` fed exactly ``width`` prices: this step's and the next ``width − 1`` (see above)."""
+    from wetwell.tariff import PriceBook, prices_ahead
+
+    book = PriceBook.of(station.tariff) if station.tariff is not None else None
+
+    def fed(obs: Observation) -> Array:
+        have = None if obs.price_per_kwh is None else np.asarray(obs.price_per_kwh, dtype=float)
+        if have is not None and have.shape[0] >= width:
+            prices = have[:width]
+        elif obs.time_utc is not None and book is not None:
+            prices = prices_ahead(book, obs.time_utc, station.step_s, width - 1)[0]
+        else:
+            return encode(obs)  # the layout's own error names what is missing
+        return encode(replace(obs, price_per_kwh=prices))
+
+    return fed

@@ -25,6 +25,14 @@ staged in and out around it:
   ``every_h − 24 h + window length`` have passed — the set-point becomes ``cleanout.level_m``
   until the level reaches it (:func:`wetwell.alarm.cleaned`); the window reads the local time
   of ``Observation.time_utc`` (the tariff's zone, else UTC) and is ignored without one;
+* outflow limit (``outflow_max_m3h``, what the downstream plant accepts): below
+  ``levels.alarm_m`` the output is cut to keep the outflow under it
+  (:class:`~wetwell.control.outflow.OutflowCap`, the reckoning the supervisor uses: the
+  modulating pumps slow down, and a pump stops only if all at their minimum are still above —
+  the fixed-speed pump first, a pump its minimum run holds never); while the output is cut no
+  further pump is staged in (it would only be slowed back). At or above the alarm level, and
+  while the high-level interlock holds, the cap is lifted: overflow protection beats the
+  plant's limit; and a motor's minimum run beats it too (the cut comes after the limits);
 * high-level interlock (``rules.high_level_all_on_m``, optional): at or above it every
   online pump runs at maximum, as a high-level float switch does, until the level falls
   below ``rules.high_level_off_m``; it overrides the output only — the PI law and the
@@ -43,6 +51,7 @@ from wetwell.alarm import cleaned
 from wetwell.config import Station
 from wetwell.control.base import Observation, PumpCommand
 from wetwell.control.limits import MotorLimiter
+from wetwell.control.outflow import OutflowCap
 
 _EPS_HZ = 1e-6
 
@@ -57,6 +66,7 @@ class RuleController:
         self.cleaning = False  # a clean-out (pump-down) is under way
         self.starts = 0
         self.cleanouts = 0
+        self.capped = False  # the last output was cut to the outflow limit
 
     def reset(self, station: Station) -> None:
         self._station = station
@@ -88,6 +98,8 @@ class RuleController:
         self.cleaning = False
         self.cleanouts = 0
         self._since_clean_s = 0.0  # the history before reset is unknown: counted from the start
+        self._cap = OutflowCap.of(station)
+        self.capped = False
 
     # ------------------------------------------------------------------ staging
     def _may(self) -> tuple[np.ndarray, np.ndarray]:
@@ -182,7 +194,8 @@ class RuleController:
             self._integral_hz += r.ki_hz_per_m_s * error_m * dt
         self._integral_hz = min(max(self._integral_hz, self._f_lo - 10.0), self._f_hi + 10.0)
 
-        self._at_max_s = self._at_max_s + dt if (f_mod >= self._f_hi - _EPS_HZ and error_m > 0) else 0.0
+        at_max = f_mod >= self._f_hi - _EPS_HZ and error_m > 0 and not self.capped
+        self._at_max_s = self._at_max_s + dt if at_max else 0.0
         self._at_min_s = self._at_min_s + dt if (f_mod <= self._f_lo + _EPS_HZ and error_m < 0) else 0.0
         if self._at_max_s >= r.start_delay_s:
             nxt = self._start_candidate(online)
@@ -205,7 +218,10 @@ class RuleController:
             if self.interlock:  # an override of the output only: the PI and the staging run on
                 may_start, _ = self._may()
                 freq = np.where(online & ((freq > 0) | may_start), self._full_hz, 0.0)
-        return PumpCommand(freq_hz=self._within_motor_limits(freq, online))
+        freq = self._within_motor_limits(freq, online)
+        if self._cap is not None:  # last: it sees every pump the limits hold on
+            freq = self._within_outflow_cap(freq, obs, online)
+        return PumpCommand(freq_hz=freq)
 
     def _within_motor_limits(self, freq: np.ndarray, online: np.ndarray) -> np.ndarray:
         """The output with what the limiter forbids undone: a pump the interlock's release (or
@@ -221,6 +237,28 @@ class RuleController:
                 else (self._min_hz[i] if self._is_vfd[i] else self._rated_hz[i])
             )
         return out
+
+    def _within_outflow_cap(self, freq: np.ndarray, obs: Observation, online: np.ndarray) -> np.ndarray:
+        """The output cut to the outflow limit (module docstring); a pump the cut stops leaves the staging."""
+        cap = self._cap
+        assert cap is not None
+        self.capped = False
+        if self.interlock or not cap.applies(obs.level_m) or not np.isfinite(obs.inflow_m3h):
+            return freq
+        speed = cap.speeds(freq, False, online, obs.level_m)
+        _, may_stop = self._may()
+        # fixed-speed first, then in start order (running longest first), then what the limits hold on
+        fixed = [i for i in self.running if not self._is_vfd[i]]
+        order = fixed + [i for i in self.running if self._is_vfd[i]]
+        order += [i for i in range(len(freq)) if freq[i] > 0 and i not in order]
+        new, stopped, cut = cap.cut(speed, obs.level_m, obs.inflow_m3h, may_stop, order)
+        if not cut:
+            return freq
+        self.capped = True
+        for i in np.flatnonzero(stopped):
+            if int(i) in self.running:
+                self._stop(int(i))
+        return np.where(new > 0, np.where(self._is_vfd, new * self._rated_hz, self._rated_hz), 0.0)
 
     # ------------------------------------------------------------------ clean-out
     def _setpoint_m(self, obs: Observation, st: Station) -> float:

@@ -23,6 +23,13 @@ DIGEST §2) and guarantees two things, whatever the inputs:
    :attr:`Decision.limited` (``motor_limit:<pump>:start_refused:<limit>``,
    ``motor_limit:<pump>:stop_held:min_run_s``), which the service logs. The one exception:
    at or below ``levels.bottom_m`` every pump stops, whatever its run time.
+   **The outflow limit** (``outflow_max_m3h``, what the downstream plant accepts) is kept the
+   same way on whatever is sent, by the one reckoning the rules use
+   (:class:`~wetwell.control.outflow.OutflowCap`: the pump curves at the highest level the step
+   can reach): a command above it has its variable-speed pumps slowed, and if need be pumps
+   stopped (only those their minimum run lets stop), named ``outflow_max:<m³/h>><cap>m3h`` in
+   :attr:`Decision.limited` (``limit:outflow_max:…`` in the service's log). At or above
+   ``levels.alarm_m`` the cap is lifted: overflow protection beats the plant's limit.
 4. **Low-level guard.** When the level, or the level one step ahead at its last step's rate
    of fall, is at or below ``levels.band_low_m + low_guard_above_band_m``, the fallback
    takes over as well (it releases ``guard_release_m`` higher), and whatever is sent
@@ -52,6 +59,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from wetwell.config import Station
 from wetwell.control.base import Controller, FloatArray, Observation, PumpCommand
 from wetwell.control.limits import MotorLimiter, running_of
+from wetwell.control.outflow import LIMIT_NAME as OUTFLOW_LIMIT
+from wetwell.control.outflow import OutflowCap
 from wetwell.errors import ConfigError
 
 #: Reasons recorded in :attr:`Decision.reasons` (a prefix, then ``:detail``).
@@ -197,6 +206,7 @@ class SafetySupervisor:
         self._last_fallback: PumpCommand | None = None
         self._motors = MotorLimiter(station, 1) if station.has_motor_limits else None
         self._motors_started = False
+        self._cap = OutflowCap.of(station)
         self._names = tuple(p.name for p in station.pumps)
         self.last = None
 
@@ -300,7 +310,10 @@ class SafetySupervisor:
             )
         if self._motors is not None:
             limited = list(limited)
-            command = self._motor_limits(command, obs, limited)
+            command = self._motor_limits(command, obs, limited)  # the outflow cap within
+        elif self._cap is not None:
+            limited = list(limited)
+            command = self._outflow_cap(command, obs, limited)
         self._last_sent = command
         decision = Decision(
             step=obs.step,
@@ -462,8 +475,35 @@ class SafetySupervisor:
                 v[i] = max(self._stop_frac, 1e-3) if self._is_vfd[i] else 1.0
             else:
                 v[i] = self._min_hz[i] if self._is_vfd[i] else self._rated_hz[i]
+        out = PumpCommand(power_frac=v) if is_power else PumpCommand(freq_hz=v)
+        if self._cap is not None and not at_bottom:
+            # the cap may stop only what the motor limits let stop (a held stop stays held)
+            may_stop = ~motors.running[0] | motors.allowed()[1][0]
+            out = self._outflow_cap(out, obs, notes, may_stop)
+            run = running_of(out.values, is_power, self._is_vfd, self._stop_frac)[None, :] & online[None, :]
         motors.commit(run)
-        return PumpCommand(power_frac=v) if is_power else PumpCommand(freq_hz=v)
+        return out
+
+    def _outflow_cap(
+        self, cmd: PumpCommand, obs: Observation, notes: list[str], may_stop: np.ndarray | None = None
+    ) -> PumpCommand:
+        """``cmd`` within ``outflow_max_m3h`` (:class:`~wetwell.control.outflow.OutflowCap`), the cut named."""
+        cap = self._cap
+        assert cap is not None
+        if not cap.applies(obs.level_m) or not math.isfinite(obs.inflow_m3h):
+            return cmd
+        is_power = cmd.power_frac is not None
+        online = self._online(obs, len(self._rated_kw))
+        level_m = cap.reckon_level_m(obs.level_m, obs.inflow_m3h)
+        speed = cap.speeds(cmd.values, is_power, online, level_m)
+        new, _, cut = cap.cut(speed, obs.level_m, obs.inflow_m3h, may_stop)
+        if not cut:
+            return cmd
+        notes.append(f"{OUTFLOW_LIMIT}:{cap.outflow_m3h(speed, level_m):.0f}>{cap.cap_m3h:.0f}m3h")
+        if is_power:
+            return PumpCommand(power_frac=cap.power_frac(new, level_m))
+        freq = np.where(new > 0, np.where(self._is_vfd, new * self._rated_hz, self._rated_hz), 0.0)
+        return PumpCommand(freq_hz=freq)
 
     def _hold(self, obs: Observation) -> PumpCommand:
         """The last command sent, re-limited; all stopped when there is none."""

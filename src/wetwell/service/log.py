@@ -92,13 +92,16 @@ def reward_terms(
     station: Station,
     reward: Reward | None = None,
     started: int = 0,
+    price_per_kwh: float | None = None,
 ) -> tuple[float, float, float]:
     """(r_level, r_power, reward) of one state (DIGEST §6).
 
     ``reward``: the :class:`wetwell.reward.Reward` the running policy was trained with
     (:func:`wetwell.reward.load_reward`), by default the paper's; ``started``: pumps started
-    on this step (its start price). ``r_level`` is R+ or R−, ``r_power`` = −ΣP / P_installed,
-    both unweighted; ``reward`` is the weighted sum. NaN where the level is NaN.
+    on this step (its start price); ``price_per_kwh``: the step's energy price, which a reward
+    of ``objective: cost`` (or with ``c_price``) weighs (None: NaN reward for such a one).
+    ``r_level`` is R+ or R−, ``r_power`` = −ΣP / P_installed, both unweighted; ``reward`` is
+    the weighted sum. NaN where the level is NaN.
     """
     rw = reward if reward is not None else Reward.for_station(station)
     total_kw = float(np.sum(power_kw))
@@ -106,7 +109,11 @@ def reward_terms(
     if not math.isfinite(level_m):
         return float("nan"), r_power, float("nan")
     r_level = rw.weights.r_plus if bool(rw.in_band(level_m)) else rw.weights.r_minus
-    step = StepOutcome(np.array([level_m]), np.array([total_kw]), np.array([started]))
+    if price_per_kwh is None and rw.weights.objective == "cost":
+        return float(r_level), r_power, float("nan")  # no price, no cost to weigh
+    price = None if price_per_kwh is None else np.array([float(price_per_kwh)])
+    energy = np.array([total_kw * station.step_s / 3600.0])
+    step = StepOutcome(np.array([level_m]), np.array([total_kw]), np.array([started]), energy, price)
     return float(r_level), r_power, float(rw(step)[0])
 
 

@@ -402,8 +402,9 @@ class ControlService:
         )
         if power_ok:
             self._last_power = power_now
+        price = None if obs.price_per_kwh is None else float(np.asarray(obs.price_per_kwh)[0])
         r_level, r_power, reward = reward_terms(
-            obs.level_m if level_ok else math.nan, obs.power_kw, self.station, self.reward, started
+            obs.level_m if level_ok else math.nan, obs.power_kw, self.station, self.reward, started, price
         )
         if not power_ok:
             r_power = reward = math.nan

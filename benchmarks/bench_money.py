@@ -1,6 +1,6 @@
 """Benchmark: money and motors on the virtual station — rules against both optima, energy and cost.
 
-    .venv/bin/python benchmarks/bench_money.py [--days 2] [--start 2024-01-15] [--seed 3]
+    .venv/bin/python benchmarks/bench_money.py [--days 2] [--start 2024-01-15] [--seed 3] [--only NAME ...]
 
 On the station with a two-rate tariff, motor limits and a daily clean-out
 (``stations/default_motors.yaml``), over ``--days`` of the virtual station's own intake from
@@ -9,7 +9,9 @@ On the station with a two-rate tariff, motor limits and a daily clean-out
 unconstrained optimum and the constrained optimum (``control/constrained.py``), each optimum
 minimising energy and minimising cost at the tariff. Figures from ``evaluate/kpis.py``
 (``figures`` and ``money_figures``). No PPO here: training is not part of this benchmark.
-Writes ``benchmarks/results/money.md``.
+Also the rules without the clean-out (what the pump-downs cost them). Writes
+``benchmarks/results/money.md``; ``--only`` runs the named scenarios and prints their table
+without writing it.
 """
 
 from __future__ import annotations
@@ -38,6 +40,9 @@ def main() -> None:
     ap.add_argument("--days", type=float, default=2.0)
     ap.add_argument("--start", default="2024-01-15")
     ap.add_argument("--seed", type=int, default=3)
+    ap.add_argument(
+        "--only", nargs="+", default=None, help="scenario names to run (the table is printed, not written)"
+    )
     args = ap.parse_args()
     st = load_station(default_station_path().parent / "default_motors.yaml")
     assert st.tariff is not None
@@ -54,6 +59,7 @@ def main() -> None:
     level0 = st.levels.setpoint_m
     scenarios = {
         "rules": lambda: RuleController(),
+        "rules, no clean-out": lambda: RuleController(),
         "rules, supervised": lambda: SafetySupervisor(RuleController(), RuleController(), SafetyLimits()),
         "optimum (energy)": lambda: OptimumController(
             PerfectInformationOptimum(model, **grid), q, online, level0
@@ -70,10 +76,16 @@ def main() -> None:
     }
     rows = []
     cols = [st.pump_columns(i)[0] for i in range(st.n_pumps)]
+    if args.only is not None:
+        unknown = sorted(set(args.only) - set(scenarios))
+        if unknown:
+            raise SystemExit(f"--only {unknown}: not a scenario; choose from {list(scenarios)}")
+        scenarios = {k: v for k, v in scenarios.items() if k in args.only}
     for name, make in scenarios.items():
         t0 = time.perf_counter()
         ctl = make()
-        traj = run_closed_loop(VirtualStation(st), ctl, q, online, level0, start_utc=start)
+        plant_st = st.model_copy(update={"cleanout": None}) if name == "rules, no clean-out" else st
+        traj = run_closed_loop(VirtualStation(plant_st), ctl, q, online, level0, start_utc=start)
         wall = time.perf_counter() - t0
         ep = EpisodeResult(
             level_m=np.r_[level0, traj["level_m"].to_numpy()],
@@ -110,6 +122,9 @@ def main() -> None:
             f"{m['starts_per_pump_day_max']:.1f} | {m['worst_hour_starts']} | "
             f"{'-' if run is None else f'{run / 60:.0f}'} | {m['cleanouts_done']} / {m['cleanouts_missed']} | {wall:.0f} |"
         )
+    if args.only is not None:
+        print("\n".join(lines[-(len(rows) + 2) :]))
+        return
     write_result("money", "\n".join(lines) + "\n")
 
 

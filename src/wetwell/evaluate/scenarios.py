@@ -425,7 +425,7 @@ def run_scenarios(
                 if side == "emulator" and emulator.envelope is not None:
                     share = envelope_share(emulator, res.level_m[:-1], res.power_kw, res.outflow_m3h)
                     out.outside_envelope.setdefault(name, []).append((share["any"], int(share["steps"])))
-                if isinstance(ctl, OptimumController) and ctl.plan is not None:
+                if name == "optimum" and isinstance(ctl, OptimumController) and ctl.plan is not None:
                     out.discretisation_kwh[side] += ctl.plan.discretisation_kwh
                 primary = ctl.supervisor.primary if isinstance(ctl, Supervised) else ctl
                 if isinstance(primary, ModelPredictiveController):

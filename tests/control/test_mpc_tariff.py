@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 
 from wetwell.config import Station, load_station
-from wetwell.control.base import Observation
+from wetwell.control.base import Observation, PumpCommand
 from wetwell.control.mpc import ModelPredictiveController
 from wetwell.station.intake import generate_intake
 from wetwell.station.plant import PhysicsStepModel, VirtualStation
@@ -70,12 +70,6 @@ def test_a_price_step_ahead_moves_pumping_to_the_cheap_hour():
         runs[name] = run_closed_loop(
             VirtualStation(st), mpc, q[:n], online, 6.0, fc, start_utc=t0, price_fn=feed
         )
-    # a run replaying records (observations without prices) feeds them instead: the same moves
-    fed = ModelPredictiveController(model, horizon_steps=horizon, replan_every_steps=2)
-    fed.price_feed = price_feed(book, t0, st.step_s, horizon)
-    runs["fed"] = run_closed_loop(VirtualStation(st), fed, q[:n], online, 6.0, fc)
-    cmd = [f"pump{i + 1}_command" for i in range(st.n_pumps)]
-    np.testing.assert_array_equal(runs["fed"][cmd].to_numpy(), runs["cost"][cmd].to_numpy())
     e, c = runs["energy"], runs["cost"]
     cost_e, cost_c = energy_cost(e["energy_kwh"], price), energy_cost(c["energy_kwh"], price)
     # the water left at the end is within a few cm for both, so the bills compare like for like
@@ -88,17 +82,25 @@ def test_a_price_step_ahead_moves_pumping_to_the_cheap_hour():
     assert c["energy_kwh"].sum() > e["energy_kwh"].sum()
 
 
-def test_the_evaluation_feeds_each_episode_its_prices():
-    """``wetwell evaluate`` replays records (no prices in them): on a station with a tariff its MPC
-    scenarios get the prices of each episode's own start, as the service's observation carries them."""
-    from wetwell.control.safety import SafetyLimits
-    from wetwell.evaluate.scenarios import Supervised, TestEpisode, priced_mpc_factory
+def test_the_evaluation_gives_each_episode_its_prices_over_the_horizon():
+    """``wetwell evaluate`` replays records: on a station with a tariff every controller's
+    observation carries the prices as published at each step of the episode's own time, as many
+    ahead as MPC's forecast horizon (the service's observation carries as many)."""
+    from wetwell.evaluate.scenarios import TestEpisode, episode_prices, price_steps_needed, run_episode
     from wetwell.tariff import prices_ahead
 
     st = two_rate_station()
-    mpc = ModelPredictiveController(PhysicsStepModel(st))
-    make = priced_mpc_factory(mpc, SafetyLimits(), st)
-    n, h = 5, 20
+    n, h = 6, 20
+    seen: list[np.ndarray] = []
+
+    class Recorder:
+        def reset(self, station):
+            pass
+
+        def act(self, obs):
+            seen.append(np.asarray(obs.price_per_kwh))
+            return PumpCommand(power_frac=np.zeros(st.n_pumps))
+
     for start in ("2024-02-12T06:00Z", "2024-02-13T22:30Z"):
         t = pd.date_range(start, periods=n, freq=pd.Timedelta(seconds=st.step_s))
         ep = TestEpisode(
@@ -111,9 +113,11 @@ def test_the_evaluation_feeds_each_episode_its_prices():
             timestamp=t,
             forecasts={"perfect": np.full((n, 1, h), 5000.0)},
         )
-        ctl = make(ep, "plant")
-        assert isinstance(ctl, Supervised) and ctl.supervisor.primary is mpc
-        assert mpc.price_feed is not None
+        ahead = price_steps_needed(st, {}, [ep])
+        assert ahead == h and price_steps_needed(st, {}) == 0  # without MPC: what the policies read
+        seen.clear()
+        run_episode(VirtualStation(st), Recorder(), ep, "perfect", prices=episode_prices(st, ep, ahead))
+        assert len(seen) == n - 1
         for k in (0, 3):
             want, _ = prices_ahead(PriceBook.of(st.tariff), t[k], st.step_s, h)
-            np.testing.assert_array_equal(mpc.price_feed(k), want)
+            np.testing.assert_array_equal(seen[k], want)

@@ -49,9 +49,10 @@ Without limits the planner is the unconstrained DP, move for move as before.
 as known), each step's energy is weighted by its price, as the optimum's ``cost`` objective
 does (:meth:`~wetwell.control.optimum.PerfectInformationOptimum.price_weights`); past the last
 price given the last is held, and the water left at the plan's end is priced at the plan's
-last step's price. Without prices the objective is energy. A run that replays records, whose
-observations carry no prices, sets :attr:`ModelPredictiveController.price_feed` (the step →
-the prices now and ahead as the service's observation would carry them).
+last step's price. Without prices the objective is energy. The observation is the one way
+prices reach it: the service fills them as published, and a replay of records passes them to
+the closed loop (``price_fn`` of :func:`wetwell.station.simulate.run_closed_loop`; the
+evaluation's :func:`wetwell.evaluate.scenarios.episode_prices`).
 
 ``docs/mpc.md`` compares them on the evaluation's test days. The DP needs no warm start: its
 cost is fixed by the grid (levels × actions × horizon, × combinations × hold steps under motor
@@ -62,7 +63,6 @@ at every step.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from typing import Literal
 
 import numpy as np
@@ -174,9 +174,6 @@ class ModelPredictiveController:
         self._plan_age = 0
         self._plan_online: BoolArray | None = None
         self._plan_weight = np.ones(1)  # price weight of each planned step (step 0: now)
-        #: step → prices [currency/kWh] now and ahead, for observations that carry none (None: off);
-        #: e.g. :func:`wetwell.tariff.price_feed` of an episode's start
-        self.price_feed: Callable[[int], FloatArray] | None = None
         # pump state under motor limits: the combination last seen running, steps seen in it
         self._seen_combo = -1
         self._seen_steps = 0
@@ -213,11 +210,9 @@ class ModelPredictiveController:
         self._seen_combo, self._seen_steps, self._seen_online = -1, 0, None
 
     def plan_prices(self, obs: Observation, n: int) -> FloatArray | None:
-        """(n,) price [currency/kWh] of each planned step (step 0: now) from ``obs.price_per_kwh``
-        (else :attr:`price_feed`), the last one held past its end; None without prices."""
+        """(n,) price [currency/kWh] of each planned step (step 0: now) from ``obs.price_per_kwh``,
+        the last one held past its end; None without prices."""
         given = obs.price_per_kwh
-        if given is None and self.price_feed is not None:
-            given = self.price_feed(obs.step)
         if given is None:
             return None
         p = np.asarray(given, dtype=float).reshape(-1)

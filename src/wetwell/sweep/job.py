@@ -216,20 +216,19 @@ def controller_evaluation(
     ``data_dir``, each from its recorded level with its recorded intake and pumps online, seeing
     the ``forecasts`` variant — the episodes and steps the PPO jobs' evaluation environment runs.
 
-    ``prices``: an MPC is fed each episode's prices as known at each step (the forecast's
-    horizon ahead, :func:`wetwell.tariff.price_feed`). Returns the ``eval`` figures of a result
+    ``prices``: the controller's observations carry each step's prices as known then, over the
+    forecast's horizon (:func:`wetwell.evaluate.scenarios.episode_prices`, as in the evaluation). Returns the ``eval`` figures of a result
     (alarm records and entries into alarm by :mod:`wetwell.alarm`, energy [kWh], steps, level
     mean and spread; ``reward`` NaN: no PPO reward applies; with a tariff, ``cost`` — the energy
     of each step at its price [currency]) and, for MPC, the CPU time of its plans.
     """
-    import pandas as pd
 
     from wetwell.alarm import above_alarm
     from wetwell.control.mpc import ModelPredictiveController
     from wetwell.emulator.model import load_emulator
     from wetwell.emulator.plant import EmulatorPlant
-    from wetwell.evaluate.scenarios import load_test_episodes, run_episode
-    from wetwell.tariff import PriceBook, energy_cost, price_feed
+    from wetwell.evaluate.scenarios import episode_prices, load_test_episodes, run_episode
+    from wetwell.tariff import PriceBook, energy_cost
 
     emulator = load_emulator(emulator_dir, station)
     variant = None if forecasts == "none" else forecasts
@@ -238,12 +237,12 @@ def controller_evaluation(
     book = PriceBook.of(station.tariff) if station.tariff is not None else None
     levels, energy, events, solve, cost = [], 0.0, 0, [], 0.0
     for ep in episodes:
-        t0 = pd.Timestamp(ep.timestamp[0])
-        if prices and isinstance(ctl, ModelPredictiveController):
+        seen = None
+        if prices:
             assert book is not None, "mpc.prices needs a tariff (checked when the job is resolved)"
             ahead = max((f.shape[-1] for f in ep.forecasts.values()), default=0)
-            ctl.price_feed = price_feed(book, t0, station.step_s, ahead)
-        res = run_episode(EmulatorPlant(emulator), ctl, ep, variant, estimates_spill=False)
+            seen = episode_prices(station, ep, ahead, book)
+        res = run_episode(EmulatorPlant(emulator), ctl, ep, variant, estimates_spill=False, prices=seen)
         if book is not None:
             cost += energy_cost(
                 res.energy_kwh, book.step_prices(ep.timestamp[: res.energy_kwh.size], station.step_s)

@@ -245,6 +245,7 @@ def peer(
         mae,
         rearrange,
     )
+    from wetwell.forecast.report import calibration_by_season, season_of
 
     s, step_s = ft.uniform_series(series)
     day = ft.steps_per_day(step_s)
@@ -285,6 +286,8 @@ def peer(
     at[day + issues] = True
     obs = w[day + issues[:, None] + lead[None, :]]
     days_of = (s.index[day + issues].as_unit("ns").asi8 // (86400 * 10**9)).astype(np.int64)
+    season = season_of(s.index[day + issues].as_unit("ns").asi8, timezone)
+    scored = np.ones(obs.shape, dtype=bool)
 
     def score(q: np.ndarray) -> dict:
         per_lead = [crps_quantiles(obs[:, a], q[:, a, :], quantiles) for a in range(horizon)]
@@ -296,6 +299,7 @@ def peer(
             "crps_per_lead_m3h": per_lead,
             "worst_calibration_points": float(100 * np.abs(np.array(dev)).max()),
             "worst_calibration_points_per_lead": [float(100 * np.abs(d).max()) for d in dev],
+            "calibration_by_season": calibration_by_season(obs, q, scored, season, quantiles),
         }
 
     def rows_crps(q: np.ndarray) -> np.ndarray:
@@ -741,6 +745,35 @@ def _interval(d: dict, a: int) -> str:
     return f"{d['ratio'][a]:.3f} [{d['low'][a]:.3f}, {d['high'][a]:.3f}]"
 
 
+def season_lines(g: dict, h: dict, p: dict | None, head: str) -> list[str]:
+    """Worst calibration per season (meteorological, station clock): max over leads, and its lead."""
+    seasons = h.get("calibration_by_season")
+    if not seasons:
+        return []
+    lines = [
+        "",
+        "Calibration per season of the issue time (DJF, MAM, JJA, SON on the station's clock): the worst "
+        "|empirical − nominal| of any quantile, max over leads [at lead], points:",
+        "",
+        f"| season | scored issue rows | gbt | {head} | skforecast |",
+        "|---|---|---|---|---|",
+    ]
+
+    def worst(o: dict | None, name: str) -> str:
+        w = ((o or {}).get("calibration_by_season") or {}).get(name)
+        if not w:
+            return "–"
+        per = w["worst_calibration_points_per_lead"]
+        a = int(np.argmax(per))
+        return f"{per[a]:.1f} [{a + 1}]"
+
+    for name, entry in seasons.items():
+        lines.append(
+            f"| {name} | {entry['issue_rows']} | {worst(g, name)} | {worst(h, name)} | {worst(p, name)} |"
+        )
+    return lines
+
+
 def study_markdown(
     results: list[dict], rain: dict | None, year: dict | None, args: argparse.Namespace, command: str = ""
 ) -> str:
@@ -807,6 +840,7 @@ def study_markdown(
                 f"{h['worst_calibration_points_per_lead'][a]:.1f} / {peer_cal} | "
                 f"{_interval(h['crps_over_persistence_mae'], a)} | {vs_h} | {vs_g} |"
             )
+        lines += season_lines(g, h, p, head)
         lines += [
             "",
             f"Fit: gbt {g['fit_s']:.0f} s, auto {au['fit_s']:.0f} s"

@@ -278,17 +278,23 @@ def feature_block(
             )
         if name in shared:
             out[:, :, j] = shared[name]
-    for a, k in enumerate(leads):
-        if k > day:
-            raise ConfigError(f"lead {k} exceeds the {day} steps of 24 h; the 24 h lag would read the future")
-        cal = calendar_of(t0_ns + (idx + k) * step_ns, timezone) if any(n in CALENDAR for n in names) else {}
-        for j, name in enumerate(names):
-            if name in cal:
-                out[a, :, j] = cal[name]
-            elif name == "day_lag":
-                out[a, :, j] = _take(w, idx + k - day)
-            elif name == RAIN_FORECAST:
-                out[a, :, j] = depth[EXOG_RAIN_FORECAST].window(idx + 1, idx + 1 + k)
+    lead = np.asarray(leads, dtype=np.int64)
+    if lead.size and lead.max() > day:
+        k = int(lead[lead > day][0])
+        raise ConfigError(f"lead {k} exceeds the {day} steps of 24 h; the 24 h lag would read the future")
+    # Every lead at once, (n_leads, n_issue): one calendar conversion (a zone lookup costs
+    # the same for one row as for many), not one per lead — the control loop's path.
+    target = idx[None, :] + lead[:, None]
+    cal = calendar_of(t0_ns + target * step_ns, timezone) if any(n in CALENDAR for n in names) else {}
+    for j, name in enumerate(names):
+        if name in cal:
+            out[:, :, j] = cal[name]
+        elif name == "day_lag":
+            out[:, :, j] = _take(w, target - day)
+        elif name == RAIN_FORECAST:
+            out[:, :, j] = depth[EXOG_RAIN_FORECAST].window(
+                np.broadcast_to(idx + 1, target.shape), target + 1
+            )
     return out
 
 

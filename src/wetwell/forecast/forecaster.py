@@ -36,12 +36,14 @@ import os
 from collections import deque
 from collections.abc import Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
+from threadpoolctl import threadpool_limits
 
 from wetwell.errors import ConfigError, DataError, ModelError
 from wetwell.forecast import conformal, fastpath
@@ -52,7 +54,6 @@ from wetwell.forecast.models import (
     KINDS,
     Blend,
     GradientBoosted,
-    LinearQuantile,
     QuantileRegressor,
     load_regressor,
     make_regressor,
@@ -65,6 +66,23 @@ BoolArray = npt.NDArray[np.bool_]
 DEFAULT_QUANTILES = (0.05, 0.10, 0.25, 0.50, 0.75, 0.90, 0.95)
 MANIFEST = "forecaster.json"
 FORMAT_VERSION = 2
+
+
+@dataclass(frozen=True)
+class _FastPlan:
+    """The single-row path of a fitted gbt/auto model: boosters, bases, LQR members, weights.
+
+    ``gbt_rows`` (leads with boosters) index ``gbt_base`` ``(n, 1 + n_features)`` (intercept,
+    slopes); ``lqr_rows`` index ``lqr_coef`` ``(n, n_quantiles, 1 + n_features)``; ``weight``
+    is the GBT weight per lead (1 for a plain GBT).
+    """
+
+    boosters: fastpath.FastBoosters | None
+    gbt_rows: npt.NDArray[np.int64]
+    gbt_base: FloatArray
+    weight: FloatArray
+    lqr_rows: npt.NDArray[np.int64]
+    lqr_coef: FloatArray
 
 
 def default_jobs() -> int:
@@ -175,7 +193,8 @@ class Forecaster:
         self.step_s: float | None = None
         self.regressors: list[QuantileRegressor] = []
         self.fit_report: dict[str, Any] = {}
-        self._fast: fastpath.FastBoosters | None = None
+        self._fast: _FastPlan | None = None
+        self._history_steps: tuple[float, int] | None = None  # (step_s, steps): a cache
         if kind == "persistence" and self.features != ("lag1",):
             raise ConfigError(f"persistence reads only lag1, got features {self.features}")
         if kind == "cond_by_hour" and self.features != ("hour",):
@@ -195,12 +214,15 @@ class Forecaster:
     @property
     def history_steps(self) -> int:
         """Recent values ``predict_one`` needs, the issue-time value last."""
-        rain = [
-            ft._rain_window_steps(n, self._step())
-            for n in self.features
-            if n.startswith("rain_") and n != ft.RAIN_FORECAST
-        ]
-        return max(ft.history_steps(self._step(), self.n_lags), *rain, 2)
+        step = self._step()
+        if self._history_steps is None or self._history_steps[0] != step:  # read every control step
+            rain = [
+                ft._rain_window_steps(n, step)
+                for n in self.features
+                if n.startswith("rain_") and n != ft.RAIN_FORECAST
+            ]
+            self._history_steps = (step, max(ft.history_steps(step, self.n_lags), *rain, 2))
+        return self._history_steps[1]
 
     @property
     def exog_needed(self) -> tuple[str, ...]:
@@ -262,6 +284,21 @@ class Forecaster:
         With ``calibration_frac`` the latest rows calibrate instead (module docstring).
         ``exog`` holds the rain series the rain features read (any step, UTC index).
         """
+        # One BLAS thread while fitting: statsmodels' IRLS (the LQR, alone or in a blend) runs
+        # hundreds of small products (rows x ~15 features) per quantile, where OpenBLAS's
+        # threads only wait on each other: measured 9-13 s CPU per lead (20,000 rows, 7
+        # quantiles) with its default threads against 2-3.4 s with one, same coefficients.
+        # LightGBM's OpenMP threads are not BLAS and keep their own setting.
+        with threadpool_limits(limits=1, user_api="blas"):
+            return self._fit(inflow_m3h, rows, rng, exog)
+
+    def _fit(
+        self,
+        inflow_m3h: pd.Series,
+        rows: BoolArray | None,
+        rng: np.random.Generator | None,
+        exog: pd.DataFrame | None,
+    ) -> Forecaster:
         series, step_s = ft.uniform_series(inflow_m3h)
         ft.check_horizon(step_s, self.horizon)
         self.step_s = step_s
@@ -582,41 +619,58 @@ class Forecaster:
             out[ft.EXOG_RAIN_FORECAST] = np.concatenate([np.zeros(need), np.nan_to_num(f[: self.horizon])])
         return {k: v[:n] for k, v in out.items()}
 
+    def _fast_plan(self) -> _FastPlan:
+        """What the single-row path reads, gathered once per fitted model (not per call)."""
+        if self._fast is not None:
+            return self._fast
+        n_f = len(self.features)
+        gbt_rows: list[int] = []
+        gbt_models: list[GradientBoosted] = []
+        weight = np.ones(len(self.leads))
+        lqr_rows: list[int] = []
+        lqr_coef: list[FloatArray] = []
+        for a, r in enumerate(self.regressors):
+            g = r.gbt if isinstance(r, Blend) else r
+            if isinstance(g, GradientBoosted) and g.boosters:
+                gbt_rows.append(a)
+                gbt_models.append(g)
+            if isinstance(r, Blend):
+                weight[a] = r.weight_gbt
+                if r.lqr.coef is not None:
+                    lqr_rows.append(a)
+                    lqr_coef.append(r.lqr.coef)
+        boosters = [b for g in gbt_models for b in g.boosters]
+        rows = [a for a, g in zip(gbt_rows, gbt_models, strict=True) for _ in g.boosters]
+        base = np.array([g.base for g in gbt_models], dtype=float).reshape(len(gbt_models), 1 + n_f)
+        self._fast = _FastPlan(
+            boosters=fastpath.FastBoosters(boosters, rows, n_f) if boosters else None,
+            gbt_rows=np.asarray(gbt_rows, dtype=np.int64),
+            gbt_base=base,
+            weight=weight,
+            lqr_rows=np.asarray(lqr_rows, dtype=np.int64),
+            lqr_coef=np.asarray(lqr_coef, dtype=float).reshape(len(lqr_rows), len(self.quantiles), 1 + n_f),
+        )
+        return self._fast
+
     def _predict_one_fast(self, x: FloatArray) -> FloatArray:
         """Every booster on its lead's row through LightGBM's single-row C path, LQR members in numpy.
 
         Returns the unshifted quantiles ``(n_leads, n_quantiles)``, each lead sorted [m³/h].
+        The linear bases and LQR members of all leads are one array product each.
         """
-        gbts: list[tuple[int, GradientBoosted]] = []
-        lqrs: list[tuple[int, LinearQuantile, float]] = []
-        for a, r in enumerate(self.regressors):
-            if isinstance(r, GradientBoosted):
-                gbts.append((a, r))
-            elif isinstance(r, Blend):
-                if r.gbt.boosters:
-                    gbts.append((a, r.gbt))
-                if r.lqr.coef is not None:
-                    lqrs.append((a, r.lqr, 1.0 - r.weight_gbt))
+        plan = self._fast_plan()
         n_q = len(self.quantiles)
-        if self._fast is None and gbts:
-            boosters = [b for _, g in gbts for b in g.boosters]
-            rows = [a for a, g in gbts for _ in g.boosters]
-            self._fast = fastpath.FastBoosters(boosters, rows, len(self.features))
         q = np.zeros((len(self.leads), n_q))
-        weight = np.ones(len(self.leads))
-        if gbts:
-            assert self._fast is not None
-            raw = self._fast.predict(x).reshape(len(gbts), n_q)
-            at = np.array([a for a, _ in gbts])
-            base = np.array([g._offset(x[a : a + 1])[0] for a, g in gbts])
-            g_q = np.sort(raw + base[:, None], axis=1)
-            for a, _ in gbts:
-                r = self.regressors[a]
-                weight[a] = r.weight_gbt if isinstance(r, Blend) else 1.0
-            q[at] = g_q * weight[at, None]
-        for a, lq, wl in lqrs:
-            assert lq.coef is not None
-            q[a] += wl * np.sort(lq.coef[:, 0] + lq.coef[:, 1:] @ x[a])
+        if plan.boosters is not None:
+            at = plan.gbt_rows
+            raw = plan.boosters.predict(x).reshape(at.size, n_q)
+            base = plan.gbt_base[:, 0] + np.einsum("gf,gf->g", plan.gbt_base[:, 1:], x[at])
+            q[at] = np.sort(raw + base[:, None], axis=1) * plan.weight[at, None]
+        if plan.lqr_rows.size:
+            at = plan.lqr_rows
+            c = plan.lqr_coef
+            lq = np.sort(c[:, :, 0] + np.einsum("aqf,af->aq", c[:, :, 1:], x[at]), axis=1)
+            q[at] += (1.0 - plan.weight[at, None]) * lq
         return np.sort(q, axis=1)
 
     # ------------------------------------------------------------ persistence of the model

@@ -12,7 +12,7 @@ central coverage.
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -75,20 +75,37 @@ def score_forecaster(
     out["sharpness_m3h"] = {f"{c:.2f}": float(np.mean([s[c] for s in sharp])) for c in sharp[0]}
     s_uniform, _ = ft.uniform_series(series)
     issue_ns = pd.DatetimeIndex(s_uniform.index).as_unit("ns").asi8[np.flatnonzero(test)]
-    season = season_of(issue_ns, f.timezone)
-    by_season = {}
+    out["calibration_by_season"] = calibration_by_season(y, q, ok, season_of(issue_ns, f.timezone), taus)
+    return out
+
+
+def calibration_by_season(
+    y: npt.NDArray[np.float64],
+    q: npt.NDArray[np.float64],
+    ok: BoolArray,
+    season: npt.NDArray[np.str_],
+    taus: Sequence[float],
+) -> dict[str, dict[str, Any]]:
+    """Worst calibration per lead [points] in each season with enough scored pairs.
+
+    ``y``, ``ok`` are ``(n, H)`` (observations, scored or not), ``q`` is ``(n, H, n_q)``,
+    ``season`` labels each issue row (``season_of``). A season enters only if every lead
+    has at least ``MIN_SEASON_PAIRS / H`` scored rows in it (a share measured on fewer
+    pairs is too coarse to judge a few points).
+    """
+    horizon = y.shape[1]
+    by_season: dict[str, dict[str, Any]] = {}
     for name in ("DJF", "MAM", "JJA", "SON"):
         at = season == name
         worst = []
-        for a in range(len(f.leads)):
+        for a in range(horizon):
             m = ok[:, a] & at
-            if m.sum() * len(f.leads) < MIN_SEASON_PAIRS:
+            if m.sum() * horizon < MIN_SEASON_PAIRS:
                 break
             worst.append(float(100 * np.abs(mt.calibration_deviation(y[m, a], q[m, a, :], taus)).max()))
-        if len(worst) == len(f.leads):
+        if len(worst) == horizon:
             by_season[name] = {"issue_rows": int(at.sum()), "worst_calibration_points_per_lead": worst}
-    out["calibration_by_season"] = by_season
-    return out
+    return by_season
 
 
 def rain_ablation(

@@ -278,6 +278,7 @@ def peer(
         "n_quantiles": len(quantiles),
         "params": params,
         "timezone": timezone,
+        "issue_stride": issue_stride or horizon,
     }
 
     rows = np.zeros(day + fit_rows, dtype=bool)
@@ -706,7 +707,7 @@ def rain_gains(
     return out
 
 
-def year_fit(model_params: dict, days: float) -> dict:
+def year_fit(model_params: dict, days: float, kinds: tuple[str, ...] = ("gbt", "auto")) -> dict:
     """A year of 2-min virtual intake with rain: the chosen model (auto) with every input, fit and latency."""
     from wetwell.forecast.forecaster import Forecaster
     from wetwell.forecast.io import virtual_intake_and_rain
@@ -718,23 +719,36 @@ def year_fit(model_params: dict, days: float) -> dict:
     )
     feats = (*ft.all_features(3), *ft.rain_names((1.0, 3.0, 12.0), forecast=True))
     out = {"days": days}
-    for kind in ("gbt", "auto"):
-        f = Forecaster(kind, horizon=20, n_lags=3, features=feats, params=model_params, calibration_frac=0.2)
+    for kind in kinds:
+        f = Forecaster(
+            kind,
+            horizon=20,
+            n_lags=3,
+            features=feats,
+            params=model_params,
+            calibration_frac=0.2,
+            adapt_rate=0.02,
+        )
         t, c = time.perf_counter(), time.process_time()
         f.fit(s, exog=rain)
         out[kind] = {"fit_s": time.perf_counter() - t, "fit_cpu_s": time.process_time() - c}
         w, r, fc = s.to_numpy(), rain["rain_mm_h"].to_numpy(), rain["rain_fc_mm_h"].to_numpy()
         need = f.history_steps
-        lat = []
-        for i in np.random.default_rng(0).integers(need, len(w) - 21, size=320):
-            t = time.perf_counter()
+        lat, cpu = [], []
+        # consecutive issue rows, as the service calls it (the tracker scores its earlier forecasts)
+        for i in range(len(w) // 2, len(w) // 2 + 620):
+            t, c = time.perf_counter(), time.thread_time()
             f.predict_one(w[i - need + 1 : i + 1], s.index[i], r[i - need + 1 : i + 1], fc[i + 1 : i + 21])
             lat.append(time.perf_counter() - t)
-        ms = 1e3 * np.asarray(lat[20:])
+            cpu.append(time.thread_time() - c)
+        ms, cpu_ms = 1e3 * np.asarray(lat[20:]), 1e3 * np.asarray(cpu[20:])
         out[kind].update(
             {
                 "predict_one_median_ms": float(np.median(ms)),
                 "predict_one_p95_ms": float(np.percentile(ms, 95)),
+                "predict_one_cpu_median_ms": float(np.median(cpu_ms)),
+                "predict_one_cpu_p95_ms": float(np.percentile(cpu_ms, 95)),
+                "load": load_avg(),
             }
         )
         print(f"[year] {kind}: {out[kind]}", flush=True)
@@ -783,8 +797,8 @@ def study_markdown(
         f"Produced by `benchmarks/bench_forecast.py {command or ' '.join(sys.argv[1:])}` on a shared 2-core machine (load average at start "
         f"{results[0]['load']}). Each series: virtual-station intake generator, meter noise 1.5 %, "
         "8 gaps of 3 h (NaN); first 70 % in sample (the latest 20 % of it calibrates), "
-        + ("every issue row" if args.every_row else "issue times every H steps")
-        + " in the last 30 % scored when its inputs and all H targets are valid. Intervals: 95 % "
+        + "issue rows in the last 30 % (every row, or every N-th: said per case) scored when "
+        "their inputs and all H targets are valid. Intervals: 95 % "
         "day-block bootstrap (1000 resamples of whole days). Ratios < 1 favour the first named.",
         "",
     ]
@@ -796,7 +810,8 @@ def study_markdown(
             f"time zone {c['tz']})",
             "",
             f"{info['fit_rows']} in-sample rows, {info['n_issues']} scored issue times "
-            f"({info['issues_skipped_for_gaps']} skipped for gaps, {info['missing_steps']} missing steps); "
+            f"(every {info.get('issue_stride', 1)}-th row; "
+            f"{info['issues_skipped_for_gaps']} skipped for gaps, {info['missing_steps']} missing steps); "
             f"lags {r['n_lags']}; GBT `{json.dumps(info['params'])}` on both sides; "
             f"auto's GBT weight per lead: {cmp['ours']['auto'].get('weight_gbt_per_lead')}.",
             "",
@@ -885,12 +900,20 @@ def study_markdown(
         lines += [
             f"## A year's fit ({year['days']:g} days of 2-min data, H = 20, 7 quantiles, rain inputs)",
             "",
-            "| model | fit wall (s) | fit CPU (s) | predict_one median / p95 (ms) |",
-            "|---|---|---|---|",
+            "| model | fit wall (s) | fit CPU (s) | predict_one wall median / p95 (ms) | "
+            "predict_one CPU median / p95 (ms) | load after |",
+            "|---|---|---|---|---|---|",
             *[
-                f"| {k} | {year[k]['fit_s']:.0f} | {year[k]['fit_cpu_s']:.0f} | "
-                f"{year[k]['predict_one_median_ms']:.2f} / {year[k]['predict_one_p95_ms']:.2f} |"
+                f"| {k} (tracking 0.02) | {year[k]['fit_s']:.0f} | {year[k]['fit_cpu_s']:.0f} | "
+                f"{year[k]['predict_one_median_ms']:.2f} / {year[k]['predict_one_p95_ms']:.2f} | "
+                + (
+                    f"{year[k]['predict_one_cpu_median_ms']:.2f} / {year[k]['predict_one_cpu_p95_ms']:.2f}"
+                    if "predict_one_cpu_median_ms" in year[k]
+                    else "–"
+                )
+                + f" | {year[k].get('load', '–')} |"
                 for k in ("gbt", "auto")
+                if k in year
             ],
             "",
         ]
@@ -976,11 +999,11 @@ def run_study(args: argparse.Namespace) -> None:
             params,
             args.work / f"study{j}",
             None,
-            None if args.every_row else args.peer_issues,
+            None if args.every_row or args.issue_stride else args.peer_issues,
             timezone=case["tz"],
             ours_kinds=("gbt", "auto"),
             calibration_frac=0.2,
-            issue_stride=1 if args.every_row else None,
+            issue_stride=args.issue_stride or (1 if args.every_row else None),
             track_rates=tuple(args.track_rates),
             # single-thread LightGBM on the peer side: skforecast's default threads spin in
             # OpenMP on a shared machine (docs/forecast.md: 21 s to 424 s for one fit)
@@ -988,11 +1011,11 @@ def run_study(args: argparse.Namespace) -> None:
         )
         results.append({"case": case, "cmp": cmp, "n_lags": n_lags, "load": load_avg()})
         write(results, rain_res, None)  # after each case: a stopped run keeps what it measured
-        if case["rain"] and rain is not None:
+        if case["rain"] and rain is not None and not args.no_rain_gains:
             print("[study] rain gains", flush=True)
             rain_res = rain_gains(s, rain, 3, case["horizon"], quantiles, params, case["tz"])
             write(results, rain_res, None)
-    year = year_fit({**GBT_DEFAULTS}, 365.0) if args.year_fit else None
+    year = year_fit({**GBT_DEFAULTS}, 365.0, tuple(args.year_fit_kinds)) if args.year_fit else None
     write(results, rain_res, year)
 
 
@@ -1037,8 +1060,16 @@ def main() -> None:
     ap.add_argument(
         "--render",
         type=Path,
+        nargs="*",
         default=None,
-        help="re-render --study-out from this forecast_study.json, no run",
+        help="re-render --study-out from these forecast_study.json files (merged), no run",
+    )
+    ap.add_argument(
+        "--issue-stride", type=int, default=None, help="score every N-th issue row of the last 30 %%"
+    )
+    ap.add_argument("--no-rain-gains", action="store_true", help="skip the rain table (3 more GBT fits)")
+    ap.add_argument(
+        "--year-fit-kinds", nargs="*", default=["auto"], help="models --year-fit times (auto: what fit saves)"
     )
     ap.add_argument("--study-only", nargs="*", default=None, help="labels of the study cases to run")
     ap.add_argument("--year-fit", action="store_true", help="with --study: time a year's fit with rain")
@@ -1046,11 +1077,21 @@ def main() -> None:
     if args.tracker_cost:
         print(json.dumps(tracker_cost()))
         return
-    if args.render is not None:
-        saved = json.loads(args.render.read_text())
-        text = study_markdown(saved["results"], saved["rain"], saved["year"], args, saved["command"])
-        note = f"Tables re-rendered from `{args.render.name}` (`--headline {args.headline}`); the run was p"
+    if args.render:
+        # several runs' JSON files into one table: cases in the order given, the last rain and
+        # year sections; each run's command is named
+        runs = [json.loads(path.read_text()) for path in args.render]
+        results = [r for run in runs for r in run["results"]]
+        rain_res = next((run["rain"] for run in reversed(runs) if run.get("rain")), None)
+        year = next((run["year"] for run in reversed(runs) if run.get("year")), None)
+        command = " and ".join(f"`{run['command']}`" for run in runs).strip("`")
+        text = study_markdown(results, rain_res, year, args, command)
+        names = ", ".join(f"`{path.name}`" for path in args.render)
+        note = f"Tables re-rendered from {names} (`--headline {args.headline}`); the runs were p"
         args.study_out.write_text(text.replace("P", note, 1))
+        if len(runs) > 1:
+            merged = {"command": command, "results": results, "rain": rain_res, "year": year}
+            args.study_out.with_suffix(".json").write_text(json.dumps(merged, indent=1, default=str))
         return
     if args.study:
         run_study(args)

@@ -344,6 +344,7 @@ def peer(
         fit["predict_one_cpu_median_ms"] = float(1e3 * np.median(cpu))
         if kind == "auto":
             fit["weight_gbt_per_lead"] = [e.get("weight_gbt") for e in f.calibration["per_lead"]]
+            fit["gbt_start_per_lead"] = [e.get("gbt_start") for e in f.calibration["per_lead"]]
         ours[kind] = {**fit, **score(q)}
         ours_rows[kind] = rows_crps(q)
         for rate in track_rates:  # the study's table reads the fit's timings under every label
@@ -813,7 +814,12 @@ def study_markdown(
             f"(every {info.get('issue_stride', 1)}-th row; "
             f"{info['issues_skipped_for_gaps']} skipped for gaps, {info['missing_steps']} missing steps); "
             f"lags {r['n_lags']}; GBT `{json.dumps(info['params'])}` on both sides; "
-            f"auto's GBT weight per lead: {cmp['ours']['auto'].get('weight_gbt_per_lead')}.",
+            f"auto's GBT weight per lead: {cmp['ours']['auto'].get('weight_gbt_per_lead')}"
+            + (
+                f", its GBT's start per lead (linear base or flat): {cmp['ours']['auto']['gbt_start_per_lead']}."
+                if "gbt_start_per_lead" in cmp["ours"]["auto"]
+                else "."
+            ),
             "",
             "Summary over leads (worst calibration: the largest |empirical − nominal| of any quantile at "
             "any lead; ratios: the largest over leads, with the upper end of its 95 % interval):",
@@ -845,22 +851,29 @@ def study_markdown(
             f"CRPS {head} / skforecast | gbt / skforecast |",
             "|---|---|---|---|---|",
         ]
-        g, au = cmp["ours"]["gbt"], cmp["ours"]["auto"]
+        # a run of auto alone (--study-kinds auto) has no gbt columns
+        g, au = cmp["ours"].get("gbt") or {}, cmp["ours"]["auto"]
         for a in range(c["horizon"]):
             peer_cal = f"{p['worst_calibration_points_per_lead'][a]:.1f}" if p else "–"
-            vs_g = _interval(p["ours_over_peer"]["gbt"], a) if p else "–"
+            vs_g = _interval(p["ours_over_peer"]["gbt"], a) if p and g else "–"
             vs_h = _interval(p["ours_over_peer"][head], a) if p else "–"
+            g_cal = f"{g['worst_calibration_points_per_lead'][a]:.1f}" if g else "–"
             lines.append(
-                f"| {a + 1} | {g['worst_calibration_points_per_lead'][a]:.1f} / "
+                f"| {a + 1} | {g_cal} / "
                 f"{h['worst_calibration_points_per_lead'][a]:.1f} / {peer_cal} | "
                 f"{_interval(h['crps_over_persistence_mae'], a)} | {vs_h} | {vs_g} |"
             )
         lines += season_lines(g, h, p, head)
         lines += [
             "",
-            f"Fit: gbt {g['fit_s']:.0f} s, auto {au['fit_s']:.0f} s"
+            (f"Fit: gbt {g['fit_s']:.0f} s wall, " if g else "Fit: ")
+            + f"auto {au['fit_s']:.0f} s wall ({au.get('fit_cpu_s', float('nan')):.0f} s CPU)"
             + (f", skforecast {p['fit_s']:.0f} s" if p else "")
-            + f"; predict_one median gbt {g['predict_one_median_ms']:.2f} ms wall"
+            + (
+                f"; predict_one median gbt {g['predict_one_median_ms']:.2f} ms wall"
+                if g
+                else "; predict_one median"
+            )
             + (f" ({g['predict_one_cpu_median_ms']:.2f} ms CPU)" if "predict_one_cpu_median_ms" in g else "")
             + f", auto {au['predict_one_median_ms']:.2f} ms wall"
             + (
@@ -1001,7 +1014,7 @@ def run_study(args: argparse.Namespace) -> None:
             None,
             None if args.every_row or args.issue_stride else args.peer_issues,
             timezone=case["tz"],
-            ours_kinds=("gbt", "auto"),
+            ours_kinds=tuple(args.study_kinds),
             calibration_frac=0.2,
             issue_stride=args.issue_stride or (1 if args.every_row else None),
             track_rates=tuple(args.track_rates),
@@ -1067,6 +1080,7 @@ def main() -> None:
     ap.add_argument(
         "--issue-stride", type=int, default=None, help="score every N-th issue row of the last 30 %%"
     )
+    ap.add_argument("--study-kinds", nargs="*", default=["gbt", "auto"], help="our models in the study")
     ap.add_argument("--no-rain-gains", action="store_true", help="skip the rain table (3 more GBT fits)")
     ap.add_argument(
         "--year-fit-kinds", nargs="*", default=["auto"], help="models --year-fit times (auto: what fit saves)"

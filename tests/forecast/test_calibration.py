@@ -78,6 +78,13 @@ def test_auto_chooses_the_best_weight_and_serves_it_fast(s15: pd.Series, tmp_pat
     for e in f.calibration["per_lead"]:
         scores = {float(k): v for k, v in e["crps_by_weight_m3h"].items()}
         assert e["weight_gbt"] == min(scores, key=lambda w: scores[w])
+        # every candidate: the LQR, and both GBT starts alone and in the mean with the LQR
+        choices = e["crps_by_choice_m3h"]
+        assert set(choices) == {"linear/0", "linear/0.5", "linear/1", "flat/0.5", "flat/1"}
+        best = min(choices, key=lambda c: choices[c])
+        assert best.endswith(f"/{e['weight_gbt']:g}")
+        if e["weight_gbt"] > 0:
+            assert best == f"{e['gbt_start']}/{e['weight_gbt']:g}"
     w = s15.to_numpy()
     rows = np.zeros(len(w), dtype=bool)
     rows[-200::17] = True
@@ -144,3 +151,27 @@ def test_day_block_bootstrap_brackets_the_ratio() -> None:
     # one row per day: wider than with 24 rows per day
     _, lo1, hi1 = mt.day_block_ratio(num[::24], den[::24], day[::24], 500, np.random.default_rng(1))
     assert ((hi1 - lo1) > (hi - lo)).all()
+
+
+def test_auto_refits_its_choice_on_every_row(s15: pd.Series) -> None:
+    """After the choice, each lead's kept members equal a fresh fit of that choice on all selected rows."""
+    from wetwell.forecast.models import Blend
+
+    f = Forecaster("auto", horizon=3, quantiles=TAUS, n_lags=3, calibration_frac=0.3, n_jobs=1).fit(s15)
+    assert f.calibration["refit_on_window"] is True
+    assert f.fit_report["rows_fitted_span"] == f.fit_report["rows_selected"]
+    w = s15.to_numpy()
+    idx = np.arange(len(w))
+    t0 = int(s15.index[0].value)
+    for a, k in enumerate(f.leads):
+        reg, e = f.regressors[a], f.calibration["per_lead"][a]
+        assert isinstance(reg, Blend) and reg.flat is None
+        x, y = f.design(w, t0, idx, k), ft.targets(w, idx, k)
+        ok = np.isfinite(x).all(axis=1) & np.isfinite(y)
+        assert f.fit_report["rows_used_per_lead"][a] == int(ok.sum())
+        fresh = Blend(TAUS, f.params, seed=f.seed + k)
+        fresh.choose(e["gbt_start"] or "linear", e["weight_gbt"])
+        fresh.fit(x[ok], y[ok])
+        np.testing.assert_allclose(reg.predict(x[ok][:200]), fresh.predict(x[ok][:200]), rtol=1e-12)
+        if e["gbt_start"] == "flat":
+            assert reg.gbt.base is not None and not reg.gbt.base.any()

@@ -323,32 +323,8 @@ class Forecaster:
                 )
                 idx, cal_idx = idx_all, idx_all[:0]
         rng = rng or np.random.default_rng(self.seed)
-        used, excluded = [], []
-        jobs = self.n_jobs if self.kind in ("gbt", "auto") else 1
         self._fast = None
-        with ThreadPoolExecutor(max_workers=jobs) as pool:
-            pending: deque[Future[QuantileRegressor]] = deque()
-            done: list[QuantileRegressor] = []
-            for k in self.leads:
-                x = self.design(w, t0, idx, k, xg)
-                y = ft.targets(w, idx, k)
-                ok = np.isfinite(x).all(axis=1) & np.isfinite(y)
-                if ok.sum() < 10 * (len(self.features) + 1):
-                    raise DataError(
-                        f"{self.kind}: only {int(ok.sum())} complete rows for lead {k} (of {idx.size} selected); "
-                        "need more valid intake history"
-                    )
-                sel = np.flatnonzero(ok)
-                if self.max_rows is not None and sel.size > self.max_rows:
-                    sel = np.sort(rng.choice(sel, size=self.max_rows, replace=False))
-                reg = make_regressor(self.kind, self.quantiles, self.params, self.n_jobs, self.seed + k)
-                pending.append(pool.submit(_fitted, reg, x[sel], y[sel]))
-                used.append(int(sel.size))
-                excluded.append(int((~ok).sum()))
-                while len(pending) > jobs:  # bound the design matrices held at once
-                    done.append(pending.popleft().result())
-            done.extend(f.result() for f in pending)
-        self.regressors = done
+        self.regressors, used, excluded = self._fit_leads(w, t0, idx, xg, rng, None)
         self.offsets_m3h = np.zeros((len(self.leads), len(self.quantiles)))
         self.adapt_step_m3h = np.zeros(len(self.leads))
         self._tracker = None
@@ -364,7 +340,62 @@ class Forecaster:
             self._calibrate(w, t0, cal_idx, xg, choose=self.kind == "auto")
             if "skipped" not in self.calibration:
                 self.calibration["window"] = [str(series.index[cal_idx[0]]), str(series.index[cal_idx[-1]])]
+                if self.kind == "auto":
+                    # The choice and the shifts are drawn; now the chosen members learn from every
+                    # selected row, the latest (the calibration window) included: on the hourly
+                    # series the 20 % held out cost 2-4 % CRPS. The shifts were drawn for the
+                    # model fitted without the window; tracking (adapt_rate) corrects what that
+                    # changes, and the fixed shift is kept as drawn.
+                    _, used, excluded = self._fit_leads(w, t0, idx_all, xg, rng, self.regressors)
+                    self.fit_report["rows_used_per_lead"] = used
+                    self.fit_report["rows_excluded_missing_per_lead"] = excluded
+                    self.fit_report["rows_fitted_span"] = int(idx_all.size)
+                    self.calibration["refit_on_window"] = True
         return self
+
+    def _fit_leads(
+        self,
+        w: FloatArray,
+        t0: int,
+        idx: npt.NDArray[np.int64],
+        xg: dict[str, FloatArray] | None,
+        rng: np.random.Generator,
+        regs: list[QuantileRegressor] | None,
+    ) -> tuple[list[QuantileRegressor], list[int], list[int]]:
+        """One regressor per lead fitted on rows ``idx`` (fresh ones, or ``regs`` refitted).
+
+        Returns the regressors in lead order, the rows used and the rows excluded (a
+        missing feature or target) per lead. GBT leads run side by side (``n_jobs``).
+        """
+        used, excluded = [], []
+        jobs = self.n_jobs if self.kind in ("gbt", "auto") else 1
+        with ThreadPoolExecutor(max_workers=jobs) as pool:
+            pending: deque[Future[QuantileRegressor]] = deque()
+            done: list[QuantileRegressor] = []
+            for a, k in enumerate(self.leads):
+                x = self.design(w, t0, idx, k, xg)
+                y = ft.targets(w, idx, k)
+                ok = np.isfinite(x).all(axis=1) & np.isfinite(y)
+                if ok.sum() < 10 * (len(self.features) + 1):
+                    raise DataError(
+                        f"{self.kind}: only {int(ok.sum())} complete rows for lead {k} (of {idx.size} selected); "
+                        "need more valid intake history"
+                    )
+                sel = np.flatnonzero(ok)
+                if self.max_rows is not None and sel.size > self.max_rows:
+                    sel = np.sort(rng.choice(sel, size=self.max_rows, replace=False))
+                reg = (
+                    make_regressor(self.kind, self.quantiles, self.params, self.n_jobs, self.seed + k)
+                    if regs is None
+                    else regs[a]
+                )
+                pending.append(pool.submit(_fitted, reg, x[sel], y[sel]))
+                used.append(int(sel.size))
+                excluded.append(int((~ok).sum()))
+                while len(pending) > jobs:  # bound the design matrices held at once
+                    done.append(pending.popleft().result())
+            done.extend(f.result() for f in pending)
+        return done, used, excluded
 
     def _calibrate(
         self,
@@ -403,17 +434,19 @@ class Forecaster:
             n = len(y)
             entry: dict[str, Any] = {"lead": k, "rows": n}
             if choose and isinstance(reg, Blend):
-                g, lq = reg.members(x)
                 scores = {}
-                for wt in BLEND_WEIGHTS:
-                    q = Blend.mix(g, lq, wt)
+                for key, q in reg.candidates(x).items():
                     off = conformal.conformal_shifts(y, q, taus)
-                    scores[wt] = crps_quantiles(y, rearrange(q + off), self.quantiles)
-                best = min(scores, key=lambda v: scores[v])
-                reg.weight_gbt = best
-                reg.prune()
+                    scores[key] = crps_quantiles(y, rearrange(q + off), self.quantiles)
+                start, best = min(scores, key=lambda v: scores[v])
+                reg.choose(start, best)
                 entry["weight_gbt"] = best
-                entry["crps_by_weight_m3h"] = {f"{v:g}": scores[v] for v in BLEND_WEIGHTS}
+                entry["gbt_start"] = start if best > 0 else None
+                # the chosen GBT's row (the LQR alone is shared), and every candidate
+                entry["crps_by_weight_m3h"] = {
+                    f"{v:g}": scores[(start if v > 0 else "linear", v)] for v in BLEND_WEIGHTS
+                }
+                entry["crps_by_choice_m3h"] = {f"{k[0]}/{k[1]:g}": v for k, v in scores.items()}
             q = reg.predict(x)
             offsets[a] = conformal.conformal_shifts(y, q, taus)
             med = int(np.argmin(np.abs(taus - 0.5)))

@@ -210,6 +210,7 @@ class GradientBoosted:
         seed: int = 0,
         boosters: list[lgb.Booster] | None = None,
         base: FloatArray | None = None,
+        linear_base: bool = True,
     ) -> None:
         self.quantiles = tuple(quantiles)
         self.params = {**GBT_DEFAULTS, **(params or {})}
@@ -217,6 +218,8 @@ class GradientBoosted:
         self.seed = seed
         self.boosters = boosters or []
         self.base = base
+        # False: boost from zero (LightGBM's own start, the τ-quantile of y), base all zeros
+        self.linear_base = linear_base
 
     def _offset(self, x: FloatArray) -> FloatArray:
         """The linear base [m³/h] for rows ``x``."""
@@ -242,7 +245,10 @@ class GradientBoosted:
 
     def fit(self, x: FloatArray, y: FloatArray) -> None:
         design = np.column_stack([np.ones(len(x)), x])
-        self.base = np.asarray(np.linalg.lstsq(design, y, rcond=None)[0], dtype=np.float64)
+        if self.linear_base:
+            self.base = np.asarray(np.linalg.lstsq(design, y, rcond=None)[0], dtype=np.float64)
+        else:
+            self.base = np.zeros(design.shape[1])
         # One binned Dataset serves every quantile of this lead: its parameters equal the
         # dataset keys of every training call, so LightGBM never re-bins it.
         data = lgb.Dataset(x, y - self._offset(x), free_raw_data=False, params=dict(DATASET_PARAMS))
@@ -283,10 +289,15 @@ class GradientBoosted:
 class Blend:
     """``w · GBT + (1 − w) · LQR`` quantile by quantile, ``w`` in :data:`BLEND_WEIGHTS`.
 
-    Both members are fitted; :meth:`Forecaster.fit` picks ``w`` per lead on its
-    calibration window and :meth:`prune` drops a member of zero weight, so a lead that
-    chose the LQR costs no tree evaluation. The mean of two sorted quantile vectors is
-    sorted, so no rearrangement is needed beyond each member's own.
+    Every candidate is fitted: the LQR and two GBTs, one boosting from the linear
+    least-squares base and one from LightGBM's own start (``flat``, no base): on hourly
+    intake with a strong daily cycle the linear base cost 4-10 % CRPS at leads of 2-24 h,
+    on 2-min data it helps at short leads (``docs/forecast.md``). :meth:`Forecaster.fit`
+    picks the GBT and ``w`` per lead on its calibration window and :meth:`choose` drops
+    what is not used, so a lead that chose the LQR costs no tree evaluation; the kept
+    GBT, whichever it is, is :attr:`gbt` (a flat one has a base of zeros, so it saves,
+    loads and serves like any). The mean of two sorted quantile vectors is sorted, so no
+    rearrangement is needed beyond each member's own.
     """
 
     def __init__(
@@ -302,15 +313,51 @@ class Blend:
         self.quantiles = tuple(quantiles)
         self.gbt = gbt if gbt is not None else GradientBoosted(quantiles, params, n_jobs=n_jobs, seed=seed)
         self.lqr = lqr if lqr is not None else LinearQuantile(quantiles)
+        # the flat GBT candidate: fitted only by a fresh blend (a loaded one has chosen)
+        self.flat: GradientBoosted | None = (
+            GradientBoosted(quantiles, params, n_jobs=n_jobs, seed=seed, linear_base=False)
+            if gbt is None
+            else None
+        )
         self.weight_gbt = float(weight_gbt)
         self.seed = seed
 
     def fit(self, x: FloatArray, y: FloatArray) -> None:
-        self.gbt.fit(x, y)
-        sel = np.arange(len(x))
-        if sel.size > LQR_MAX_ROWS:  # a seeded, time-ordered subsample
-            sel = np.sort(np.random.default_rng(self.seed).choice(sel, size=LQR_MAX_ROWS, replace=False))
-        self.lqr.fit(x[sel], y[sel])
+        """Fit every member still in the blend (all candidates before :meth:`choose`)."""
+        if self.weight_gbt > 0.0 or self.flat is not None:
+            self.gbt.fit(x, y)
+        if self.flat is not None:
+            self.flat.fit(x, y)
+        if self.weight_gbt < 1.0 or self.flat is not None:
+            sel = np.arange(len(x))
+            if sel.size > LQR_MAX_ROWS:  # a seeded, time-ordered subsample
+                sel = np.sort(np.random.default_rng(self.seed).choice(sel, size=LQR_MAX_ROWS, replace=False))
+            self.lqr.fit(x[sel], y[sel])
+
+    def candidates(self, x: FloatArray) -> dict[tuple[str, float], FloatArray]:
+        """Quantiles ``(n, n_quantiles)`` of every (GBT start, weight) choice on rows ``x``.
+
+        Keys ``("linear" | "flat", w)``; the LQR alone (w = 0) appears once, as ``("linear", 0)``.
+        """
+        lq = self.lqr.predict(x)
+        trees = {"linear": self.gbt, **({"flat": self.flat} if self.flat is not None else {})}
+        out: dict[tuple[str, float], FloatArray] = {}
+        for name, tree in trees.items():
+            g = tree.predict(x)
+            for w in BLEND_WEIGHTS:
+                if w > 0.0 or name == "linear":
+                    out[(name, w)] = self.mix(g, lq, w)
+        return out
+
+    def choose(self, start: str, weight_gbt: float) -> None:
+        """Keep the GBT of ``start`` (``"linear"`` or ``"flat"``) at ``weight_gbt``; drop the rest."""
+        if start == "flat":
+            if self.flat is None:
+                raise ModelError("auto: the flat GBT candidate was not fitted")
+            self.gbt = self.flat
+        self.flat = None
+        self.weight_gbt = float(weight_gbt)
+        self.prune()
 
     def members(self, x: FloatArray) -> tuple[FloatArray | None, FloatArray | None]:
         """Each member's quantiles ``(n, n_quantiles)``, None for a pruned member."""
@@ -352,6 +399,7 @@ class Blend:
         g = GradientBoosted.load(quantiles, folder, state["gbt"], params) if state["gbt"] else None
         lq = LinearQuantile.load(quantiles, folder, state["lqr"]) if state["lqr"] else None
         b = cls(quantiles, params, gbt=g, lqr=lq, weight_gbt=float(state["weight_gbt"]))
+        b.flat = None  # a saved blend has chosen
         return b
 
 

@@ -323,6 +323,10 @@ def peer(
         t, c = time.perf_counter(), time.process_time()
         f.fit(s.iloc[: day + fit_rows], rows)
         fit = {"fit_s": time.perf_counter() - t, "fit_cpu_s": time.process_time() - c}
+        print(
+            f"[study] {kind} fitted: {fit['fit_s']:.0f} s wall, {fit['fit_cpu_s']:.0f} s CPU ({load_avg()})",
+            flush=True,
+        )
         _, q, n_missing = f.predict_array(s, at, adapt=False)
         assert n_missing == 0
         # The same fitted model with tracked shifts (conformal.track_offsets), one entry per rate:
@@ -389,6 +393,7 @@ def peer(
     (folder / "spec.json").write_text(json.dumps(spec, indent=1))
     for old in folder.glob("peer_*"):
         old.unlink()
+    print(f"[study] ours scored; skforecast side ({load_avg()})", flush=True)
     proc = subprocess.run(
         [str(PEER_PY), str(PEER_SCRIPT), str(folder)], capture_output=True, text=True, timeout=3600
     )

@@ -76,6 +76,12 @@ def test_fit_and_evaluate_on_15_min_data(tmp_path: Path) -> None:
     assert set(out["models"]) == {"gbt", "lqr", "cond_by_hour", "persistence", "auto"}
     weights = out["choice"]["weight_gbt_per_lead"]
     assert len(weights) == H and set(weights) <= {0.0, 0.5, 1.0}
+    starts = out["choice"]["gbt_start_per_lead"]
+    assert [s is None for s in starts] == [w == 0.0 for w in weights] and set(starts) <= {
+        "linear",
+        "flat",
+        None,
+    }
     for name, m in out["models"].items():
         assert len(m["mae_m3h"]) == H
         if name == "persistence":

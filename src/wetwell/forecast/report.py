@@ -189,7 +189,7 @@ def forecast_json(
 ) -> dict[str, Any]:
     """The contract shape of ``forecast.json``: per model ``mae_m3h``, ``crps_m3h``,
     ``calibration_dev`` (all leads), and, for quantile models, the worst calibration per
-    lead and per season [points]; ``choice`` holds auto's GBT weight per lead."""
+    lead and per season [points]; ``choice`` holds auto's GBT weight and start per lead."""
     models = {}
     for name, s in scores.items():
         crps = [r["crps_m3h"] for r in s["per_lead"]]
@@ -209,8 +209,10 @@ def forecast_json(
         out["choice"] = {
             "model": "auto",
             "weight_gbt_per_lead": [e.get("weight_gbt") for e in auto["per_lead"]],
-            "rule": "per lead, the weight of the GBT in w*GBT + (1-w)*LQR (1 = GBT, 0 = LQR) with the lowest "
-            "CRPS on the calibration window after the conformal shift",
+            "gbt_start_per_lead": [e.get("gbt_start") for e in auto["per_lead"]],
+            "rule": "per lead, the weight of the GBT in w*GBT + (1-w)*LQR (1 = GBT, 0 = LQR) and the GBT's "
+            "start (linear: from the least-squares base; flat: from LightGBM's own) with the lowest CRPS on "
+            "the calibration window after the conformal shift; the chosen members then refitted on every row",
             "window": auto.get("window"),
         }
     return out

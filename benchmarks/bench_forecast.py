@@ -801,7 +801,7 @@ def study_markdown(
         "# Forecast study (issue 21): calibration, per-lead choice, rain, the peer",
         "",
         f"Produced by `benchmarks/bench_forecast.py {command or ' '.join(sys.argv[1:])}` on a shared 2-core machine (load average at start "
-        f"{results[0]['load']}). Each series: virtual-station intake generator, meter noise 1.5 %, "
+        f"{results[0]['load'] if results else load_avg()}). Each series: virtual-station intake generator, meter noise 1.5 %, "
         "8 gaps of 3 h (NaN); first 70 % in sample (the latest 20 % of it calibrates), "
         + "issue rows in the last 30 % (every row, or every N-th: said per case) scored when "
         "their inputs and all H targets are valid. Intervals: 95 % "

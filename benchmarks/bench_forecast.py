@@ -823,7 +823,8 @@ def study_markdown(
             + (
                 f", its GBT's start per lead (linear base or flat): {cmp['ours']['auto']['gbt_start_per_lead']}."
                 if "gbt_start_per_lead" in cmp["ours"]["auto"]
-                else "."
+                else ". **Measured with the previous `auto`** (candidates: the LQR, the linear-base GBT, "
+                "their mean; no refit after the choice): today's adds the flat GBT and the refit."
             ),
             "",
             "Summary over leads (worst calibration: the largest |empirical − nominal| of any quantile at "

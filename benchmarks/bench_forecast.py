@@ -245,6 +245,7 @@ def peer(
         mae,
         rearrange,
     )
+    from wetwell.forecast.report import calibration_by_season, season_of
 
     s, step_s = ft.uniform_series(series)
     day = ft.steps_per_day(step_s)
@@ -277,6 +278,7 @@ def peer(
         "n_quantiles": len(quantiles),
         "params": params,
         "timezone": timezone,
+        "issue_stride": issue_stride or horizon,
     }
 
     rows = np.zeros(day + fit_rows, dtype=bool)
@@ -285,6 +287,8 @@ def peer(
     at[day + issues] = True
     obs = w[day + issues[:, None] + lead[None, :]]
     days_of = (s.index[day + issues].as_unit("ns").asi8 // (86400 * 10**9)).astype(np.int64)
+    season = season_of(s.index[day + issues].as_unit("ns").asi8, timezone)
+    scored = np.ones(obs.shape, dtype=bool)
 
     def score(q: np.ndarray) -> dict:
         per_lead = [crps_quantiles(obs[:, a], q[:, a, :], quantiles) for a in range(horizon)]
@@ -296,6 +300,7 @@ def peer(
             "crps_per_lead_m3h": per_lead,
             "worst_calibration_points": float(100 * np.abs(np.array(dev)).max()),
             "worst_calibration_points_per_lead": [float(100 * np.abs(d).max()) for d in dev],
+            "calibration_by_season": calibration_by_season(obs, q, scored, season, quantiles),
         }
 
     def rows_crps(q: np.ndarray) -> np.ndarray:
@@ -318,6 +323,10 @@ def peer(
         t, c = time.perf_counter(), time.process_time()
         f.fit(s.iloc[: day + fit_rows], rows)
         fit = {"fit_s": time.perf_counter() - t, "fit_cpu_s": time.process_time() - c}
+        print(
+            f"[study] {kind} fitted: {fit['fit_s']:.0f} s wall, {fit['fit_cpu_s']:.0f} s CPU ({load_avg()})",
+            flush=True,
+        )
         _, q, n_missing = f.predict_array(s, at, adapt=False)
         assert n_missing == 0
         # The same fitted model with tracked shifts (conformal.track_offsets), one entry per rate:
@@ -339,6 +348,7 @@ def peer(
         fit["predict_one_cpu_median_ms"] = float(1e3 * np.median(cpu))
         if kind == "auto":
             fit["weight_gbt_per_lead"] = [e.get("weight_gbt") for e in f.calibration["per_lead"]]
+            fit["gbt_start_per_lead"] = [e.get("gbt_start") for e in f.calibration["per_lead"]]
         ours[kind] = {**fit, **score(q)}
         ours_rows[kind] = rows_crps(q)
         for rate in track_rates:  # the study's table reads the fit's timings under every label
@@ -383,6 +393,7 @@ def peer(
     (folder / "spec.json").write_text(json.dumps(spec, indent=1))
     for old in folder.glob("peer_*"):
         old.unlink()
+    print(f"[study] ours scored; skforecast side ({load_avg()})", flush=True)
     proc = subprocess.run(
         [str(PEER_PY), str(PEER_SCRIPT), str(folder)], capture_output=True, text=True, timeout=3600
     )
@@ -702,7 +713,7 @@ def rain_gains(
     return out
 
 
-def year_fit(model_params: dict, days: float) -> dict:
+def year_fit(model_params: dict, days: float, kinds: tuple[str, ...] = ("gbt", "auto")) -> dict:
     """A year of 2-min virtual intake with rain: the chosen model (auto) with every input, fit and latency."""
     from wetwell.forecast.forecaster import Forecaster
     from wetwell.forecast.io import virtual_intake_and_rain
@@ -714,23 +725,36 @@ def year_fit(model_params: dict, days: float) -> dict:
     )
     feats = (*ft.all_features(3), *ft.rain_names((1.0, 3.0, 12.0), forecast=True))
     out = {"days": days}
-    for kind in ("gbt", "auto"):
-        f = Forecaster(kind, horizon=20, n_lags=3, features=feats, params=model_params, calibration_frac=0.2)
+    for kind in kinds:
+        f = Forecaster(
+            kind,
+            horizon=20,
+            n_lags=3,
+            features=feats,
+            params=model_params,
+            calibration_frac=0.2,
+            adapt_rate=0.02,
+        )
         t, c = time.perf_counter(), time.process_time()
         f.fit(s, exog=rain)
         out[kind] = {"fit_s": time.perf_counter() - t, "fit_cpu_s": time.process_time() - c}
         w, r, fc = s.to_numpy(), rain["rain_mm_h"].to_numpy(), rain["rain_fc_mm_h"].to_numpy()
         need = f.history_steps
-        lat = []
-        for i in np.random.default_rng(0).integers(need, len(w) - 21, size=320):
-            t = time.perf_counter()
+        lat, cpu = [], []
+        # consecutive issue rows, as the service calls it (the tracker scores its earlier forecasts)
+        for i in range(len(w) // 2, len(w) // 2 + 620):
+            t, c = time.perf_counter(), time.thread_time()
             f.predict_one(w[i - need + 1 : i + 1], s.index[i], r[i - need + 1 : i + 1], fc[i + 1 : i + 21])
             lat.append(time.perf_counter() - t)
-        ms = 1e3 * np.asarray(lat[20:])
+            cpu.append(time.thread_time() - c)
+        ms, cpu_ms = 1e3 * np.asarray(lat[20:]), 1e3 * np.asarray(cpu[20:])
         out[kind].update(
             {
                 "predict_one_median_ms": float(np.median(ms)),
                 "predict_one_p95_ms": float(np.percentile(ms, 95)),
+                "predict_one_cpu_median_ms": float(np.median(cpu_ms)),
+                "predict_one_cpu_p95_ms": float(np.percentile(cpu_ms, 95)),
+                "load": load_avg(),
             }
         )
         print(f"[year] {kind}: {out[kind]}", flush=True)
@@ -741,6 +765,35 @@ def _interval(d: dict, a: int) -> str:
     return f"{d['ratio'][a]:.3f} [{d['low'][a]:.3f}, {d['high'][a]:.3f}]"
 
 
+def season_lines(g: dict, h: dict, p: dict | None, head: str) -> list[str]:
+    """Worst calibration per season (meteorological, station clock): max over leads, and its lead."""
+    seasons = h.get("calibration_by_season")
+    if not seasons:
+        return []
+    lines = [
+        "",
+        "Calibration per season of the issue time (DJF, MAM, JJA, SON on the station's clock): the worst "
+        "|empirical − nominal| of any quantile, max over leads [at lead], points:",
+        "",
+        f"| season | scored issue rows | gbt | {head} | skforecast |",
+        "|---|---|---|---|---|",
+    ]
+
+    def worst(o: dict | None, name: str) -> str:
+        w = ((o or {}).get("calibration_by_season") or {}).get(name)
+        if not w:
+            return "–"
+        per = w["worst_calibration_points_per_lead"]
+        a = int(np.argmax(per))
+        return f"{per[a]:.1f} [{a + 1}]"
+
+    for name, entry in seasons.items():
+        lines.append(
+            f"| {name} | {entry['issue_rows']} | {worst(g, name)} | {worst(h, name)} | {worst(p, name)} |"
+        )
+    return lines
+
+
 def study_markdown(
     results: list[dict], rain: dict | None, year: dict | None, args: argparse.Namespace, command: str = ""
 ) -> str:
@@ -748,10 +801,10 @@ def study_markdown(
         "# Forecast study (issue 21): calibration, per-lead choice, rain, the peer",
         "",
         f"Produced by `benchmarks/bench_forecast.py {command or ' '.join(sys.argv[1:])}` on a shared 2-core machine (load average at start "
-        f"{results[0]['load']}). Each series: virtual-station intake generator, meter noise 1.5 %, "
+        f"{results[0]['load'] if results else load_avg()}). Each series: virtual-station intake generator, meter noise 1.5 %, "
         "8 gaps of 3 h (NaN); first 70 % in sample (the latest 20 % of it calibrates), "
-        + ("every issue row" if args.every_row else "issue times every H steps")
-        + " in the last 30 % scored when its inputs and all H targets are valid. Intervals: 95 % "
+        + "issue rows in the last 30 % (every row, or every N-th: said per case) scored when "
+        "their inputs and all H targets are valid. Intervals: 95 % "
         "day-block bootstrap (1000 resamples of whole days). Ratios < 1 favour the first named.",
         "",
     ]
@@ -763,9 +816,16 @@ def study_markdown(
             f"time zone {c['tz']})",
             "",
             f"{info['fit_rows']} in-sample rows, {info['n_issues']} scored issue times "
-            f"({info['issues_skipped_for_gaps']} skipped for gaps, {info['missing_steps']} missing steps); "
+            f"(every {info.get('issue_stride', 1)}-th row; "
+            f"{info['issues_skipped_for_gaps']} skipped for gaps, {info['missing_steps']} missing steps); "
             f"lags {r['n_lags']}; GBT `{json.dumps(info['params'])}` on both sides; "
-            f"auto's GBT weight per lead: {cmp['ours']['auto'].get('weight_gbt_per_lead')}.",
+            f"auto's GBT weight per lead: {cmp['ours']['auto'].get('weight_gbt_per_lead')}"
+            + (
+                f", its GBT's start per lead (linear base or flat): {cmp['ours']['auto']['gbt_start_per_lead']}."
+                if "gbt_start_per_lead" in cmp["ours"]["auto"]
+                else ". **Measured with the previous `auto`** (candidates: the LQR, the linear-base GBT, "
+                "their mean; no refit after the choice): today's adds the flat GBT and the refit."
+            ),
             "",
             "Summary over leads (worst calibration: the largest |empirical − nominal| of any quantile at "
             "any lead; ratios: the largest over leads, with the upper end of its 95 % interval):",
@@ -797,21 +857,29 @@ def study_markdown(
             f"CRPS {head} / skforecast | gbt / skforecast |",
             "|---|---|---|---|---|",
         ]
-        g, au = cmp["ours"]["gbt"], cmp["ours"]["auto"]
+        # a run of auto alone (--study-kinds auto) has no gbt columns
+        g, au = cmp["ours"].get("gbt") or {}, cmp["ours"]["auto"]
         for a in range(c["horizon"]):
             peer_cal = f"{p['worst_calibration_points_per_lead'][a]:.1f}" if p else "–"
-            vs_g = _interval(p["ours_over_peer"]["gbt"], a) if p else "–"
+            vs_g = _interval(p["ours_over_peer"]["gbt"], a) if p and g else "–"
             vs_h = _interval(p["ours_over_peer"][head], a) if p else "–"
+            g_cal = f"{g['worst_calibration_points_per_lead'][a]:.1f}" if g else "–"
             lines.append(
-                f"| {a + 1} | {g['worst_calibration_points_per_lead'][a]:.1f} / "
+                f"| {a + 1} | {g_cal} / "
                 f"{h['worst_calibration_points_per_lead'][a]:.1f} / {peer_cal} | "
                 f"{_interval(h['crps_over_persistence_mae'], a)} | {vs_h} | {vs_g} |"
             )
+        lines += season_lines(g, h, p, head)
         lines += [
             "",
-            f"Fit: gbt {g['fit_s']:.0f} s, auto {au['fit_s']:.0f} s"
+            (f"Fit: gbt {g['fit_s']:.0f} s wall, " if g else "Fit: ")
+            + f"auto {au['fit_s']:.0f} s wall ({au.get('fit_cpu_s', float('nan')):.0f} s CPU)"
             + (f", skforecast {p['fit_s']:.0f} s" if p else "")
-            + f"; predict_one median gbt {g['predict_one_median_ms']:.2f} ms wall"
+            + (
+                f"; predict_one median gbt {g['predict_one_median_ms']:.2f} ms wall"
+                if g
+                else "; predict_one median"
+            )
             + (f" ({g['predict_one_cpu_median_ms']:.2f} ms CPU)" if "predict_one_cpu_median_ms" in g else "")
             + f", auto {au['predict_one_median_ms']:.2f} ms wall"
             + (
@@ -851,12 +919,20 @@ def study_markdown(
         lines += [
             f"## A year's fit ({year['days']:g} days of 2-min data, H = 20, 7 quantiles, rain inputs)",
             "",
-            "| model | fit wall (s) | fit CPU (s) | predict_one median / p95 (ms) |",
-            "|---|---|---|---|",
+            "| model | fit wall (s) | fit CPU (s) | predict_one wall median / p95 (ms) | "
+            "predict_one CPU median / p95 (ms) | load after |",
+            "|---|---|---|---|---|---|",
             *[
-                f"| {k} | {year[k]['fit_s']:.0f} | {year[k]['fit_cpu_s']:.0f} | "
-                f"{year[k]['predict_one_median_ms']:.2f} / {year[k]['predict_one_p95_ms']:.2f} |"
+                f"| {k} (tracking 0.02) | {year[k]['fit_s']:.0f} | {year[k]['fit_cpu_s']:.0f} | "
+                f"{year[k]['predict_one_median_ms']:.2f} / {year[k]['predict_one_p95_ms']:.2f} | "
+                + (
+                    f"{year[k]['predict_one_cpu_median_ms']:.2f} / {year[k]['predict_one_cpu_p95_ms']:.2f}"
+                    if "predict_one_cpu_median_ms" in year[k]
+                    else "–"
+                )
+                + f" | {year[k].get('load', '–')} |"
                 for k in ("gbt", "auto")
+                if k in year
             ],
             "",
         ]
@@ -942,11 +1018,11 @@ def run_study(args: argparse.Namespace) -> None:
             params,
             args.work / f"study{j}",
             None,
-            None if args.every_row else args.peer_issues,
+            None if args.every_row or args.issue_stride else args.peer_issues,
             timezone=case["tz"],
-            ours_kinds=("gbt", "auto"),
+            ours_kinds=tuple(args.study_kinds),
             calibration_frac=0.2,
-            issue_stride=1 if args.every_row else None,
+            issue_stride=args.issue_stride or (1 if args.every_row else None),
             track_rates=tuple(args.track_rates),
             # single-thread LightGBM on the peer side: skforecast's default threads spin in
             # OpenMP on a shared machine (docs/forecast.md: 21 s to 424 s for one fit)
@@ -954,11 +1030,11 @@ def run_study(args: argparse.Namespace) -> None:
         )
         results.append({"case": case, "cmp": cmp, "n_lags": n_lags, "load": load_avg()})
         write(results, rain_res, None)  # after each case: a stopped run keeps what it measured
-        if case["rain"] and rain is not None:
+        if case["rain"] and rain is not None and not args.no_rain_gains:
             print("[study] rain gains", flush=True)
             rain_res = rain_gains(s, rain, 3, case["horizon"], quantiles, params, case["tz"])
             write(results, rain_res, None)
-    year = year_fit({**GBT_DEFAULTS}, 365.0) if args.year_fit else None
+    year = year_fit({**GBT_DEFAULTS}, 365.0, tuple(args.year_fit_kinds)) if args.year_fit else None
     write(results, rain_res, year)
 
 
@@ -1003,8 +1079,17 @@ def main() -> None:
     ap.add_argument(
         "--render",
         type=Path,
+        nargs="*",
         default=None,
-        help="re-render --study-out from this forecast_study.json, no run",
+        help="re-render --study-out from these forecast_study.json files (merged), no run",
+    )
+    ap.add_argument(
+        "--issue-stride", type=int, default=None, help="score every N-th issue row of the last 30 %%"
+    )
+    ap.add_argument("--study-kinds", nargs="*", default=["gbt", "auto"], help="our models in the study")
+    ap.add_argument("--no-rain-gains", action="store_true", help="skip the rain table (3 more GBT fits)")
+    ap.add_argument(
+        "--year-fit-kinds", nargs="*", default=["auto"], help="models --year-fit times (auto: what fit saves)"
     )
     ap.add_argument("--study-only", nargs="*", default=None, help="labels of the study cases to run")
     ap.add_argument("--year-fit", action="store_true", help="with --study: time a year's fit with rain")
@@ -1012,11 +1097,21 @@ def main() -> None:
     if args.tracker_cost:
         print(json.dumps(tracker_cost()))
         return
-    if args.render is not None:
-        saved = json.loads(args.render.read_text())
-        text = study_markdown(saved["results"], saved["rain"], saved["year"], args, saved["command"])
-        note = f"Tables re-rendered from `{args.render.name}` (`--headline {args.headline}`); the run was p"
+    if args.render:
+        # several runs' JSON files into one table: cases in the order given, the last rain and
+        # year sections; each run's command is named
+        runs = [json.loads(path.read_text()) for path in args.render]
+        results = [r for run in runs for r in run["results"]]
+        rain_res = next((run["rain"] for run in reversed(runs) if run.get("rain")), None)
+        year = next((run["year"] for run in reversed(runs) if run.get("year")), None)
+        command = " and ".join(f"`{run['command']}`" for run in runs).strip("`")
+        text = study_markdown(results, rain_res, year, args, command)
+        names = ", ".join(f"`{path.name}`" for path in args.render)
+        note = f"Tables re-rendered from {names} (`--headline {args.headline}`); the runs were p"
         args.study_out.write_text(text.replace("P", note, 1))
+        if len(runs) > 1:
+            merged = {"command": command, "results": results, "rain": rain_res, "year": year}
+            args.study_out.with_suffix(".json").write_text(json.dumps(merged, indent=1, default=str))
         return
     if args.study:
         run_study(args)

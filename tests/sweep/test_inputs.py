@@ -10,16 +10,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 import pytest
 
 from wetwell.config import Station
 from wetwell.control.base import Observation
-from wetwell.data.ingest import ingest
-from wetwell.emulator.fit import fit_emulator
 from wetwell.errors import ConfigError
 from wetwell.observation import ObsLayout, ObsSource
-from wetwell.station.simulate import simulate_history, write_history
 from wetwell.sweep.inputs import forecast_input_layout
 from wetwell.sweep.job import build_envs, run_job
 from wetwell.sweep.spec import expand, parse_sweep
@@ -89,25 +85,6 @@ def test_encode_matches_fill(station: Station) -> None:
 def test_unknown_inputs_are_refused(station: Station) -> None:
     with pytest.raises(ConfigError, match="forecast_inputs='q90'.*quantiles, q50, delta"):
         forecast_input_layout(station, H, "q90")
-
-
-@pytest.fixture(scope="module")
-def folders(tmp_path_factory: pytest.TempPathFactory, station: Station) -> tuple[Path, Path]:
-    """8 simulated days → ingest → a forecasts.parquet (true future ± 5 %) → emulator."""
-    root = tmp_path_factory.mktemp("inputs")
-    write_history(simulate_history(station, days=8, seed=2), root / "history.parquet")
-    ingest(root / "history.parquet", station, root / "data")
-    ep = pd.read_parquet(root / "data" / "episodes.parquet").sort_values(["episode_id", "step"])
-    q = ep["inflow_m3h"].to_numpy()
-    last = ep.groupby("episode_id")["step"].transform("max").to_numpy()
-    base = np.arange(len(ep)) - ep["step"].to_numpy()
-    cols: dict[str, np.ndarray] = {"episode_id": ep["episode_id"].to_numpy(), "step": ep["step"].to_numpy()}
-    for tag, factor in (("q25", 0.95), ("q50", 1.0), ("q75", 1.05)):
-        for k in range(1, 21):
-            cols[f"fc_{tag}_k{k}"] = q[base + np.minimum(ep["step"].to_numpy() + k, last)] * factor
-    pd.DataFrame(cols).to_parquet(root / "data" / "forecasts.parquet", index=False)
-    fit_emulator(root / "data", station, root / "model", checks=False, drift=False)
-    return root / "data", root / "model"
 
 
 @pytest.mark.timeout(300)

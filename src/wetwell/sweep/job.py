@@ -322,13 +322,7 @@ def run_job(job: Job, job_dir: str | Path, prepared: dict[str, str] | None = Non
             "attempts": attempt,
         }
     doc = {
-        "status": "done",
-        "job_id": job.job_id,
-        "label": job.label,
-        "axes": job.axes,
-        "station": job.station.name,
-        "source": job.source,
-        "controller": "ppo",
+        **_result_head(job, "ppo"),
         "forecasts": job.config["forecasts"] if job.source != "toy" else "toy",
         "seed": job.ppo.seed,
         "c1": job.ppo.reward.c1,
@@ -345,14 +339,34 @@ def run_job(job: Job, job_dir: str | Path, prepared: dict[str, str] | None = Non
         },
         "job_wall_s": time.perf_counter() - t0,
         "resumed": resume,
-        "attempts": attempt,
-        "host": socket.gethostname(),
-        "pid": os.getpid(),
-        "finished_at": datetime.now(UTC).isoformat(),
+        **_result_tail(attempt),
         "run_dir": str(folder / "run"),
     }
     write_json_atomic(folder / RESULT_JSON, doc)
     return doc
+
+
+def _result_head(job: Job, controller: str) -> dict[str, Any]:
+    """The first keys of every finished job's ``result.json``: what ran, on which station."""
+    return {
+        "status": "done",
+        "job_id": job.job_id,
+        "label": job.label,
+        "axes": job.axes,
+        "station": job.station.name,
+        "source": job.source,
+        "controller": controller,
+    }
+
+
+def _result_tail(attempt: int) -> dict[str, Any]:
+    """Where and when a job finished, and on which attempt."""
+    return {
+        "attempts": attempt,
+        "host": socket.gethostname(),
+        "pid": os.getpid(),
+        "finished_at": datetime.now(UTC).isoformat(),
+    }
 
 
 def _finish_mpc_job(
@@ -363,13 +377,7 @@ def _finish_mpc_job(
     evaluation = run_mpc_job(job, folder, data, model)
     wall, cpu = time.perf_counter() - t0, time.process_time() - t_cpu
     doc = {
-        "status": "done",
-        "job_id": job.job_id,
-        "label": job.label,
-        "axes": job.axes,
-        "station": job.station.name,
-        "source": job.source,
-        "controller": "mpc",
+        **_result_head(job, "mpc"),
         "mpc": job.config["mpc"],
         "forecasts": job.config["forecasts"],
         "seed": None,
@@ -381,10 +389,7 @@ def _finish_mpc_job(
         "train": {"iterations": 0, "env_steps": 0, "wall_s": wall, "cpu_s": cpu, "steps_per_s": math.nan},
         "job_wall_s": wall,
         "resumed": False,
-        "attempts": attempt,
-        "host": socket.gethostname(),
-        "pid": os.getpid(),
-        "finished_at": datetime.now(UTC).isoformat(),
+        **_result_tail(attempt),
         "run_dir": None,
     }
     write_json_atomic(folder / RESULT_JSON, doc)

@@ -1,32 +1,46 @@
-# Issue 23: which of the demo's departures from Appendix B matter, at a reduced budget.
+# Issue 23: which of the demo's departures from Appendix B matter, at the paper's budget.
 #   python experiments/repro23/prepare.py --out out/repro23            # a year, as --full (GBT on every row)
 #   nice -n 10 wetwell sweep --config experiments/repro23/ablation.yaml --out out/repro23-sweep --num-cpus 2
 #   python experiments/repro23/evaluate_runs.py --sweep out/repro23-sweep   # emulator + physics, table, curves
-# 2,000 iterations per job (the demo's budget; Appendix B: 15,000), evaluated every 100.
-# Seeds are the outer axis: every setting has its seed-0 run before any has its seed-1 run.
+# 15,000 iterations per job (Appendix B), evaluated every 1,000 (a deterministic pass over the
+# 13 test episodes costs ~25 s; training ~14.5 min per job on one idle core).
+# Seeds are the outer axis: every setting has its seed-0 run before any has its seed-1 run, so
+# an interrupted sweep leaves whole seeds; a re-run finds finished jobs by identity and resumes
+# an unfinished one from its checkpoint.
 name: repro23
 retries: 1
 base:
   source: emulator
   data: ../../out/repro23/data
   emulator: ../../out/repro23/emulator
-  iterations: 2000
-  eval_every: 100
-  checkpoint_every: 1000
-grid:
-  seed: [0, 1]
+  iterations: 15000
+  eval_every: 1000
+  checkpoint_every: 500
 jobs:
-  # the probabilistic agent: Appendix B, each departure alone, all three (= DEMO_TRAINING)
-  - {forecasts: probabilistic}
-  - {forecasts: probabilistic, learning_rate: 5.0e-4, lr_final_frac: 0.02}
-  - {forecasts: probabilistic, reward.c2: 4.0}
-  - {forecasts: probabilistic, reward.start_cost: 0.5}
-  - {forecasts: probabilistic, learning_rate: 5.0e-4, lr_final_frac: 0.02, reward.c2: 4.0, reward.start_cost: 0.5}
-  # the other two agents under Appendix B and under all three
-  - {forecasts: none}
-  - {forecasts: perfect}
-  - {forecasts: none, learning_rate: 5.0e-4, lr_final_frac: 0.02, reward.c2: 4.0, reward.start_cost: 0.5}
-  - {forecasts: perfect, learning_rate: 5.0e-4, lr_final_frac: 0.02, reward.c2: 4.0, reward.start_cost: 0.5}
+  # seed 0: the probabilistic agent under Appendix B, each departure alone, all three (= DEMO_TRAINING)
+  - {seed: 0, forecasts: probabilistic}
+  - {seed: 0, forecasts: probabilistic, learning_rate: 5.0e-4, lr_final_frac: 0.02}
+  - {seed: 0, forecasts: probabilistic, reward.c2: 4.0}
+  - {seed: 0, forecasts: probabilistic, reward.start_cost: 0.5}
+  - {seed: 0, forecasts: probabilistic, learning_rate: 5.0e-4, lr_final_frac: 0.02, reward.c2: 4.0, reward.start_cost: 0.5}
+  # the other two agents under Appendix B (learning curves of all three side by side)
+  - {seed: 0, forecasts: none}
+  - {seed: 0, forecasts: perfect}
   # the forecast inputs in another form, under Appendix B (wetwell.sweep.inputs)
-  - {forecasts: probabilistic, env_options: {forecast_inputs: q50}}
-  - {forecasts: probabilistic, env_options: {forecast_inputs: delta}}
+  - {seed: 0, forecasts: probabilistic, env_options: {forecast_inputs: q50}}
+  - {seed: 0, forecasts: probabilistic, env_options: {forecast_inputs: delta}}
+  # seeds 1 and 2 of the five settings and the two other agents
+  - {seed: 1, forecasts: probabilistic}
+  - {seed: 1, forecasts: probabilistic, learning_rate: 5.0e-4, lr_final_frac: 0.02}
+  - {seed: 1, forecasts: probabilistic, reward.c2: 4.0}
+  - {seed: 1, forecasts: probabilistic, reward.start_cost: 0.5}
+  - {seed: 1, forecasts: probabilistic, learning_rate: 5.0e-4, lr_final_frac: 0.02, reward.c2: 4.0, reward.start_cost: 0.5}
+  - {seed: 1, forecasts: none}
+  - {seed: 1, forecasts: perfect}
+  - {seed: 2, forecasts: probabilistic}
+  - {seed: 2, forecasts: probabilistic, learning_rate: 5.0e-4, lr_final_frac: 0.02}
+  - {seed: 2, forecasts: probabilistic, reward.c2: 4.0}
+  - {seed: 2, forecasts: probabilistic, reward.start_cost: 0.5}
+  - {seed: 2, forecasts: probabilistic, learning_rate: 5.0e-4, lr_final_frac: 0.02, reward.c2: 4.0, reward.start_cost: 0.5}
+  - {seed: 2, forecasts: none}
+  - {seed: 2, forecasts: perfect}

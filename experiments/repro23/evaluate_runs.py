@@ -174,10 +174,6 @@ PANELS = (
         ["none, Appendix B", "probabilistic, Appendix B", "perfect, Appendix B"],
     ),
     (
-        "the three agents, all three departures",
-        ["none, all three", "probabilistic, all three", "perfect, all three"],
-    ),
-    (
         "probabilistic agent: each departure",
         [
             "probabilistic, Appendix B",

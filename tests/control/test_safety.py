@@ -300,3 +300,48 @@ def test_motor_limits_yield_at_the_bottom_level() -> None:
     assert d.command.values[0] > 0
     d = sup.decide(obs_at(station, station.levels.bottom_m - 0.01, 1))
     assert (d.command.values == 0).all()
+
+
+def test_level_guard_runs_every_online_pump_at_full_speed(station: Station) -> None:
+    online = np.array([True, True, False, True, True])
+    sup = make(station, Fixed(frac(0.3, 0.3, 0.3, 0, 0)), guard_level_m=7.0)
+    d = sup.decide(obs_at(station, 7.05, online=online))
+    assert d.fallback and any(r.startswith("level_guard") for r in d.reasons)
+    full = [p.drive.max_freq_hz if p.drive.kind == "vfd" else p.drive.rated_freq_hz for p in station.pumps]
+    np.testing.assert_allclose(d.command.freq_hz, np.where(online, full, 0.0))
+    assert "level_guard:all_on" in d.limited
+    # the old behaviour on request: the rules' own command (one pump staged in from a standstill)
+    old = make(station, Fixed(frac(0.3, 0.3, 0.3, 0, 0)), guard_level_m=7.0, guard_action="fallback")
+    d = old.decide(obs_at(station, 7.05, online=online))
+    assert d.fallback and int((d.command.freq_hz > 0).sum()) == 1
+
+
+def _under_pumping_run(station: Station, guard_action: str) -> np.ndarray:
+    """A policy that pumps less than a steady intake, supervised, on the virtual station's physics."""
+    from wetwell.station.plant import VirtualStation
+    from wetwell.station.simulate import run_closed_loop
+
+    n_steps = 40
+    sup = SafetySupervisor(
+        Fixed(frac(0.0, 0.25, 0.27, 0.25, 0.0)), RuleController(), SafetyLimits(guard_action=guard_action)
+    )
+    traj = run_closed_loop(
+        VirtualStation(station),
+        sup,
+        np.full(n_steps, 8000.0),
+        np.ones((n_steps, station.n_pumps), dtype=bool),
+        6.7,
+    )
+    return traj["level_m"].to_numpy()
+
+
+def test_the_guard_keeps_an_under_pumping_policy_out_of_the_alarm_band(station: Station) -> None:
+    # The plant's own level log is the reference: the policy alone lets the level rise ~0.05 m a
+    # step; the guard (at 7.0 m, released at 6.7 m) must stop it before the alarm level.
+    alarm = station.levels.alarm_m
+    level = _under_pumping_run(station, "all_on")
+    assert level.max() > 6.95  # the guard was reached, repeatedly
+    assert (level > alarm).sum() == 0
+    assert level.min() > station.levels.band_low_m  # and flat out never empties the well
+    # Handing the rising tank to the rules' shadow state instead runs into the alarm band.
+    assert (_under_pumping_run(station, "fallback") > alarm).sum() > 0

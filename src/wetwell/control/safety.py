@@ -15,6 +15,13 @@ DIGEST §2) and guarantees two things, whatever the inputs:
    malformed command, or the forecasts it needs are unavailable. The policy gets control
    back only after ``recovery_steps`` consecutive clean steps, and the level guard releases
    only ``guard_release_m`` below the guard (hysteresis, so the two do not chatter).
+   While the level guard holds, what is sent is every online pump at full speed
+   (``guard_action: all_on``, the default — a high-level float switch at the guard, as the
+   rules' own interlock is at ``rules.high_level_all_on_m``), not the fallback's command: the
+   fallback's state is its own, not the plant's (a rule control that has run in the shadow
+   of a policy holding the tank high may have one pump staged in while the policy ran three),
+   so handing it a rising tank 0.2 m below the alarm lets the level run into the alarm band.
+   ``guard_action: fallback`` sends the fallback's command instead.
 3. **Motor limits.** A station whose pumps have ``limits:`` gets them enforced as hard
    constraints on whatever is sent (policy or fallback), by the same
    :class:`~wetwell.control.limits.MotorLimiter` the environments and the KPIs use: a start
@@ -52,6 +59,7 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -99,6 +107,11 @@ class SafetyLimits(BaseModel):
         default=0.3,
         ge=0,
         description="at or below levels.band_low_m + this [m] the fallback takes over and the pumps step down",
+    )
+    guard_action: Literal["all_on", "fallback"] = Field(
+        default="all_on",
+        description="what the high-level guard sends: every online pump at full speed (all_on) or "
+        "the fallback controller's command (fallback)",
     )
     max_delta_frac: float = Field(
         default=0.5, gt=0, le=1, description="largest policy power change per step [-]"
@@ -268,6 +281,8 @@ class SafetySupervisor:
             reasons.append(f"{REASON_FALLBACK_ERROR}:{type(err).__name__}: {err}")
             fb_cmd = self._hold(obs)
         fb_cmd = self._step_down(fb_cmd, obs, fb_limited)
+        if self._guard_on and lim.guard_action == "all_on":
+            fb_cmd = self._all_on(obs, fb_limited)
         self._last_fallback = fb_cmd
 
         # The policy: every failure is a reason, never an exception.
@@ -504,6 +519,12 @@ class SafetySupervisor:
             return PumpCommand(power_frac=cap.power_frac(new, level_m))
         freq = np.where(new > 0, np.where(self._is_vfd, new * self._rated_hz, self._rated_hz), 0.0)
         return PumpCommand(freq_hz=freq)
+
+    def _all_on(self, obs: Observation, notes: list[str]) -> PumpCommand:
+        """Every online pump at full speed (a VFD at its maximum, a fixed-speed pump at rated)."""
+        full = np.where(self._is_vfd, self._max_hz, self._rated_hz)
+        notes.append(f"{REASON_GUARD}:all_on")
+        return self._limit(PumpCommand(freq_hz=full), obs, rate_limit=False, notes=[])
 
     def _hold(self, obs: Observation) -> PumpCommand:
         """The last command sent, re-limited; all stopped when there is none."""

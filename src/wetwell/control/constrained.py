@@ -118,7 +118,7 @@ class ConstrainedOptimum(PerfectInformationOptimum):
         for t in range(n - 1, -1, -1):
             _, q, energy, feasible = self._table(avail[t])
             nxt = self.model.next_level(lv[:, None], float(q_in[t]), q)
-            stage = weight[t] * energy + self.alarm_cost_kwh * (self._out_of_band(nxt) + self._over_max(q))
+            stage = self.stage_cost(energy, q, nxt, float(weight[t]))
             stage[:, ~feasible] = np.inf
             vn = value[t + 1]
             # a change of combination: the next state is (the action's combination, held 1 step)

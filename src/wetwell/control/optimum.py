@@ -245,6 +245,18 @@ class PerfectInformationOptimum:
         lo = value_rows[a, i]
         return lo + w * (value_rows[a, i + 1] - lo)
 
+    def stage_cost(
+        self, energy_kwh: FloatArray, outflow_m3h: FloatArray, next_level_m: FloatArray, price_weight: float
+    ) -> FloatArray:
+        """The cost of one step [kWh at the dearest price], elementwise over any shape ((L, A) in the
+        recursions, (A,) when acting): the weighted energy plus ``alarm_cost_kwh`` for an end-of-step
+        level outside the band and for an outflow above ``outflow_max_m3h``.
+
+        The one definition the unconstrained DP, the constrained DP and acting on either share.
+        """
+        penalties = self._out_of_band(next_level_m) + self._over_max(outflow_m3h)
+        return price_weight * energy_kwh + self.alarm_cost_kwh * penalties
+
     def _out_of_band(self, level: FloatArray) -> FloatArray:
         # wetwell.alarm's alarm (with the discretisation margin) and dry running.
         lv = self.station.levels
@@ -274,11 +286,7 @@ class PerfectInformationOptimum:
         for t in range(n - 1, -1, -1):
             _, q, energy, feasible = self._table(avail[t])
             nxt = self.model.next_level(lv[:, None], float(q_in[t]), q)  # broadcasts to (L, A)
-            cost = (
-                weight[t] * energy
-                + self.alarm_cost_kwh * (self._out_of_band(nxt) + self._over_max(q))
-                + self.interp_value(nxt, value[t + 1])
-            )
+            cost = self.stage_cost(energy, q, nxt, float(weight[t])) + self.interp_value(nxt, value[t + 1])
             cost[:, ~feasible] = np.inf
             value[t] = cost.min(axis=1)
         return value
@@ -360,9 +368,7 @@ class PerfectInformationOptimum:
         nxt = self.model.next_level(np.full((1, q.size), level_m), inflow_m3h, q[None, :])[0]
         v = np.asarray(value_next_kwh)
         after = self.interp_value(nxt, v) if v.ndim == 1 else self.interp_rows(nxt[None, :], v)[0]
-        cost = (
-            price_weight * energy + self.alarm_cost_kwh * (self._out_of_band(nxt) + self._over_max(q)) + after
-        )
+        cost = self.stage_cost(energy, q, nxt, price_weight) + after
         cost[~feasible] = np.inf
         return frac, cost
 

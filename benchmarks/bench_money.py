@@ -6,10 +6,11 @@ On the station with a two-rate tariff, motor limits and a daily clean-out
 (``stations/default_motors.yaml``), over ``--days`` of the virtual station's own intake from
 ``--start`` (UTC), on the physics (:class:`VirtualStation`, the optima planned on
 :class:`PhysicsStepModel`): today's rules, the rules under the safety supervisor, the
-unconstrained optimum and the constrained optimum (``control/constrained.py``), each optimum
-minimising energy and minimising cost at the tariff. Figures from ``evaluate/kpis.py``
-(``figures`` and ``money_figures``). No PPO here: training is not part of this benchmark.
-Also the rules without the clean-out (what the pump-downs cost them). Writes
+unconstrained optimum and the constrained optimum (``control/constrained.py``: motor limits and
+the daily clean-out in its window), each optimum minimising energy and minimising cost at the
+tariff. Figures from ``evaluate/kpis.py`` (``figures`` and ``money_figures``). No PPO here:
+training is not part of this benchmark. Also the rules and the constrained optimum without the
+clean-out (what the pump-downs cost them). Writes
 ``benchmarks/results/money.md``; ``--only`` runs the named scenarios and prints their table
 without writing it.
 """
@@ -68,10 +69,13 @@ def main() -> None:
             PerfectInformationOptimum(model, **grid), q, online, level0, price
         ),
         "constrained optimum (energy)": lambda: ConstrainedOptimumController(
-            ConstrainedOptimum(model, **grid), q, online
+            ConstrainedOptimum(model, **grid), q, online, start_utc=start
         ),
         "constrained optimum (cost)": lambda: ConstrainedOptimumController(
-            ConstrainedOptimum(model, **grid), q, online, price
+            ConstrainedOptimum(model, **grid), q, online, price, start
+        ),
+        "constrained optimum (cost), no clean-out": lambda: ConstrainedOptimumController(
+            ConstrainedOptimum(model, **grid), q, online, price, start, cleanout=False
         ),
     }
     rows = []
@@ -109,7 +113,8 @@ def main() -> None:
         head,
         f"\nStation `default_motors` (two-rate tariff {st.tariff.timezone}, 6 starts/h, 10 min run and rest, "
         f"daily clean-out to {st.cleanout.level_m if st.cleanout else '-'} m), {args.days:g} days of generated "
-        f"intake from {args.start}, on the physics. The optima do not plan clean-outs.\n",
+        f"intake from {args.start}, on the physics. The constrained optimum plans the clean-out (a "
+        "clean-out in every window, `control/cleanout.py`); the unconstrained optimum does not.\n",
         "| scenario | alarm records | energy [MWh] | energy corr. [MWh] | cost [EUR] | EUR/m³ | limit violations | "
         "starts/pump/day (max) | worst hour | shortest run [min] | clean-outs done / missed | wall [s] |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",

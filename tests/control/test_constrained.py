@@ -101,7 +101,7 @@ def test_constrained_optimum_in_closed_loop_breaks_no_limit_and_costs_more():
     q = generate_intake(st.virtual.intake, "2024-02-01", n, st.step_s, rng)["inflow_m3h"].to_numpy()
     online = np.ones((n, st.n_pumps), dtype=bool)
     kw = {"level_step_m": 0.05, "power_levels": (0.4, 0.6, 0.8, 1.0)}
-    cons = ConstrainedOptimumController(ConstrainedOptimum(model, **kw), q, online)
+    cons = ConstrainedOptimumController(ConstrainedOptimum(model, **kw), q, online, cleanout=False)
     free = OptimumController(PerfectInformationOptimum(model, **kw), q, online, 6.0)
     cols = [st.pump_columns(i)[0] for i in range(st.n_pumps)]
     out = {}

@@ -224,6 +224,14 @@ class PerfectInformationOptimum:
         top = float(p.max())
         return p / top if top > 0 else np.zeros(n)
 
+    def episode_inputs(
+        self, inflow_m3h: npt.ArrayLike, online: npt.ArrayLike, price_per_kwh: npt.ArrayLike | None
+    ) -> tuple[FloatArray, BoolArray, FloatArray]:
+        """An episode's intake [m³/h] (N,), online pumps (N, n_pumps) and energy weights (N,)
+        (:meth:`price_weights`), as the recursions read them."""
+        q_in = np.asarray(inflow_m3h, dtype=float)
+        return q_in, np.asarray(online, dtype=bool), self.price_weights(price_per_kwh, q_in.size)
+
     def interp_value(self, level_m: FloatArray, value_kwh: FloatArray) -> FloatArray:
         """``np.interp(level_m, self.levels_m, value_kwh)`` on the uniform grid, by index arithmetic
         (no search: the DP's inner loop spends most of its time here)."""
@@ -275,10 +283,8 @@ class PerfectInformationOptimum:
         receding-horizon controller (:mod:`wetwell.control.mpc`) prices the water left in the tank
         there. ``price_per_kwh`` (N,): the cost objective (module docstring).
         """
-        q_in = np.asarray(inflow_m3h, dtype=float)
-        avail = np.asarray(online, dtype=bool)
+        q_in, avail, weight = self.episode_inputs(inflow_m3h, online, price_per_kwh)
         n = q_in.size
-        weight = self.price_weights(price_per_kwh, n)
         value = np.zeros((n + 1, self.levels_m.size))
         if terminal_kwh is not None:
             value[n] = np.asarray(terminal_kwh, dtype=float)
@@ -337,13 +343,28 @@ class PerfectInformationOptimum:
         online: BoolArray,
         price_weight: float = 1.0,
     ) -> FloatArray:
-        """The set-points minimising stage cost + value of the next level, from ``level_m``.
+        """The set-points minimising stage cost + value of the next level, from ``level_m``
+        (:meth:`action_costs`)."""
+        frac, cost = self.action_costs(plan.value_kwh[t + 1], level_m, inflow_m3h, online, price_weight)
+        return frac[int(np.argmin(cost))]
+
+    def action_outcomes(
+        self, level_m: float, inflow_m3h: float, online: BoolArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, BoolArray]:
+        """Every action from ``level_m``: set-points (A, n_pumps), outflow [m³/h], energy [kWh],
+        end-of-step level [m] (A,) and whether it is feasible (A,).
 
         Outflow and energy at ``level_m`` are interpolated between the two grid rows of the
         table around it, so acting costs no model evaluation.
         """
-        frac, cost = self.action_costs(plan.value_kwh[t + 1], level_m, inflow_m3h, online, price_weight)
-        return frac[int(np.argmin(cost))]
+        frac, q_tab, e_tab, feasible = self._table(online)
+        lv = self.levels_m
+        i = int(np.clip(np.searchsorted(lv, level_m) - 1, 0, lv.size - 2))
+        w = float(np.clip((level_m - lv[i]) / (lv[i + 1] - lv[i]), 0.0, 1.0))
+        q = (1 - w) * q_tab[i] + w * q_tab[i + 1]
+        energy = (1 - w) * e_tab[i] + w * e_tab[i + 1]
+        nxt = self.model.next_level(np.full((1, q.size), level_m), inflow_m3h, q[None, :])[0]
+        return frac, q, energy, nxt, feasible
 
     def action_costs(
         self,
@@ -359,13 +380,7 @@ class PerfectInformationOptimum:
         one row per action); infeasible actions cost ``inf``; ``price_weight`` weighs the energy
         (:meth:`price_weights`).
         """
-        frac, q_tab, e_tab, feasible = self._table(online)
-        lv = self.levels_m
-        i = int(np.clip(np.searchsorted(lv, level_m) - 1, 0, lv.size - 2))
-        w = float(np.clip((level_m - lv[i]) / (lv[i + 1] - lv[i]), 0.0, 1.0))
-        q = (1 - w) * q_tab[i] + w * q_tab[i + 1]
-        energy = (1 - w) * e_tab[i] + w * e_tab[i + 1]
-        nxt = self.model.next_level(np.full((1, q.size), level_m), inflow_m3h, q[None, :])[0]
+        frac, q, energy, nxt, feasible = self.action_outcomes(level_m, inflow_m3h, online)
         v = np.asarray(value_next_kwh)
         after = self.interp_value(nxt, v) if v.ndim == 1 else self.interp_rows(nxt[None, :], v)[0]
         cost = self.stage_cost(energy, q, nxt, price_weight) + after

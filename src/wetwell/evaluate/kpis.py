@@ -39,7 +39,7 @@ file has no tariff, no clean-out or no outflow limit, or the episode carries no 
 | ``shortest_run_s``, ``shortest_rest_s`` | s | shortest complete run and rest (spells cut by an episode's ends left out) |
 | ``run_hour_spread_h`` | h | within each pump type, most − fewest run hours; the largest over types |
 | ``cleanouts_done`` | events | entries into the clean-out level (:func:`wetwell.alarm.cleaned`) |
-| ``cleanouts_missed`` | periods | per episode, ⌊gap / every_h⌋ over the gaps between the start, each clean-out and the end |
+| ``cleanouts_missed`` | periods | with ``window_h`` and the episodes' ``start_utc``: windows (one in every ⌊every_h / 24⌋) whole inside an episode with no record at the clean-out level (:class:`wetwell.control.cleanout.CleanoutSchedule`, the constrained optimum's schedule); otherwise, per episode, ⌊gap / every_h⌋ over the gaps between the start, each record at the clean-out level and the end |
 | ``limit_violations`` | count | broken motor limits in the log, replayed by :func:`wetwell.control.limits.violations` |
 | ``outflow_limit_steps`` | steps | steps whose outflow exceeds ``outflow_max_m3h`` |
 """
@@ -55,6 +55,7 @@ import pandas as pd
 
 from wetwell.alarm import above_alarm, cleaned, dry_running, events
 from wetwell.config import Station
+from wetwell.control.cleanout import CleanoutSchedule
 from wetwell.control.limits import run_hours as pump_run_hours
 from wetwell.control.limits import runs_and_rests, starts_log, violations, worst_window_starts
 from wetwell.station.tank import TankGeometry
@@ -231,9 +232,12 @@ def money_figures(station: Station, episodes: Sequence[EpisodeResult]) -> dict[s
         done, missed = 0, 0
         for e in episodes:
             hit = cleaned(e.level_m, c)
-            entries = np.flatnonzero(hit[1:] & ~hit[:-1]) + 1
-            done += int(entries.size)
-            marks = np.concatenate([[0], entries, [e.level_m.size - 1]]) * dt_h
+            done += int(np.count_nonzero(hit[1:] & ~hit[:-1]))
+            if c.window_h is not None and e.start_utc is not None:
+                schedule = CleanoutSchedule.of(station, e.level_m.size - 1, e.start_utc)
+                missed += schedule.missed(hit[1:])
+                continue
+            marks = np.concatenate([[0], np.flatnonzero(hit[1:]) + 1, [e.level_m.size - 1]]) * dt_h
             missed += int(np.floor(np.diff(marks) / c.every_h + 1e-9).sum())
     q_max = station.outflow_max_m3h
     return {

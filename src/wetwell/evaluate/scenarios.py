@@ -376,14 +376,14 @@ def money_optima(
         constrained = {side: ConstrainedOptimum(m) for side, m in models.items()}
         out["constrained_optimum"] = (
             lambda ep, side: ConstrainedOptimumController(
-                constrained[side], ep.inflow_m3h[:-1], ep.online[:-1]
+                constrained[side], ep.inflow_m3h[:-1], ep.online[:-1], start_utc=ep.timestamp[0]
             ),
             None,
         )
         if book is not None:
             out["constrained_optimum_cost"] = (
                 lambda ep, side: ConstrainedOptimumController(
-                    constrained[side], ep.inflow_m3h[:-1], ep.online[:-1], step_price(ep)
+                    constrained[side], ep.inflow_m3h[:-1], ep.online[:-1], step_price(ep), ep.timestamp[0]
                 ),
                 None,
             )

@@ -86,11 +86,12 @@ def main() -> None:
             raise SystemExit(f"--only {unknown}: not a scenario; choose from {list(scenarios)}")
         scenarios = {k: v for k, v in scenarios.items() if k in args.only}
     for name, make in scenarios.items():
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         ctl = make()
         plant_st = st.model_copy(update={"cleanout": None}) if name == "rules, no clean-out" else st
         traj = run_closed_loop(VirtualStation(plant_st), ctl, q, online, level0, start_utc=start)
-        wall = time.perf_counter() - t0
+        # CPU time beside the wall: the machine is shared, and the CPU is what a run itself costs
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         ep = EpisodeResult(
             level_m=np.r_[level0, traj["level_m"].to_numpy()],
             energy_kwh=traj["energy_kwh"].to_numpy(),
@@ -102,8 +103,8 @@ def main() -> None:
             online=online,
         )
         f, m = figures(st, [ep]), money_figures(st, [ep])
-        rows.append((name, f, m, wall))
-        print(name, f"{wall:.1f} s", flush=True)
+        rows.append((name, f, m, wall, cpu))
+        print(name, f"{wall:.1f} s wall, {cpu:.1f} s CPU", flush=True)
     head = machine_header(
         "Money and motors: rules and optima at a two-rate tariff",
         f"python benchmarks/bench_money.py --days {args.days:g} --start {args.start} --seed {args.seed}",
@@ -116,16 +117,16 @@ def main() -> None:
         f"intake from {args.start}, on the physics. The constrained optimum plans the clean-out (a "
         "clean-out in every window, `control/cleanout.py`); the unconstrained optimum does not.\n",
         "| scenario | alarm records | energy [MWh] | energy corr. [MWh] | cost [EUR] | EUR/m³ | limit violations | "
-        "starts/pump/day (max) | worst hour | shortest run [min] | clean-outs done / missed | wall [s] |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "starts/pump/day (max) | worst hour | shortest run [min] | clean-outs done / missed | wall [s] | CPU [s] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for name, f, m, wall in rows:
+    for name, f, m, wall, cpu in rows:
         run = m["shortest_run_s"]
         lines.append(
             f"| {name} | {f['alarm_records']} | {f['energy_mwh']:.3f} | {f['energy_corrected_mwh']:.3f} | "
             f"{m['cost']:.1f} | {m['cost_per_m3']:.4f} | {m['limit_violations']} | "
             f"{m['starts_per_pump_day_max']:.1f} | {m['worst_hour_starts']} | "
-            f"{'-' if run is None else f'{run / 60:.0f}'} | {m['cleanouts_done']} / {m['cleanouts_missed']} | {wall:.0f} |"
+            f"{'-' if run is None else f'{run / 60:.0f}'} | {m['cleanouts_done']} / {m['cleanouts_missed']} | {wall:.0f} | {cpu:.1f} |"
         )
     if args.only is not None:
         print("\n".join(lines[-(len(rows) + 2) :]))

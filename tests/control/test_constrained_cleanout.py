@@ -203,3 +203,37 @@ def test_default_motors_two_days_miss_no_cleanout():
     assert out["plain"][0]["cleanouts_missed"] == 2  # the test can fail: without it none is done
     assert energy > out["plain"][1]  # the pump-downs cost energy
     assert (ep.level_m <= st.levels.alarm_m).all()
+
+
+def test_cleanouts_missed_counts_windows_with_the_episode_start():
+    """The KPIs' count with a window: clean-outs at 02:10 and, the next night, 05:50 (a 27.7-h gap,
+    both in their 02-06 windows) miss none; a night without one misses one."""
+    st = load_station("stations/default_motors.yaml")  # window 02-06 Europe/Lisbon (UTC in winter)
+    dt_h = st.step_s / 3600
+    n = int(3 * 24 / dt_h)  # three days from a winter midnight
+    start = pd.Timestamp("2024-01-15", tz="UTC")
+    level = np.full(n + 1, 6.0)
+
+    def at(day: int, hour: float) -> int:
+        return int(round((day * 24 + hour) / dt_h))
+
+    level[at(0, 2 + 1 / 6)] = 3.5
+    level[at(1, 5 + 5 / 6)] = 3.5
+
+    def figures(with_start: bool) -> dict[str, float | int | None]:
+        ep = EpisodeResult(
+            level,
+            np.zeros(n),
+            np.zeros(n),
+            np.zeros((n, st.n_pumps)),
+            None,
+            start_utc=start if with_start else None,
+        )
+        return money_figures(st, [ep])
+
+    windowed = figures(True)
+    assert windowed["cleanouts_done"] == 2 and windowed["cleanouts_missed"] == 1  # the third night's
+    gaps = figures(False)  # without the start the gap rule: 2.2 h, 27.7 h (one miss), 42.2 h (one)
+    assert gaps["cleanouts_missed"] == 2
+    level[at(2, 3.0)] = 3.5
+    assert figures(True)["cleanouts_missed"] == 0

@@ -24,6 +24,14 @@ the looser lower bound. A pump going offline can break the guarantee (the first 
 the evaluation runs every controller under the supervisor, which enforces the limits anyway.
 
 Without limits (``hold_steps`` = 1) the recursion is the unconstrained one (tested).
+
+Clean-outs (``cleanout:``): :meth:`ConstrainedOptimum.backward_cleanout` adds the state of a
+:class:`~wetwell.control.cleanout.CleanoutSchedule` — reached in the current block, or how many
+blocks in a row have passed without — so the plan reaches ``cleanout.level_m`` in every window
+(or, without one, in every half of ``every_h``); only the states the schedule can be in at a step
+are solved and held (outside a daily window, one). :meth:`ConstrainedOptimum.backward_states`
+is the recursion without it (MPC plans on it). The unconstrained optimum keeps neither the
+limits nor the clean-out: the looser bound.
 """
 
 from __future__ import annotations

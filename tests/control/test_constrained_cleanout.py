@@ -117,9 +117,11 @@ def test_cleanout_dp_matches_brute_force_with_a_window(priced):
         exact, missed = brute_force(opt, INFLOW, level0, weights, window_missed)
         assert missed == 0  # reaching the level in the window is possible from here
         dp = float(np.interp(level0, opt.levels_m, plan.rows(0, sch.start_state)[0, opt.hold - 1]))
-        assert dp == pytest.approx(exact, rel=0.01, abs=0.2), f"from {level0} m"
+        assert dp == pytest.approx(exact, rel=1e-3, abs=0.02), f"from {level0} m"
         free = float(np.interp(level0, opt.levels_m, plain[0, 0, opt.hold - 1]))
-        assert free == pytest.approx(brute_force(opt, INFLOW, level0, weights, nothing)[0], rel=0.01, abs=0.2)
+        assert free == pytest.approx(
+            brute_force(opt, INFLOW, level0, weights, nothing)[0], rel=1e-3, abs=0.02
+        )
         gaps.append(dp - free)
     assert min(gaps) > -1e-6 and max(gaps) > 1.0  # the clean-out costs energy here (the test can fail)
 
@@ -152,7 +154,7 @@ def test_cleanout_dp_matches_brute_force_in_blocks_without_a_window():
         exact, missed = brute_force(opt, INFLOW, level0, weights, blocks_missed)
         assert missed == 0
         dp = float(np.interp(level0, opt.levels_m, plan.rows(0, sch.start_state)[0, opt.hold - 1]))
-        assert dp == pytest.approx(exact, rel=0.01, abs=0.2), f"from {level0} m"
+        assert dp == pytest.approx(exact, rel=1e-3, abs=0.02), f"from {level0} m"
         loose, gap_miss = brute_force(opt, INFLOW, level0, weights, gap_missed)
         assert gap_miss == 0 and loose <= dp + 0.2  # the blocks are a sufficient condition for the gaps
 
@@ -237,3 +239,50 @@ def test_cleanouts_missed_counts_windows_with_the_episode_start():
     assert gaps["cleanouts_missed"] == 2
     level[at(2, 3.0)] = 3.5
     assert figures(True)["cleanouts_missed"] == 0
+
+
+def loop_backward_states(opt: ConstrainedOptimum, inflow, online, prices):
+    """The constrained recursion written plainly, a loop over combinations and held steps (the
+    form it had before the clean-out state): the vectorised one must give the same tables."""
+    lv, d_n = opt.levels_m, opt.hold
+    weight = opt.price_weights(prices, inflow.size)
+    members = [np.flatnonzero(opt.combo == c) for c in range(opt.n_combos)]
+    value = np.zeros((inflow.size + 1, opt.n_combos, d_n, lv.size))
+    for t in range(inflow.size - 1, -1, -1):
+        _, q, energy, feasible = opt._table(online[t])
+        nxt = opt.model.next_level(lv[:, None], float(inflow[t]), q)
+        stage = weight[t] * energy + opt.alarm_cost_kwh * (opt._out_of_band(nxt) + opt._over_max(q))
+        stage[:, ~feasible] = np.inf
+        vn = value[t + 1]
+        q_change = stage + opt.interp_rows(nxt, vn[opt.combo, 0])
+        best_change = np.stack([q_change[:, m].min(axis=1) for m in members], axis=1)
+        for c, m in enumerate(members):
+            other = np.delete(best_change, c, axis=1).min(axis=1)
+            for j in range(d_n):
+                same = (stage[:, m] + opt.interp_value(nxt[:, m], vn[c, min(j + 1, d_n - 1)])).min(axis=1)
+                if j == d_n - 1:
+                    value[t, c, j] = np.minimum(same, other)
+                else:
+                    value[t, c, j] = same if feasible[m].any() else other
+    return value
+
+
+@pytest.mark.parametrize("name", ["default_motors", "tunnel"])
+def test_the_recursion_equals_the_plain_loop(name):
+    st = load_station(f"stations/{name}.yaml")
+    limits = {"min_run_s": 3 * st.step_s, "min_rest_s": 2 * st.step_s}
+    st = Station.model_validate(
+        {**st.model_dump(), "pumps": [{**p, "limits": limits} for p in st.model_dump()["pumps"]]}
+    ).model_copy(update={"outflow_max_m3h": 9000.0 if name == "default_motors" else 20000.0})
+    opt = ConstrainedOptimum(PhysicsStepModel(st), level_step_m=0.05, power_levels=(0.5, 0.75, 1.0))
+    n = 30
+    q = generate_intake(st.virtual.intake, "2024-01-15", n, st.step_s, np.random.default_rng(5))[
+        "inflow_m3h"
+    ].to_numpy()
+    online = np.tile(st.available, (n, 1))
+    online[10:20, 0] = False  # a pump offline for a while: combinations become impossible
+    prices = np.where(np.arange(n) < 15, 0.08, 0.16)
+    got = opt.backward_states(q, online, price_per_kwh=prices)
+    ref = loop_backward_states(opt, q, online, prices)
+    assert opt.hold == 3 and np.isfinite(ref).all()
+    np.testing.assert_allclose(got, ref, rtol=1e-12, atol=0)

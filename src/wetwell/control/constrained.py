@@ -129,14 +129,11 @@ class ConstrainedOptimum(PerfectInformationOptimum):
         self.combo, self.n_combos = combinations(self.spec)
         self._keys = np.delete(self.spec, 1, axis=1)
         # the minimum over each combination's actions by one reduceat: action_set lays each
-        # combination's set-points side by side; otherwise the columns are put in order first
-        first = np.flatnonzero(np.r_[True, self.combo[1:] != self.combo[:-1]])
-        contiguous = first.size == self.n_combos
-        self._cols: npt.NDArray[np.int64] | None = (
-            None if contiguous else np.argsort(self.combo, kind="stable")
-        )
-        self._seg = first if contiguous else np.searchsorted(self.combo[self._cols], np.arange(self.n_combos))
-        self._seg_combo = np.argsort(self.combo[first]) if contiguous else np.arange(self.n_combos)
+        # combination's set-points side by side, one run of actions per combination
+        self._seg = np.flatnonzero(np.r_[True, self.combo[1:] != self.combo[:-1]])
+        if self._seg.size != self.n_combos:
+            raise ValueError("the action set must list each combination's set-points side by side")
+        self._seg_combo = np.argsort(self.combo[self._seg])  # run order → combination order
         self.cleanout_cost_kwh = self.alarm_cost_kwh  # a missed clean-out weighs as an alarm record
         c = self.station.cleanout
         self.planned_cleanout = (
@@ -202,8 +199,7 @@ class ConstrainedOptimum(PerfectInformationOptimum):
 
     def _combo_min(self, total: FloatArray) -> FloatArray:
         """(L, A) → (L, C): the least over each combination's actions."""
-        cols = total if self._cols is None else total[:, self._cols]
-        return np.minimum.reduceat(cols, self._seg, axis=1)[:, self._seg_combo]
+        return np.minimum.reduceat(total, self._seg, axis=1)[:, self._seg_combo]
 
     def _recursion(
         self,
@@ -224,9 +220,7 @@ class ConstrainedOptimum(PerfectInformationOptimum):
             nxt = self.model.next_level(lv[:, None], float(q_in[t]), q)
             stage = self.stage_cost(energy, q, nxt, float(weight[t]))
             stage[:, ~feasible] = np.inf
-            possible = np.logical_or.reduceat(
-                feasible if self._cols is None else feasible[self._cols], self._seg
-            )[self._seg_combo]  # (C,) the combination can still run
+            possible = np.logical_or.reduceat(feasible, self._seg)[self._seg_combo]  # (C,) can still run
             # per next clean-out state, per held index jn after the step (0: a change), the next
             # state's value at each (level, action): the action's combination, held jn
             after: dict[int, list[FloatArray]] = {}

@@ -286,3 +286,23 @@ def test_the_recursion_equals_the_plain_loop(name):
     ref = loop_backward_states(opt, q, online, prices)
     assert opt.hold == 3 and np.isfinite(ref).all()
     np.testing.assert_allclose(got, ref, rtol=1e-12, atol=0)
+
+
+def test_a_clean_out_that_cannot_be_had_is_missed_not_infinite():
+    """An intake above what two pumps lift: the pump-down is impossible in the window, so the plan
+    pays one miss (an alarm record's cost) and goes on keeping the level under the alarm."""
+    st = _two_pumps({"level_m": 5.0, "every_h": 24, "window_h": [2.0, 2.1]})
+    opt = ConstrainedOptimum(PhysicsStepModel(st), level_step_m=0.01, power_levels=(0.6, 0.8, 1.0))
+    storm = np.full(INFLOW.size, 9000.0)
+    online = np.ones((storm.size, st.n_pumps), dtype=bool)
+    sch = opt.schedule(storm.size, START)
+    assert sch is not None
+    plan = opt.backward_cleanout(storm, online, sch)
+    v0 = float(np.interp(5.5, opt.levels_m, plan.rows(0, sch.start_state)[0, opt.hold - 1]))
+    assert np.isfinite(v0) and opt.cleanout_cost_kwh <= v0 < 2 * opt.cleanout_cost_kwh
+    ctl = ConstrainedOptimumController(opt, storm, online, start_utc=START)
+    traj = run_closed_loop(VirtualStation(st), ctl, storm, online, 5.5, start_utc=START)
+    level = np.r_[5.5, traj["level_m"].to_numpy()]
+    assert (level[1:] > 5.05).all()  # never reached
+    assert (level <= st.levels.alarm_m).all() and level[-1] > level[0]  # pumped, but not down
+    assert traj["energy_kwh"].sum() > 0

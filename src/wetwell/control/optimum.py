@@ -224,6 +224,14 @@ class PerfectInformationOptimum:
         top = float(p.max())
         return p / top if top > 0 else np.zeros(n)
 
+    def episode_inputs(
+        self, inflow_m3h: npt.ArrayLike, online: npt.ArrayLike, price_per_kwh: npt.ArrayLike | None
+    ) -> tuple[FloatArray, BoolArray, FloatArray]:
+        """An episode's intake [m³/h] (N,), online pumps (N, n_pumps) and energy weights (N,)
+        (:meth:`price_weights`), as the recursions read them."""
+        q_in = np.asarray(inflow_m3h, dtype=float)
+        return q_in, np.asarray(online, dtype=bool), self.price_weights(price_per_kwh, q_in.size)
+
     def interp_value(self, level_m: FloatArray, value_kwh: FloatArray) -> FloatArray:
         """``np.interp(level_m, self.levels_m, value_kwh)`` on the uniform grid, by index arithmetic
         (no search: the DP's inner loop spends most of its time here)."""
@@ -245,6 +253,18 @@ class PerfectInformationOptimum:
         lo = value_rows[a, i]
         return lo + w * (value_rows[a, i + 1] - lo)
 
+    def stage_cost(
+        self, energy_kwh: FloatArray, outflow_m3h: FloatArray, next_level_m: FloatArray, price_weight: float
+    ) -> FloatArray:
+        """The cost of one step [kWh at the dearest price], elementwise over any shape ((L, A) in the
+        recursions, (A,) when acting): the weighted energy plus ``alarm_cost_kwh`` for an end-of-step
+        level outside the band and for an outflow above ``outflow_max_m3h``.
+
+        The one definition the unconstrained DP, the constrained DP and acting on either share.
+        """
+        penalties = self._out_of_band(next_level_m) + self._over_max(outflow_m3h)
+        return price_weight * energy_kwh + self.alarm_cost_kwh * penalties
+
     def _out_of_band(self, level: FloatArray) -> FloatArray:
         # wetwell.alarm's alarm (with the discretisation margin) and dry running.
         lv = self.station.levels
@@ -263,10 +283,8 @@ class PerfectInformationOptimum:
         receding-horizon controller (:mod:`wetwell.control.mpc`) prices the water left in the tank
         there. ``price_per_kwh`` (N,): the cost objective (module docstring).
         """
-        q_in = np.asarray(inflow_m3h, dtype=float)
-        avail = np.asarray(online, dtype=bool)
+        q_in, avail, weight = self.episode_inputs(inflow_m3h, online, price_per_kwh)
         n = q_in.size
-        weight = self.price_weights(price_per_kwh, n)
         value = np.zeros((n + 1, self.levels_m.size))
         if terminal_kwh is not None:
             value[n] = np.asarray(terminal_kwh, dtype=float)
@@ -274,11 +292,7 @@ class PerfectInformationOptimum:
         for t in range(n - 1, -1, -1):
             _, q, energy, feasible = self._table(avail[t])
             nxt = self.model.next_level(lv[:, None], float(q_in[t]), q)  # broadcasts to (L, A)
-            cost = (
-                weight[t] * energy
-                + self.alarm_cost_kwh * (self._out_of_band(nxt) + self._over_max(q))
-                + self.interp_value(nxt, value[t + 1])
-            )
+            cost = self.stage_cost(energy, q, nxt, float(weight[t])) + self.interp_value(nxt, value[t + 1])
             cost[:, ~feasible] = np.inf
             value[t] = cost.min(axis=1)
         return value
@@ -329,13 +343,28 @@ class PerfectInformationOptimum:
         online: BoolArray,
         price_weight: float = 1.0,
     ) -> FloatArray:
-        """The set-points minimising stage cost + value of the next level, from ``level_m``.
+        """The set-points minimising stage cost + value of the next level, from ``level_m``
+        (:meth:`action_costs`)."""
+        frac, cost = self.action_costs(plan.value_kwh[t + 1], level_m, inflow_m3h, online, price_weight)
+        return frac[int(np.argmin(cost))]
+
+    def action_outcomes(
+        self, level_m: float, inflow_m3h: float, online: BoolArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, BoolArray]:
+        """Every action from ``level_m``: set-points (A, n_pumps), outflow [m³/h], energy [kWh],
+        end-of-step level [m] (A,) and whether it is feasible (A,).
 
         Outflow and energy at ``level_m`` are interpolated between the two grid rows of the
         table around it, so acting costs no model evaluation.
         """
-        frac, cost = self.action_costs(plan.value_kwh[t + 1], level_m, inflow_m3h, online, price_weight)
-        return frac[int(np.argmin(cost))]
+        frac, q_tab, e_tab, feasible = self._table(online)
+        lv = self.levels_m
+        i = int(np.clip(np.searchsorted(lv, level_m) - 1, 0, lv.size - 2))
+        w = float(np.clip((level_m - lv[i]) / (lv[i + 1] - lv[i]), 0.0, 1.0))
+        q = (1 - w) * q_tab[i] + w * q_tab[i + 1]
+        energy = (1 - w) * e_tab[i] + w * e_tab[i + 1]
+        nxt = self.model.next_level(np.full((1, q.size), level_m), inflow_m3h, q[None, :])[0]
+        return frac, q, energy, nxt, feasible
 
     def action_costs(
         self,
@@ -351,18 +380,10 @@ class PerfectInformationOptimum:
         one row per action); infeasible actions cost ``inf``; ``price_weight`` weighs the energy
         (:meth:`price_weights`).
         """
-        frac, q_tab, e_tab, feasible = self._table(online)
-        lv = self.levels_m
-        i = int(np.clip(np.searchsorted(lv, level_m) - 1, 0, lv.size - 2))
-        w = float(np.clip((level_m - lv[i]) / (lv[i + 1] - lv[i]), 0.0, 1.0))
-        q = (1 - w) * q_tab[i] + w * q_tab[i + 1]
-        energy = (1 - w) * e_tab[i] + w * e_tab[i + 1]
-        nxt = self.model.next_level(np.full((1, q.size), level_m), inflow_m3h, q[None, :])[0]
+        frac, q, energy, nxt, feasible = self.action_outcomes(level_m, inflow_m3h, online)
         v = np.asarray(value_next_kwh)
         after = self.interp_value(nxt, v) if v.ndim == 1 else self.interp_rows(nxt[None, :], v)[0]
-        cost = (
-            price_weight * energy + self.alarm_cost_kwh * (self._out_of_band(nxt) + self._over_max(q)) + after
-        )
+        cost = self.stage_cost(energy, q, nxt, price_weight) + after
         cost[~feasible] = np.inf
         return frac, cost
 

@@ -110,10 +110,21 @@ def test_level_guard_with_hysteresis_and_recovery(station: Station) -> None:
     levels = [6.5, 7.0, 6.9, 6.75, 6.6, 6.6, 6.6]
     got = [sup.decide(obs_at(station, lv, k)) for k, lv in enumerate(levels)]
     fallback = [d.fallback for d in got]
-    # 7.0 trips the guard; it holds until below 6.7; then two clean steps before handing back.
-    assert fallback == [False, True, True, True, True, False, False]
+    # 7.0 trips the guard; it holds until below 6.7 and hands back at once: a level is not a
+    # fault of the policy, so no recovery steps.
+    assert fallback == [False, True, True, True, False, False, False]
     assert any(r.startswith("level_guard") for r in got[2].reasons)
-    assert got[4].reasons == ("recovering:1/2",)
+    assert got[4].reasons == ()
+
+
+def test_a_fault_during_the_guard_still_needs_its_recovery(station: Station) -> None:
+    sup = make(
+        station, Fixed(frac(0.4, 0.4, 0, 0, 0)), guard_level_m=7.0, guard_release_m=0.3, recovery_steps=2
+    )
+    got = [sup.decide(obs_at(station, 7.1, 0), forecast_ok=False)]
+    got += [sup.decide(obs_at(station, lv, k)) for k, lv in enumerate([6.9, 6.6, 6.6, 6.6], start=1)]
+    assert [d.fallback for d in got] == [True, True, True, False, False]
+    assert got[2].reasons == ("recovering:1/2",)
 
 
 def test_guard_must_be_below_alarm(station: Station) -> None:

@@ -14,7 +14,9 @@ the cap that is :meth:`OutflowCap.reckon_level_m`. A command above the cap there
 
 1. the running variable-speed pumps slow down together (each from its speed towards its
    minimum, by one common share found by bisection) until the outflow is ``margin`` below the
-   cap (0.1 %: what the substeps of the physics may add to the reckoning);
+   cap (0.5 %: what the substeps of the physics may add to the reckoning — a power set-point
+   is met at the head of the previous substep, so the step after a flat-out step, at a much
+   higher friction head, overshoots by up to 0.2 % on the default station);
 2. if every one at its minimum is still above, pumps stop one at a time, in the caller's order
    (the fixed-speed pump first by default), and only those the caller allows to stop (the
    motor limits' minimum run); then step 1 again from full speed, so the cut stays as close
@@ -44,7 +46,7 @@ BoolArray = npt.NDArray[np.bool_]
 #: it as ``limit:outflow_max:…``).
 LIMIT_NAME = "outflow_max"
 #: The cut aims this share below the cap [-].
-MARGIN = 1e-3
+MARGIN = 5e-3
 _BISECTIONS = 30
 
 

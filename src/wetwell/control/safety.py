@@ -12,9 +12,12 @@ DIGEST §2) and guarantees two things, whatever the inputs:
 2. **Fallback.** The fallback's command is used instead of the policy's whenever a sensor
    is invalid, the level is at or above ``guard_level_m`` (a guard below the alarm level,
    7.2 m in the paper), the policy raises, is slower than ``max_act_s``, returns a
-   malformed command, or the forecasts it needs are unavailable. The policy gets control
-   back only after ``recovery_steps`` consecutive clean steps, and the level guard releases
-   only ``guard_release_m`` below the guard (hysteresis, so the two do not chatter).
+   malformed command, or the forecasts it needs are unavailable. After a fault the policy
+   gets control back only after ``recovery_steps`` consecutive clean steps; the level guard
+   releases ``guard_release_m`` below the guard (hysteresis, so the two do not chatter) and
+   hands back at once — a level is not a fault of the policy, and a recovery step there would
+   send the fallback's command into the pumps' flat-out drain (on the demo's days +2.4 %
+   energy for the agent without forecasts, no alarm record fewer).
    While the level guard holds, what is sent is every online pump at full speed
    (``guard_action: all_on``, the default — a high-level float switch at the guard, as the
    rules' own interlock is at ``rules.high_level_all_on_m``), not the fallback's command: the
@@ -121,7 +124,9 @@ class SafetyLimits(BaseModel):
     )
     max_act_s: float = Field(default=1.0, gt=0, description="a policy slower than this [s] is overruled")
     recovery_steps: int = Field(
-        default=2, ge=1, description="clean steps before the policy gets control back"
+        default=2,
+        ge=1,
+        description="clean steps after a fault before the policy gets control back (the level guards hand back at once)",
     )
 
     def guard_m(self, station: Station) -> float:
@@ -304,11 +309,14 @@ class SafetySupervisor:
         else:
             proposed = fb_cmd
 
-        # Hand control to the policy only after recovery_steps clean steps in a row.
-        if reasons:
+        # Hand control to the policy only after recovery_steps clean steps in a row. The level
+        # guards are not faults of the policy: they hold while the level is outside their
+        # hysteresis and hand back at once (a fault during them still needs its recovery).
+        faults = [r for r in reasons if not r.startswith((f"{REASON_GUARD}:", f"{REASON_LOW_GUARD}:"))]
+        if faults:
             self._clean_steps = 0
             self._in_fallback = True
-        else:
+        elif not reasons:
             self._clean_steps += 1
             if self._in_fallback and self._clean_steps >= lim.recovery_steps:
                 self._in_fallback = False
@@ -316,7 +324,8 @@ class SafetySupervisor:
                 reasons.append(f"{REASON_RECOVERING}:{self._clean_steps}/{lim.recovery_steps}")
 
         limited: list[str] = []
-        use_fallback = self._in_fallback or self.primary is self.fallback
+        held = self._guard_on or self._low_on
+        use_fallback = self._in_fallback or held or self.primary is self.fallback
         if use_fallback or proposed is None:
             command, limited = fb_cmd, fb_limited
         else:

@@ -761,6 +761,156 @@ def year_fit(model_params: dict, days: float, kinds: tuple[str, ...] = ("gbt", "
     return out
 
 
+def choice_check(days_2min: float, days_15min: float, stride: int, n_boot: int = 1000) -> dict:
+    """``auto`` choosing on every fit row against choosing on every ``stride``-th: out-of-sample scores.
+
+    The year's fit thins its ~210,000 fit rows to one in 6 (``CHOICE_ROWS``); shorter series
+    are not thinned by default, so here the thinning is forced at the year's stride on the
+    study's 2-min (with rain) and 15-min series: first 70 % in sample, every valid issue row
+    of the last 30 % scored, fixed and tracked shifts, ratio of CRPS thinned / every row
+    per lead with day-block intervals.
+    """
+    from wetwell.forecast.forecaster import Forecaster
+    from wetwell.forecast.io import virtual_intake_and_rain
+    from wetwell.forecast.metrics import calibration_deviation, crps_rows, day_block_ratio
+    from wetwell.forecast.models import GBT_DEFAULTS
+    from wetwell.station.intake import RainGauge
+
+    base_model = load_station(ROOT / "stations" / "default.yaml").virtual.intake
+    quantiles = [0.05, 0.1, 0.25, 0.5, 0.75, 0.9, 0.95]
+    out: dict = {"stride": stride, "cases": []}
+    for j, days in ((0, days_2min), (1, days_15min)):
+        case = STUDY_CASES[j]
+        s, rain = virtual_intake_and_rain(
+            base_model.model_copy(update=case["intake"]),
+            "2023-01-01",
+            days,
+            case["step_s"],
+            np.random.default_rng(100 + j),
+            gauge=RainGauge() if case["rain"] else None,
+            timezone=case["tz"],
+        )
+        s = with_gaps(s, 8, 3.0, np.random.default_rng(200 + j))
+        horizon, n = case["horizon"], len(s)
+        train = np.zeros(n, dtype=bool)
+        train[: int(0.7 * n)] = True
+        test = np.zeros(n, dtype=bool)
+        test[int(0.7 * n) + horizon : n - horizon] = True
+        feats = (
+            (*ft.all_features(3), *ft.rain_names((1.0, 3.0, 12.0), forecast=True)) if case["rain"] else None
+        )
+        params = {**GBT_DEFAULTS, "min_data_in_leaf": int(min(500, max(20, int(0.7 * n) // 100)))}
+        n_fit = int(0.8 * train.sum())  # about the rows before the window
+        w = s.to_numpy()
+        idx = np.flatnonzero(test)
+        y = np.stack([ft.targets(w, idx, k) for k in range(1, horizon + 1)], axis=1)
+        days_of = (s.index[idx].as_unit("ns").asi8 // (86400 * 10**9)).astype(np.int64)
+        res: dict = {"label": case["label"], "days": days, "variants": {}}
+        rows: dict[str, np.ndarray] = {}
+        for label, choice_rows in (("every row", None), (f"every {stride}th row", -(-n_fit // stride))):
+            f = Forecaster(
+                "auto",
+                horizon=horizon,
+                quantiles=quantiles,
+                n_lags=3 if case["rain"] else 4,
+                features=feats,
+                params=params,
+                timezone=case["tz"],
+                calibration_frac=0.2,
+                adapt_rate=0.02,
+                choice_rows=choice_rows,
+            )
+            t, c = time.perf_counter(), time.process_time()
+            f.fit(s, train, exog=rain)
+            v: dict = {"fit_s": time.perf_counter() - t, "fit_cpu_s": time.process_time() - c}
+            v["choice"] = [
+                f"{e['gbt_start'] or 'lqr'}/{e['weight_gbt']:g}" for e in f.calibration["per_lead"]
+            ]
+            v["choice_stride"] = f.calibration.get("choice", {}).get("stride")
+            for shift, adapt in (("fixed", False), ("tracked", True)):
+                _, q, _ = f.predict_array(s, test, exog=rain, adapt=adapt)
+                ok = np.isfinite(y).all(axis=1) & np.isfinite(q).all(axis=(1, 2))
+                r = np.stack([crps_rows(y[ok, a], q[ok, a, :], quantiles) for a in range(horizon)], axis=1)
+                rows[f"{label}/{shift}"] = r
+                dev = [
+                    float(np.abs(calibration_deviation(y[ok, a], q[ok, a, :], quantiles)).max())
+                    for a in range(horizon)
+                ]
+                v[shift] = {
+                    "crps_per_lead_m3h": r.mean(axis=0).tolist(),
+                    "worst_calibration_points_per_lead": [100 * d for d in dev],
+                    "scored_rows": int(ok.sum()),
+                }
+            res["variants"][label] = v
+            res["ok_rows"] = ok
+            print(f"[choice] {case['label']} {label}: fit {v['fit_s']:.0f} s, {v['choice']}", flush=True)
+        ok = res.pop("ok_rows")
+        rng = np.random.default_rng(0)
+        thin = f"every {stride}th row"
+        res["ratio_thinned_to_every_row"] = {}
+        for shift in ("fixed", "tracked"):
+            ratio, lo, hi = day_block_ratio(
+                rows[f"{thin}/{shift}"], rows[f"every row/{shift}"], days_of[ok], n_boot, rng
+            )
+            res["ratio_thinned_to_every_row"][shift] = {
+                "ratio": ratio.tolist(),
+                "low": lo.tolist(),
+                "high": hi.tolist(),
+            }
+        res["load"] = load_avg()
+        out["cases"].append(res)
+    return out
+
+
+def choice_markdown(res: dict, command: str) -> str:
+    """``forecast_choice.md``: the thinned choice against the full one, per case and lead."""
+    thin = f"every {res['stride']}th row"
+    lines = [
+        "# `auto`'s per-lead choice on thinned rows against every row",
+        "",
+        f"Command: `{command}`. Machine: {platform.node() or 'this machine'}, load after each case below. "
+        "Both variants are today's `auto` (candidates LQR, GBT from the linear base, GBT flat, their "
+        "means; the chosen members refitted on every row); they differ only in the rows the "
+        f"candidates are fitted on to choose: every fit row, or every {res['stride']}th (the stride a "
+        "year of 2-min data gets from `CHOICE_ROWS` = 40,000). First 70 % in sample, every valid "
+        "issue row of the last 30 % scored; intervals: 95 % day-block bootstrap.",
+        "",
+    ]
+    for c in res["cases"]:
+        v_all, v_thin = c["variants"]["every row"], c["variants"][thin]
+        lines += [
+            f"## {c['label']}, {c['days']:g} days (load after: {c['load']})",
+            "",
+            f"Fit: every row {v_all['fit_s']:.0f} s wall / {v_all['fit_cpu_s']:.0f} s CPU; thinned "
+            f"{v_thin['fit_s']:.0f} s / {v_thin['fit_cpu_s']:.0f} s CPU (stride {v_thin['choice_stride']}).",
+            "",
+            "| lead | choice, every row | choice, thinned | CRPS thinned / every row, fixed shift | "
+            "tracked 0.02 | worst calibration (points), every row / thinned, fixed | tracked |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        rt = c["ratio_thinned_to_every_row"]
+        for a in range(len(v_all["choice"])):
+            lines.append(
+                f"| {a + 1} | {v_all['choice'][a]} | {v_thin['choice'][a]} | {_interval(rt['fixed'], a)} | "
+                f"{_interval(rt['tracked'], a)} | "
+                f"{v_all['fixed']['worst_calibration_points_per_lead'][a]:.1f} / "
+                f"{v_thin['fixed']['worst_calibration_points_per_lead'][a]:.1f} | "
+                f"{v_all['tracked']['worst_calibration_points_per_lead'][a]:.1f} / "
+                f"{v_thin['tracked']['worst_calibration_points_per_lead'][a]:.1f} |"
+            )
+        for shift in ("fixed", "tracked"):
+            r = rt[shift]
+            lines.append("")
+            lines.append(
+                f"{shift}: CRPS ratio {min(r['ratio']):.3f}–{max(r['ratio']):.3f} over leads "
+                f"(intervals {min(r['low']):.3f}–{max(r['high']):.3f}); worst calibration, max over leads, "
+                f"every row {max(v_all[shift]['worst_calibration_points_per_lead']):.1f} points, thinned "
+                f"{max(v_thin[shift]['worst_calibration_points_per_lead']):.1f}."
+            )
+        lines.append("")
+    return "\n".join(lines) + "\n"
+
+
 def _interval(d: dict, a: int) -> str:
     return f"{d['ratio'][a]:.3f} [{d['low'][a]:.3f}, {d['high'][a]:.3f}]"
 
@@ -1093,7 +1243,22 @@ def main() -> None:
     )
     ap.add_argument("--study-only", nargs="*", default=None, help="labels of the study cases to run")
     ap.add_argument("--year-fit", action="store_true", help="with --study: time a year's fit with rain")
+    ap.add_argument(
+        "--choice-check",
+        type=int,
+        default=None,
+        metavar="STRIDE",
+        help="auto choosing on every STRIDE-th fit row vs every row (forecast_choice.md)",
+    )
+    ap.add_argument("--choice-days", type=float, nargs=2, default=[60.0, 180.0], help="2-min and 15-min days")
     args = ap.parse_args()
+    if args.choice_check:
+        res = choice_check(args.choice_days[0], args.choice_days[1], args.choice_check)
+        path = ROOT / "benchmarks" / "results" / "forecast_choice.md"
+        path.with_suffix(".json").write_text(json.dumps(res, indent=1, default=str))
+        path.write_text(choice_markdown(res, "benchmarks/bench_forecast.py " + " ".join(sys.argv[1:])))
+        print(f"wrote {path}", flush=True)
+        return
     if args.tracker_cost:
         print(json.dumps(tracker_cost()))
         return

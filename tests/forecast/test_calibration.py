@@ -153,16 +153,15 @@ def test_day_block_bootstrap_brackets_the_ratio() -> None:
     assert ((hi1 - lo1) > (hi - lo)).all()
 
 
-def test_auto_refits_its_choice_on_every_row(s15: pd.Series) -> None:
-    """After the choice, each lead's kept members equal a fresh fit of that choice on all selected rows."""
+def _assert_refitted_on_every_row(f: Forecaster, s: pd.Series) -> None:
+    """Each lead's kept members equal a fresh fit of its choice on every selected row (full parameters)."""
     from wetwell.forecast.models import Blend
 
-    f = Forecaster("auto", horizon=3, quantiles=TAUS, n_lags=3, calibration_frac=0.3, n_jobs=1).fit(s15)
     assert f.calibration["refit_on_window"] is True
     assert f.fit_report["rows_fitted_span"] == f.fit_report["rows_selected"]
-    w = s15.to_numpy()
+    w = s.to_numpy()
     idx = np.arange(len(w))
-    t0 = int(s15.index[0].value)
+    t0 = int(s.index[0].value)
     for a, k in enumerate(f.leads):
         reg, e = f.regressors[a], f.calibration["per_lead"][a]
         assert isinstance(reg, Blend) and reg.flat is None
@@ -175,3 +174,34 @@ def test_auto_refits_its_choice_on_every_row(s15: pd.Series) -> None:
         np.testing.assert_allclose(reg.predict(x[ok][:200]), fresh.predict(x[ok][:200]), rtol=1e-12)
         if e["gbt_start"] == "flat":
             assert reg.gbt.base is not None and not reg.gbt.base.any()
+
+
+def test_auto_refits_its_choice_on_every_row(s15: pd.Series) -> None:
+    """After the choice, each lead's kept members equal a fresh fit of that choice on all selected rows."""
+    f = Forecaster("auto", horizon=3, quantiles=TAUS, n_lags=3, calibration_frac=0.3, n_jobs=1).fit(s15)
+    assert f.calibration["choice"]["stride"] == 1  # 2,880 rows: below CHOICE_ROWS, nothing thinned
+    _assert_refitted_on_every_row(f, s15)
+
+
+def test_auto_chooses_on_thinned_rows_then_fits_the_choice_on_every_row(s15: pd.Series) -> None:
+    """With ``choice_rows`` below the fit rows, the candidates see every k-th row; the kept members all."""
+    from wetwell.forecast.models import GBT_DEFAULTS
+
+    f = Forecaster(
+        "auto", horizon=3, quantiles=TAUS, n_lags=3, calibration_frac=0.3, n_jobs=2, choice_rows=400
+    ).fit(s15)
+    n = len(s15)
+    fit_rows = n - round(0.3 * n) - 3  # before the window and its H-row purge
+    stride = -(-fit_rows // 400)
+    choice = f.calibration["choice"]
+    assert choice["stride"] == stride == 6
+    # every 6th row, the latest kept; rows with a missing input (the first day's day lag) drop out
+    assert all(fit_rows // stride - 96 // stride - 1 <= r <= 400 for r in choice["rows_per_lead"])
+    assert choice["min_data_in_leaf"] == round(GBT_DEFAULTS["min_data_in_leaf"] / stride)
+    for e in f.calibration["per_lead"]:  # still the best of its candidates on the window
+        choices = e["crps_by_choice_m3h"]
+        best = min(choices, key=lambda c: choices[c])
+        assert best.endswith(f"/{e['weight_gbt']:g}")
+    _assert_refitted_on_every_row(f, s15)
+    with pytest.raises(ConfigError, match="choice_rows must be at least"):
+        Forecaster("auto", n_lags=3, calibration_frac=0.2, choice_rows=50)

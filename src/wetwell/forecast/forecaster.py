@@ -51,6 +51,7 @@ from wetwell.forecast import features as ft
 from wetwell.forecast.metrics import crps_quantiles, rearrange
 from wetwell.forecast.models import (
     BLEND_WEIGHTS,
+    GBT_DEFAULTS,
     KINDS,
     Blend,
     GradientBoosted,
@@ -66,6 +67,10 @@ BoolArray = npt.NDArray[np.bool_]
 DEFAULT_QUANTILES = (0.05, 0.10, 0.25, 0.50, 0.75, 0.90, 0.95)
 MANIFEST = "forecaster.json"
 FORMAT_VERSION = 2
+# Issue rows ``auto`` fits its candidates on when choosing per lead (every k-th fit row, so
+# all seasons stay in): the choice reads the window's CRPS, not full-size trees. A year of
+# 2-min rows is thinned to one in 6 (12 min); a shorter history is not thinned at all.
+CHOICE_ROWS = 40_000
 
 
 @dataclass(frozen=True)
@@ -77,7 +82,7 @@ class _FastPlan:
     is the GBT weight per lead (1 for a plain GBT).
     """
 
-    boosters: fastpath.FastBoosters | None
+    boosters: fastpath.PackedTrees | fastpath.FastBoosters | None
     gbt_rows: npt.NDArray[np.int64]
     gbt_base: FloatArray
     weight: FloatArray
@@ -129,6 +134,9 @@ class Forecaster:
         (:func:`~wetwell.forecast.conformal.track_offsets`), step ``η`` = ``adapt_rate`` × the
         median's MAE on the calibration window, per lead; 0 = a fixed shift. Needs a
         calibration window.
+    choice_rows : ``auto`` only: fit the candidates on at most this many issue rows (every
+        k-th row before the window) to choose per lead, then only the chosen members on every
+        row; None = the candidates on every row before the window.
     """
 
     def __init__(
@@ -146,6 +154,7 @@ class Forecaster:
         timezone: str = "UTC",
         calibration_frac: float = 0.0,
         adapt_rate: float = 0.0,
+        choice_rows: int | None = CHOICE_ROWS,
     ) -> None:
         if kind not in KINDS:
             raise ConfigError(f"unknown forecaster kind {kind!r}; choose one of {', '.join(KINDS)}")
@@ -182,6 +191,13 @@ class Forecaster:
         if adapt_rate > 0 and calibration_frac <= 0:
             raise ConfigError("adapt_rate > 0 tracks the calibration shifts; set calibration_frac > 0")
         self.adapt_rate = float(adapt_rate)
+        min_choice = 20 * (len(self.features) + 1)  # twice what a lead's fit needs
+        if choice_rows is not None and choice_rows < min_choice:
+            raise ConfigError(
+                f"choice_rows must be at least {min_choice} (20 per feature and the intercept), got "
+                f"{choice_rows}; or None to fit the candidates on every row"
+            )
+        self.choice_rows = None if choice_rows is None else int(choice_rows)
         self.timezone = str(timezone)
         ft.local_ns(np.zeros(1, dtype=np.int64), self.timezone)  # an unknown zone fails here, not mid-fit
         # Calibration shift per lead and quantile [m³/h] (zero: none).
@@ -324,7 +340,13 @@ class Forecaster:
                 idx, cal_idx = idx_all, idx_all[:0]
         rng = rng or np.random.default_rng(self.seed)
         self._fast = None
-        self.regressors, used, excluded = self._fit_leads(w, t0, idx, xg, rng, None)
+        fit_idx, stride = self._choice_rows(idx) if self.kind == "auto" and not skipped else (idx, 1)
+        # Thinned candidates keep the full fit's leaf resolution: a leaf needs 1/stride the rows.
+        params = self.params
+        if stride > 1:
+            leaf = int(self.params.get("min_data_in_leaf", GBT_DEFAULTS["min_data_in_leaf"]))
+            params = {**self.params, "min_data_in_leaf": max(20, round(leaf / stride))}
+        self.regressors, used, excluded = self._fit_leads(w, t0, fit_idx, xg, rng, None, params)
         self.offsets_m3h = np.zeros((len(self.leads), len(self.quantiles)))
         self.adapt_step_m3h = np.zeros(len(self.leads))
         self._tracker = None
@@ -344,14 +366,39 @@ class Forecaster:
                     # The choice and the shifts are drawn; now the chosen members learn from every
                     # selected row, the latest (the calibration window) included: on the hourly
                     # series the 20 % held out cost 2-4 % CRPS. The shifts were drawn for the
-                    # model fitted without the window; tracking (adapt_rate) corrects what that
-                    # changes, and the fixed shift is kept as drawn.
-                    _, used, excluded = self._fit_leads(w, t0, idx_all, xg, rng, self.regressors)
+                    # model fitted without the window (on thinned rows for a long history);
+                    # tracking (adapt_rate) corrects what that changes, and the fixed shift is
+                    # kept as drawn. Only the chosen members are fitted at full size.
+                    self.calibration["choice"] = {"stride": stride, "rows_per_lead": used}
+                    if stride > 1:
+                        self.calibration["choice"]["min_data_in_leaf"] = params["min_data_in_leaf"]
+                    chosen = [
+                        self._chosen(reg, k) for k, reg in zip(self.leads, self.regressors, strict=True)
+                    ]
+                    self.regressors, used, excluded = self._fit_leads(w, t0, idx_all, xg, rng, chosen)
                     self.fit_report["rows_used_per_lead"] = used
                     self.fit_report["rows_excluded_missing_per_lead"] = excluded
                     self.fit_report["rows_fitted_span"] = int(idx_all.size)
                     self.calibration["refit_on_window"] = True
         return self
+
+    def _choice_rows(self, idx: npt.NDArray[np.int64]) -> tuple[npt.NDArray[np.int64], int]:
+        """The issue rows ``auto``'s candidates are fitted on, and the stride that thins them.
+
+        Every ``stride``-th row of ``idx``, the latest kept, so at most :attr:`choice_rows`:
+        thinning in time keeps every season of the fit period (a recent block would not).
+        """
+        if self.choice_rows is None or idx.size <= self.choice_rows:
+            return idx, 1
+        stride = -(-idx.size // self.choice_rows)
+        return idx[(idx.size - 1) % stride :: stride], stride
+
+    def _chosen(self, reg: QuantileRegressor, lead: int) -> QuantileRegressor:
+        """A fresh, unfitted blend of the members ``reg`` chose (with the full hyper-parameters)."""
+        assert isinstance(reg, Blend)
+        fresh = Blend(self.quantiles, self.params, n_jobs=self.n_jobs, seed=self.seed + lead)
+        fresh.choose("linear" if reg.gbt.linear_base else "flat", reg.weight_gbt)
+        return fresh
 
     def _fit_leads(
         self,
@@ -361,8 +408,10 @@ class Forecaster:
         xg: dict[str, FloatArray] | None,
         rng: np.random.Generator,
         regs: list[QuantileRegressor] | None,
+        params: dict[str, Any] | None = None,
     ) -> tuple[list[QuantileRegressor], list[int], list[int]]:
-        """One regressor per lead fitted on rows ``idx`` (fresh ones, or ``regs`` refitted).
+        """One regressor per lead fitted on rows ``idx`` (fresh ones with ``params``, default
+        :attr:`params`, or ``regs`` refitted).
 
         Returns the regressors in lead order, the rows used and the rows excluded (a
         missing feature or target) per lead. GBT leads run side by side (``n_jobs``).
@@ -385,7 +434,9 @@ class Forecaster:
                 if self.max_rows is not None and sel.size > self.max_rows:
                     sel = np.sort(rng.choice(sel, size=self.max_rows, replace=False))
                 reg = (
-                    make_regressor(self.kind, self.quantiles, self.params, self.n_jobs, self.seed + k)
+                    make_regressor(
+                        self.kind, self.quantiles, params or self.params, self.n_jobs, self.seed + k
+                    )
                     if regs is None
                     else regs[a]
                 )
@@ -607,7 +658,8 @@ class Forecaster:
         )[:, 0, :]
         x, _ = ft.impute_backward(x, self.features)
         track = bool(self.adapt_step_m3h.any())
-        if self.kind in ("gbt", "auto") and fastpath.available():
+        plan = self._fast_plan() if self.kind in ("gbt", "auto") else None
+        if plan is not None and (plan.boosters is not None or plan.gbt_rows.size == 0):
             raw = self._predict_one_fast(x)  # (n_leads, n_quantiles), no shift
         else:
             raw = np.stack([reg.predict(x[a : a + 1])[0] for a, reg in enumerate(self.regressors)])
@@ -676,7 +728,7 @@ class Forecaster:
         rows = [a for a, g in zip(gbt_rows, gbt_models, strict=True) for _ in g.boosters]
         base = np.array([g.base for g in gbt_models], dtype=float).reshape(len(gbt_models), 1 + n_f)
         self._fast = _FastPlan(
-            boosters=fastpath.FastBoosters(boosters, rows, n_f) if boosters else None,
+            boosters=fastpath.single_row(boosters, rows, n_f) if boosters else None,
             gbt_rows=np.asarray(gbt_rows, dtype=np.int64),
             gbt_base=base,
             weight=weight,
@@ -686,7 +738,7 @@ class Forecaster:
         return self._fast
 
     def _predict_one_fast(self, x: FloatArray) -> FloatArray:
-        """Every booster on its lead's row through LightGBM's single-row C path, LQR members in numpy.
+        """Every booster on its lead's row (:func:`fastpath.single_row`), LQR members in numpy.
 
         Returns the unshifted quantiles ``(n_leads, n_quantiles)``, each lead sorted [m³/h].
         The linear bases and LQR members of all leads are one array product each.
@@ -705,6 +757,10 @@ class Forecaster:
             lq = np.sort(c[:, :, 0] + np.einsum("aqf,af->aq", c[:, :, 1:], x[at]), axis=1)
             q[at] += (1.0 - plan.weight[at, None]) * lq
         return np.sort(q, axis=1)
+
+    def __getstate__(self) -> dict[str, Any]:
+        # the single-row plan may hold LightGBM C handles of this process: rebuilt where used
+        return {**self.__dict__, "_fast": None}
 
     # ------------------------------------------------------------ persistence of the model
 
@@ -727,6 +783,7 @@ class Forecaster:
             "offsets_m3h": self.offsets_m3h.round(6).tolist(),
             "adapt_rate": self.adapt_rate,
             "adapt_step_m3h": self.adapt_step_m3h.round(6).tolist(),
+            "choice_rows": self.choice_rows,
             "calibration": self.calibration,
         }
 
@@ -770,6 +827,7 @@ def load_forecaster(folder: str | Path, model: str = "gbt") -> Forecaster:
             timezone=man.get("timezone", "UTC"),  # format 1: UTC calendar, no calibration
             calibration_frac=man.get("calibration_frac", 0.0),
             adapt_rate=man.get("adapt_rate", 0.0),
+            choice_rows=man.get("choice_rows"),  # before it: the candidates saw every row
         )
         f.step_s = float(man["step_s"])
         f.fit_report = man.get("fit_report", {})

@@ -738,6 +738,14 @@ def year_fit(model_params: dict, days: float, kinds: tuple[str, ...] = ("gbt", "
         t, c = time.perf_counter(), time.process_time()
         f.fit(s, exog=rain)
         out[kind] = {"fit_s": time.perf_counter() - t, "fit_cpu_s": time.process_time() - c}
+        out[kind]["fit_cpu_s_by_stage"] = f.fit_report.get("cpu_s")
+        out[kind]["choice"] = f.calibration.get("choice")
+        out[kind]["choice_per_lead"] = [
+            f"{e['gbt_start'] or 'lqr'}/{e['weight_gbt']:g}"
+            for e in f.calibration.get("per_lead", [])
+            if "weight_gbt" in e
+        ]
+        out[kind]["n_boosters"] = sum(len(getattr(reg, "gbt", reg).boosters) for reg in f.regressors)
         w, r, fc = s.to_numpy(), rain["rain_mm_h"].to_numpy(), rain["rain_fc_mm_h"].to_numpy()
         need = f.history_steps
         lat, cpu = [], []
@@ -1086,6 +1094,26 @@ def study_markdown(
             ],
             "",
         ]
+        for k in ("gbt", "auto"):
+            stages = (year.get(k) or {}).get("fit_cpu_s_by_stage")
+            if stages:  # runs before the stages were timed have none
+                lines.append(
+                    f"{k}: fit CPU by stage "
+                    + ", ".join(f"{name} {v:.0f} s" for name, v in stages.items())
+                    + (
+                        f"; candidates on every {year[k]['choice']['stride']}th fit row"
+                        if (year[k].get("choice") or {}).get("stride", 1) > 1
+                        else "; candidates on every fit row"
+                    )
+                    + (f"; {year[k]['n_boosters']} boosters kept" if "n_boosters" in year[k] else "")
+                    + (
+                        f"; choice per lead {', '.join(year[k]['choice_per_lead'])}"
+                        if year[k].get("choice_per_lead")
+                        else ""
+                    )
+                    + "."
+                )
+                lines.append("")
     return "\n".join(lines)
 
 

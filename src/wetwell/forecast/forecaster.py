@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 from collections import deque
 from collections.abc import Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -346,7 +347,9 @@ class Forecaster:
         if stride > 1:
             leaf = int(self.params.get("min_data_in_leaf", GBT_DEFAULTS["min_data_in_leaf"]))
             params = {**self.params, "min_data_in_leaf": max(20, round(leaf / stride))}
+        cpu = time.process_time()  # CPU of every thread, per stage of the fit, in fit_report
         self.regressors, used, excluded = self._fit_leads(w, t0, fit_idx, xg, rng, None, params)
+        cpu_s = {"fit": time.process_time() - cpu}
         self.offsets_m3h = np.zeros((len(self.leads), len(self.quantiles)))
         self.adapt_step_m3h = np.zeros(len(self.leads))
         self._tracker = None
@@ -356,10 +359,13 @@ class Forecaster:
             "rows_used_per_lead": used,
             "rows_excluded_missing_per_lead": excluded,
             "period": [str(series.index[idx_all[0]]), str(series.index[idx_all[-1]])],
+            "cpu_s": cpu_s,
         }
         self.calibration = {"skipped": skipped} if skipped else {}
         if self.calibration_frac > 0 and not skipped:
+            cpu = time.process_time()
             self._calibrate(w, t0, cal_idx, xg, choose=self.kind == "auto")
+            cpu_s["calibrate"] = time.process_time() - cpu
             if "skipped" not in self.calibration:
                 self.calibration["window"] = [str(series.index[cal_idx[0]]), str(series.index[cal_idx[-1]])]
                 if self.kind == "auto":
@@ -375,7 +381,9 @@ class Forecaster:
                     chosen = [
                         self._chosen(reg, k) for k, reg in zip(self.leads, self.regressors, strict=True)
                     ]
+                    cpu = time.process_time()
                     self.regressors, used, excluded = self._fit_leads(w, t0, idx_all, xg, rng, chosen)
+                    cpu_s["refit"] = time.process_time() - cpu
                     self.fit_report["rows_used_per_lead"] = used
                     self.fit_report["rows_excluded_missing_per_lead"] = excluded
                     self.fit_report["rows_fitted_span"] = int(idx_all.size)

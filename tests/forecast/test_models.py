@@ -123,7 +123,11 @@ def test_parallel_lead_fits_equal_serial_fits(series_40d: pd.Series) -> None:
         assert isinstance(a, GradientBoosted) and isinstance(b, GradientBoosted)
         assert [x.model_to_string() for x in a.boosters] == [x.model_to_string() for x in b.boosters]
     pd.testing.assert_frame_equal(serial.predict_quantiles(s), parallel.predict_quantiles(s))
-    assert serial.fit_report == parallel.fit_report
+    def rows(report: dict) -> dict:  # what was fitted (the CPU seconds per stage differ by nature)
+        return {k: v for k, v in report.items() if k != "cpu_s"}
+
+    assert rows(serial.fit_report) == rows(parallel.fit_report)
+    assert set(serial.fit_report["cpu_s"]) == {"fit"}  # no calibration window, no refit
 
 
 def test_one_binned_dataset_serves_every_quantile() -> None:

@@ -123,6 +123,7 @@ def test_parallel_lead_fits_equal_serial_fits(series_40d: pd.Series) -> None:
         assert isinstance(a, GradientBoosted) and isinstance(b, GradientBoosted)
         assert [x.model_to_string() for x in a.boosters] == [x.model_to_string() for x in b.boosters]
     pd.testing.assert_frame_equal(serial.predict_quantiles(s), parallel.predict_quantiles(s))
+
     def rows(report: dict) -> dict:  # what was fitted (the CPU seconds per stage differ by nature)
         return {k: v for k, v in report.items() if k != "cpu_s"}
 

@@ -185,8 +185,6 @@ def test_auto_refits_its_choice_on_every_row(s15: pd.Series) -> None:
 
 def test_auto_chooses_on_thinned_rows_then_fits_the_choice_on_every_row(s15: pd.Series) -> None:
     """With ``choice_rows`` below the fit rows, the candidates see every k-th row; the kept members all."""
-    from wetwell.forecast.models import GBT_DEFAULTS
-
     f = Forecaster(
         "auto", horizon=3, quantiles=TAUS, n_lags=3, calibration_frac=0.3, n_jobs=2, choice_rows=400
     ).fit(s15)
@@ -197,7 +195,6 @@ def test_auto_chooses_on_thinned_rows_then_fits_the_choice_on_every_row(s15: pd.
     assert choice["stride"] == stride == 6
     # every 6th row, the latest kept; rows with a missing input (the first day's day lag) drop out
     assert all(fit_rows // stride - 96 // stride - 1 <= r <= 400 for r in choice["rows_per_lead"])
-    assert choice["min_data_in_leaf"] == round(GBT_DEFAULTS["min_data_in_leaf"] / stride)
     for e in f.calibration["per_lead"]:  # still the best of its candidates on the window
         choices = e["crps_by_choice_m3h"]
         best = min(choices, key=lambda c: choices[c])

@@ -52,7 +52,6 @@ from wetwell.forecast import features as ft
 from wetwell.forecast.metrics import crps_quantiles, rearrange
 from wetwell.forecast.models import (
     BLEND_WEIGHTS,
-    GBT_DEFAULTS,
     KINDS,
     Blend,
     GradientBoosted,
@@ -342,13 +341,11 @@ class Forecaster:
         rng = rng or np.random.default_rng(self.seed)
         self._fast = None
         fit_idx, stride = self._choice_rows(idx) if self.kind == "auto" and not skipped else (idx, 1)
-        # Thinned candidates keep the full fit's leaf resolution: a leaf needs 1/stride the rows.
-        params = self.params
-        if stride > 1:
-            leaf = int(self.params.get("min_data_in_leaf", GBT_DEFAULTS["min_data_in_leaf"]))
-            params = {**self.params, "min_data_in_leaf": max(20, round(leaf / stride))}
+        # The thinned candidates keep the hyper-parameters as they are: dividing min_data_in_leaf
+        # by the stride (finer trees on fewer rows) was tried and scored worse out of sample
+        # (benchmarks/results/forecast_choice.md).
         cpu = time.process_time()  # CPU of every thread, per stage of the fit, in fit_report
-        self.regressors, used, excluded = self._fit_leads(w, t0, fit_idx, xg, rng, None, params)
+        self.regressors, used, excluded = self._fit_leads(w, t0, fit_idx, xg, rng, None)
         cpu_s = {"fit": time.process_time() - cpu}
         self.offsets_m3h = np.zeros((len(self.leads), len(self.quantiles)))
         self.adapt_step_m3h = np.zeros(len(self.leads))
@@ -376,8 +373,6 @@ class Forecaster:
                     # tracking (adapt_rate) corrects what that changes, and the fixed shift is
                     # kept as drawn. Only the chosen members are fitted at full size.
                     self.calibration["choice"] = {"stride": stride, "rows_per_lead": used}
-                    if stride > 1:
-                        self.calibration["choice"]["min_data_in_leaf"] = params["min_data_in_leaf"]
                     chosen = [
                         self._chosen(reg, k) for k, reg in zip(self.leads, self.regressors, strict=True)
                     ]
@@ -402,7 +397,7 @@ class Forecaster:
         return idx[(idx.size - 1) % stride :: stride], stride
 
     def _chosen(self, reg: QuantileRegressor, lead: int) -> QuantileRegressor:
-        """A fresh, unfitted blend of the members ``reg`` chose (with the full hyper-parameters)."""
+        """A fresh, unfitted blend of the members ``reg`` chose (the candidates' trees are let go)."""
         assert isinstance(reg, Blend)
         fresh = Blend(self.quantiles, self.params, n_jobs=self.n_jobs, seed=self.seed + lead)
         fresh.choose("linear" if reg.gbt.linear_base else "flat", reg.weight_gbt)
@@ -416,10 +411,8 @@ class Forecaster:
         xg: dict[str, FloatArray] | None,
         rng: np.random.Generator,
         regs: list[QuantileRegressor] | None,
-        params: dict[str, Any] | None = None,
     ) -> tuple[list[QuantileRegressor], list[int], list[int]]:
-        """One regressor per lead fitted on rows ``idx`` (fresh ones with ``params``, default
-        :attr:`params`, or ``regs`` refitted).
+        """One regressor per lead fitted on rows ``idx`` (fresh ones, or ``regs`` refitted).
 
         Returns the regressors in lead order, the rows used and the rows excluded (a
         missing feature or target) per lead. GBT leads run side by side (``n_jobs``).
@@ -442,9 +435,7 @@ class Forecaster:
                 if self.max_rows is not None and sel.size > self.max_rows:
                     sel = np.sort(rng.choice(sel, size=self.max_rows, replace=False))
                 reg = (
-                    make_regressor(
-                        self.kind, self.quantiles, params or self.params, self.n_jobs, self.seed + k
-                    )
+                    make_regressor(self.kind, self.quantiles, self.params, self.n_jobs, self.seed + k)
                     if regs is None
                     else regs[a]
                 )

@@ -22,7 +22,8 @@ and quantile, the forecast is shifted by the ``τ``-quantile of the residuals
 share ``τ`` of the observations falls below each quantile. :meth:`recalibrate` redraws
 the shifts on a more recent window without refitting, so the service can keep them
 current. Kind ``auto`` also picks, per lead on that window, the GBT, the LQR or their
-mean by CRPS (after the shift).
+mean by CRPS (after the shift), its candidates fitted on at most ``choice_rows`` rows
+(every k-th), then fits only the chosen members on every selected row.
 
 **Exogenous rain**: features ``rain_<X>h`` and ``rain_fc`` (see
 :mod:`~wetwell.forecast.features`) read the series of an ``exog`` frame passed to

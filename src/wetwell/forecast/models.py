@@ -293,8 +293,9 @@ class Blend:
     least-squares base and one from LightGBM's own start (``flat``, no base): on hourly
     intake with a strong daily cycle the linear base cost 4-10 % CRPS at leads of 2-24 h,
     on 2-min data it helps at short leads (``docs/forecast.md``). :meth:`Forecaster.fit`
-    picks the GBT and ``w`` per lead on its calibration window and :meth:`choose` drops
-    what is not used, so a lead that chose the LQR costs no tree evaluation; the kept
+    picks the GBT and ``w`` per lead on its calibration window (the candidates fitted on
+    every k-th row of a long history, ``choice_rows``) and :meth:`choose` drops what is
+    not used, so a lead that chose the LQR costs no tree evaluation; the kept
     GBT, whichever it is, is :attr:`gbt` (a flat one has a base of zeros, so it saves,
     loads and serves like any). The mean of two sorted quantile vectors is sorted, so no
     rearrangement is needed beyond each member's own.

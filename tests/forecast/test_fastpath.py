@@ -175,3 +175,18 @@ def test_every_path_of_predict_one_gives_the_same_quantiles(
         np.testing.assert_allclose(_one(copy, s, rain, i), first[j], rtol=1e-12, atol=1e-9)
         # the manifest keeps the shifts to 1e-6 m³/h
         np.testing.assert_allclose(_one(again, s, rain, i), first[j], rtol=0, atol=1e-6)
+
+
+def test_boosters_whose_output_is_not_the_raw_score_are_not_packed() -> None:
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(500, 2))
+    binary = lgb.train(
+        {"objective": "binary", "verbose": -1, "num_threads": 1},
+        lgb.Dataset(x, x[:, 0] > 0),
+        num_boost_round=5,
+    )
+    with pytest.raises(ValueError, match="single-output quantile"):
+        fastpath.PackedTrees([binary], [0], 2)
+    path = fastpath.single_row([binary], [0], 2)
+    assert isinstance(path, fastpath.FastBoosters)  # the C path applies the sigmoid as predict does
+    np.testing.assert_allclose(path.predict(x[:1]), binary.predict(x[:1], num_threads=1), rtol=1e-12)

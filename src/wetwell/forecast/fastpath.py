@@ -150,6 +150,14 @@ class PackedTrees:
         for g, b in enumerate(boosters):
             text = b.model_to_string(num_iteration=-1)
             text = text[: text.index("end of trees")]
+            head = text[: text.index("\nTree=")] if "\nTree=" in text else text
+            # one output per booster, its raw score as the prediction (what the quantile loss gives)
+            if (
+                "\nnum_tree_per_iteration=1\n" not in head
+                or "\nobjective=quantile" not in head
+                or "\naverage_output" in head
+            ):
+                raise ValueError("only single-output quantile boosters are packed")
             n_trees = len(_TREE.findall(text))
             found: dict[str, list[str]] = {k: [] for k in _KEYS}
             for k, v in _LINE.findall(text):

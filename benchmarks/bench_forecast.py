@@ -879,8 +879,8 @@ def choice_markdown(res: dict, command: str) -> str:
         f"Command: `{command}`. Machine: {platform.node() or 'this machine'}, load after each case below. "
         "Both variants are today's `auto` (candidates LQR, GBT from the linear base, GBT flat, their "
         "means; the chosen members refitted on every row); they differ only in the rows the "
-        f"candidates are fitted on to choose: every fit row, or every {res['stride']}th (the stride a "
-        "year of 2-min data gets from `CHOICE_ROWS` = 40,000). First 70 % in sample, every valid "
+        f"candidates are fitted on to choose: every fit row, or every {res['stride']}-th (a year of "
+        "2-min data gets stride 6 from `CHOICE_ROWS` = 40,000). First 70 % in sample, every valid "
         "issue row of the last 30 % scored; intervals: 95 % day-block bootstrap.",
         "",
     ]

@@ -50,6 +50,7 @@ import pandas as pd
 from wetwell.alarm import cleaned
 from wetwell.config import Station
 from wetwell.control.base import Observation, PumpCommand
+from wetwell.control.cleanout import cleanout_timezone, in_window
 from wetwell.control.limits import MotorLimiter
 from wetwell.control.outflow import OutflowCap
 
@@ -57,7 +58,15 @@ _EPS_HZ = 1e-6
 
 
 class RuleController:
-    """The baseline controller; sends frequency set-points [Hz]."""
+    """The baseline controller; sends frequency set-points [Hz].
+
+    ``cleaning`` is True from the step a clean-out falls due until the level reaches it: the
+    :class:`~wetwell.control.safety.SafetySupervisor` reads it from its fallback to run the
+    clean-out for a controller that does not (``does_cleanout``).
+    """
+
+    #: It runs the station's clean-out itself: a supervisor leaves it be.
+    does_cleanout = True
 
     def __init__(self) -> None:
         self._station: Station | None = None
@@ -277,17 +286,17 @@ class RuleController:
         return c.level_m if self.cleaning else st.levels.setpoint_m
 
     def _cleanout_due(self, obs: Observation, st: Station) -> bool:
+        """The rules' clean-out schedule: due ``every_h − lead_h`` after the last one, or, with a
+        window, inside it (local time of ``obs.time_utc``, :func:`~wetwell.control.cleanout.in_window`,
+        the constrained optimum's and the KPIs' reading) once ``every_h − 24 h + window length`` have
+        passed."""
         c = st.cleanout
         assert c is not None
         elapsed_h = self._since_clean_s / 3600.0
         if c.window_h is None or obs.time_utc is None:
             return elapsed_h >= c.every_h - c.lead_h
         a, b = c.window_h
-        tz = st.tariff.timezone if st.tariff is not None else "UTC"
-        t = pd.Timestamp(obs.time_utc)
-        local = (t.tz_localize("UTC") if t.tzinfo is None else t).tz_convert(tz)
-        hour = local.hour + local.minute / 60.0
-        inside = a <= hour < b if a < b else (hour >= a or hour < b)
+        inside = in_window(c.window_h, pd.DatetimeIndex([obs.time_utc]), cleanout_timezone(st))[0]
         length_h = (b - a) % 24.0
         return bool(inside and elapsed_h >= c.every_h - 24.0 + length_h)
 

@@ -2,7 +2,7 @@
 
 :class:`SafetySupervisor` wraps any :class:`~wetwell.control.base.Controller` (PPO, an
 optimiser, today's rules) together with a *fallback* controller (today's rule control,
-DIGEST §2) and guarantees two things, whatever the inputs:
+DIGEST §2) and guarantees these things, whatever the inputs:
 
 1. **Hard limits.** Every command it returns is finite and inside the drive limits of the
    station file: power set-points in [0, 1] of rated power, frequencies either 0 (stopped)
@@ -45,6 +45,16 @@ DIGEST §2) and guarantees two things, whatever the inputs:
    speed), a fixed-speed pump stopped. At or below ``levels.bottom_m`` every pump stops. A
    policy that runs every pump flat out therefore cannot empty the tank.
 
+5. **Clean-out.** On a station with ``cleanout:`` the well flush is a station function, run
+   whatever controller is in charge: while the fallback's clean-out is under way (the rules'
+   own schedule, :attr:`~wetwell.control.rules.RuleController.cleaning`, due as they reckon it
+   from the levels and times observed, done when the level reaches ``cleanout.level_m``,
+   :func:`wetwell.alarm.cleaned`), the fallback's pump-down is sent, with the reason
+   ``cleanout:<level>m><clean-out level>m``; the policy gets control back ``recovery_steps``
+   after it, as for any other reason. The guards, the motor limits and the outflow limit act on
+   it as on any fallback command. A primary that runs its own clean-outs says so with a true
+   ``does_cleanout`` attribute (the rules do) and is left in charge.
+
 The fallback runs on every step, even while the policy is in charge, so its internal state
 (PI integrator, pump staging) stays warm and the switch is bumpless. Each step's
 :class:`Decision` records what was proposed, what was sent, and every reason.
@@ -82,6 +92,7 @@ REASON_FORECAST = "forecast_unavailable"
 REASON_RECOVERING = "recovering"
 REASON_FALLBACK_ERROR = "fallback_error"
 REASON_CONNECTION = "connection_lost"
+REASON_CLEANOUT = "cleanout"
 
 
 class SafetyLimits(BaseModel):
@@ -221,6 +232,17 @@ class SafetySupervisor:
         self._motors_started = False
         self._cap = OutflowCap.of(station)
         self._names = tuple(p.name for p in station.pumps)
+        self._cleanout = station.cleanout
+        # a primary that cleans out by itself (the rules; the fallback itself) is left in charge
+        self._runs_cleanout = self._cleanout is not None and not (
+            self.primary is self.fallback or bool(getattr(self.primary, "does_cleanout", False))
+        )
+        if self._runs_cleanout and not hasattr(self.fallback, "cleaning"):
+            raise ConfigError(
+                f"station {station.name!r} has a cleanout: section, but the supervisor's fallback "
+                f"{type(self.fallback).__name__} keeps no clean-out schedule (no `cleaning` attribute); "
+                "use the rule control (RuleController) as the fallback"
+            )
         self.last = None
 
     def act(self, obs: Observation) -> PumpCommand:
@@ -284,6 +306,10 @@ class SafetySupervisor:
         if self._guard_on and lim.guard_action == "all_on":
             fb_cmd = self._all_on(obs, fb_limited)
         self._last_fallback = fb_cmd
+        if self._runs_cleanout and bool(getattr(self.fallback, "cleaning", False)):
+            c = self._cleanout
+            assert c is not None
+            reasons.append(f"{REASON_CLEANOUT}:{obs.level_m:.3f}m>{c.level_m:.2f}m")
 
         # The policy: every failure is a reason, never an exception.
         proposed: PumpCommand | None = None

@@ -1,0 +1,143 @@
+"""Benchmark: the supervisor's clean-out, on the evaluation's code path.
+
+    .venv/bin/python benchmarks/bench_supervised_cleanout.py [--days 3] [--start 2024-01-15] [--seed 3]
+
+On ``stations/default_motors.yaml`` (a daily clean-out to 3.5 m in the 02:00-06:00 local window,
+motor limits, a two-rate tariff), ``--days`` of the virtual station's own intake from ``--start``
+(UTC) as one test episode, each controller run by the evaluation's
+:func:`wetwell.evaluate.scenarios.run_episode` on the physics, supervised as the evaluation and
+the service deploy it (:class:`~wetwell.evaluate.scenarios.Supervised`, default
+:class:`SafetyLimits`): a policy that holds the level high and never pumps down (the tests'
+``HoldHigh``) and MPC (perfect forecasts, planned on the physics, the evaluation's settings),
+each with the supervisor's clean-out and with it left to the controller (``does_cleanout`` set,
+so the supervisor leaves it be: what the evaluation did before). The rules as the reference.
+Figures from ``evaluate/kpis.py``. Writes ``benchmarks/results/supervised_cleanout.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from common import machine_header, write_result
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the tests' policy, one definition
+from tests.control.cleanout_helpers import HoldHigh  # noqa: E402
+from wetwell.config import Station, default_station_path, load_station  # noqa: E402
+from wetwell.control.base import Controller, Observation, PumpCommand  # noqa: E402
+from wetwell.control.mpc import ModelPredictiveController, supervised_margin_m  # noqa: E402
+from wetwell.control.rules import RuleController  # noqa: E402
+from wetwell.control.safety import SafetyLimits  # noqa: E402
+from wetwell.evaluate.kpis import figures, money_figures  # noqa: E402
+from wetwell.evaluate.scenarios import Supervised, TestEpisode, episode_prices, run_episode  # noqa: E402
+from wetwell.station.intake import generate_intake  # noqa: E402
+from wetwell.station.plant import PhysicsStepModel, VirtualStation  # noqa: E402
+
+HORIZON = 20  # the forecast's horizon [steps], as the evaluation's MPC sees it
+
+
+class LeftBe:
+    """``inner`` claiming its own clean-outs: the supervisor does not take over for them."""
+
+    does_cleanout = True
+
+    def __init__(self, inner: Controller) -> None:
+        self.inner = inner
+
+    def reset(self, station: Station) -> None:
+        self.inner.reset(station)
+
+    def act(self, obs: Observation) -> PumpCommand:
+        return self.inner.act(obs)
+
+
+def episode(st: Station, start: pd.Timestamp, days: float, seed: int) -> TestEpisode:
+    n = int(round(days * 86400 / st.step_s))
+    q = generate_intake(
+        st.virtual.intake, start.tz_localize(None), n + 1, st.step_s, np.random.default_rng(seed)
+    )["inflow_m3h"].to_numpy()
+    k = np.arange(n)[:, None] + 1 + np.arange(HORIZON)[None, :]
+    perfect = q[np.minimum(k, n)][:, None, :]  # (N, 1, H): the actual intake of the next H steps
+    return TestEpisode(
+        episode_id=0,
+        inflow_m3h=q,
+        online=np.ones((n + 1, st.n_pumps), dtype=bool),
+        level_m=np.full(n + 1, st.levels.setpoint_m),
+        power_kw=np.zeros((n + 1, st.n_pumps)),
+        outflow_m3h=np.zeros(n + 1),
+        timestamp=pd.date_range(start, periods=n + 1, freq=pd.Timedelta(seconds=st.step_s)),
+        forecasts={"perfect": perfect},
+    )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--days", type=float, default=3.0)
+    ap.add_argument("--start", default="2024-01-15")
+    ap.add_argument("--seed", type=int, default=3)
+    args = ap.parse_args()
+    st = load_station(default_station_path().parent / "default_motors.yaml")
+    start = pd.Timestamp(args.start, tz="UTC")
+    ep = episode(st, start, args.days, args.seed)
+    prices = episode_prices(st, ep, HORIZON)
+    lim = SafetyLimits()
+
+    def mpc() -> Controller:
+        return ModelPredictiveController(
+            PhysicsStepModel(st), alarm_margin_m=supervised_margin_m(st, lim), limits_station=st
+        )
+
+    scenarios: dict[str, tuple[object, str | None]] = {
+        "rules": (lambda: RuleController(), None),
+        "hold-high policy, supervised": (lambda: Supervised(HoldHigh(), lim), None),
+        "hold-high policy, supervised, clean-out left to it": (
+            lambda: Supervised(LeftBe(HoldHigh()), lim),
+            None,
+        ),
+        "MPC perfect, supervised": (lambda: Supervised(mpc(), lim), "perfect"),
+        "MPC perfect, supervised, clean-out left to it": (lambda: Supervised(LeftBe(mpc()), lim), "perfect"),
+    }
+    rows = []
+    for name, (make, variant) in scenarios.items():
+        t0, c0 = time.perf_counter(), time.process_time()
+        ctl = make()  # type: ignore[operator]
+        res = run_episode(VirtualStation(st), ctl, ep, variant, prices=prices)
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        f, m = figures(st, [res]), money_figures(st, [res])
+        share = None if res.fallback is None else float(res.fallback.mean())
+        rows.append((name, f, m, share, wall, cpu))
+        print(
+            name,
+            f"{f['energy_mwh']:.3f} MWh, {m['cost']:.1f} EUR, clean-outs {m['cleanouts_done']}/"
+            f"{m['cleanouts_missed']}, {wall:.0f} s wall, {cpu:.1f} s CPU",
+            flush=True,
+        )
+    cmd = (
+        f"python benchmarks/bench_supervised_cleanout.py --days {args.days:g} --start {args.start} "
+        f"--seed {args.seed}"
+    )
+    lines = [
+        machine_header("The supervisor's clean-out on the evaluation's path", cmd, "numpy"),
+        f"\nStation `default_motors` (daily clean-out to {st.cleanout.level_m if st.cleanout else '-'} m in "
+        f"the local window {list(st.cleanout.window_h or ()) if st.cleanout else '-'}), {args.days:g} days of "
+        f"generated intake from {args.start} (seed {args.seed}) as one episode, the physics, "
+        "`evaluate.scenarios.run_episode` under `Supervised` (default `SafetyLimits`).\n",
+        "| scenario | alarm records | energy [MWh] | energy corr. [MWh] | cost [EUR] | limit violations | "
+        "clean-outs done / missed | fallback share | wall [s] | CPU [s] |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, f, m, share, wall, cpu in rows:
+        lines.append(
+            f"| {name} | {f['alarm_records']} | {f['energy_mwh']:.3f} | {f['energy_corrected_mwh']:.3f} | "
+            f"{m['cost']:.1f} | {m['limit_violations']} | {m['cleanouts_done']} / {m['cleanouts_missed']} | "
+            f"{'-' if share is None else f'{100 * share:.1f} %'} | {wall:.0f} | {cpu:.1f} |"
+        )
+    write_result("supervised_cleanout", "\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    main()

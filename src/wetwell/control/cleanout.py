@@ -1,5 +1,7 @@
-"""When a clean-out must happen, on an episode's control grid: one schedule for the constrained
-optimum's DP, its controller and the KPIs' count of clean-outs missed.
+"""When a clean-out must happen: on an episode's control grid, one schedule for the constrained
+optimum's DP, its controller and the KPIs' count of clean-outs missed (:class:`CleanoutSchedule`);
+in a closed loop, the rules' own reckoning of when one is due and done (:class:`CleanoutClock`),
+for the rules, the supervisor (which reads its fallback rules') and MPC.
 
 The station file's ``cleanout:`` asks for the level to reach ``level_m`` (within
 ``tolerance_m``, :func:`wetwell.alarm.cleaned`) at least once every ``every_h`` hours, inside
@@ -37,7 +39,9 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
+from wetwell.alarm import cleaned
 from wetwell.config import Station
+from wetwell.control.base import Observation
 
 BoolArray = npt.NDArray[np.bool_]
 IntArray = npt.NDArray[np.int64]
@@ -144,3 +148,48 @@ class CleanoutSchedule:
             s, m = self.step(int(t), state, r[t])
             state, total = int(s), total + int(m)
         return total
+
+
+class CleanoutClock:
+    """The rules' clean-out schedule in a closed loop, from the levels and times observed.
+
+    Due ``every_h − lead_h`` after the level last reached the clean-out level (the start counts:
+    nothing before it is known), or, with a ``window_h``, inside the window (local time of
+    ``obs.time_utc``, :func:`in_window`; ignored without a time) once ``every_h − 24 h + window
+    length`` have passed; under way (``cleaning``) from then until the level reaches it
+    (:func:`wetwell.alarm.cleaned`); ``done`` counts the clean-outs completed. One call of
+    :meth:`update` per control step.
+    """
+
+    def __init__(self, station: Station) -> None:
+        if station.cleanout is None:
+            raise ValueError(
+                f"station {station.name!r} has no cleanout: section; there is no clean-out to time"
+            )
+        self.station = station
+        self.cleanout = station.cleanout
+        self.since_s = 0.0  # [s] since the level last reached the clean-out level (or the start)
+        self.cleaning = False
+        self.done = 0
+
+    def update(self, obs: Observation) -> bool:
+        """Advance one control step with this step's observation; True while a clean-out is under way."""
+        self.since_s += self.station.step_s
+        if cleaned(obs.level_m, self.cleanout):
+            if self.cleaning:
+                self.done += 1
+            self.cleaning = False
+            self.since_s = 0.0
+        elif not self.cleaning and self.due(obs):
+            self.cleaning = True
+        return self.cleaning
+
+    def due(self, obs: Observation) -> bool:
+        """The schedule asks for a clean-out now (class docstring)."""
+        c = self.cleanout
+        elapsed_h = self.since_s / 3600.0
+        if c.window_h is None or obs.time_utc is None:
+            return elapsed_h >= c.every_h - c.lead_h
+        a, b = c.window_h
+        inside = in_window(c.window_h, pd.DatetimeIndex([obs.time_utc]), cleanout_timezone(self.station))[0]
+        return bool(inside and elapsed_h >= c.every_h - 24.0 + (b - a) % 24.0)

@@ -23,7 +23,8 @@ staged in and out around it:
 * clean-out (``cleanout:``): once due — ``every_h − lead_h`` after the last time the level
   reached the clean-out level, or, with a ``window_h``, inside the window once
   ``every_h − 24 h + window length`` have passed — the set-point becomes ``cleanout.level_m``
-  until the level reaches it (:func:`wetwell.alarm.cleaned`); the window reads the local time
+  until the level reaches it (:func:`wetwell.alarm.cleaned`; the reckoning is
+  :class:`~wetwell.control.cleanout.CleanoutClock`); the window reads the local time
   of ``Observation.time_utc`` (the tariff's zone, else UTC) and is ignored without one;
 * outflow limit (``outflow_max_m3h``, what the downstream plant accepts): below
   ``levels.alarm_m`` the output is cut to keep the outflow under it
@@ -45,12 +46,10 @@ Every number comes from the station file (levels, drive limits, tuning, control 
 from __future__ import annotations
 
 import numpy as np
-import pandas as pd
 
-from wetwell.alarm import cleaned
 from wetwell.config import Station
 from wetwell.control.base import Observation, PumpCommand
-from wetwell.control.cleanout import cleanout_timezone, in_window
+from wetwell.control.cleanout import CleanoutClock
 from wetwell.control.limits import MotorLimiter
 from wetwell.control.outflow import OutflowCap
 
@@ -72,9 +71,8 @@ class RuleController:
         self._station: Station | None = None
         self.running: list[int] = []  # pump indices, in the order they started
         self.interlock = False  # the high-level interlock is holding every pump at maximum
-        self.cleaning = False  # a clean-out (pump-down) is under way
+        self._clock: CleanoutClock | None = None  # the clean-out's due and done, with a cleanout:
         self.starts = 0
-        self.cleanouts = 0
         self.capped = False  # the last output was cut to the outflow limit
 
     def reset(self, station: Station) -> None:
@@ -104,9 +102,7 @@ class RuleController:
         self.run_hours = np.zeros(n)
         self._motors = MotorLimiter(station, 1) if station.has_motor_limits else None
         self._first = True
-        self.cleaning = False
-        self.cleanouts = 0
-        self._since_clean_s = 0.0  # the history before reset is unknown: counted from the start
+        self._clock = CleanoutClock(station) if station.cleanout is not None else None
         self._cap = OutflowCap.of(station)
         self.capped = False
 
@@ -270,35 +266,22 @@ class RuleController:
         return np.where(new > 0, np.where(self._is_vfd, new * self._rated_hz, self._rated_hz), 0.0)
 
     # ------------------------------------------------------------------ clean-out
-    def _setpoint_m(self, obs: Observation, st: Station) -> float:
-        """The level the PI holds: the set-point, or the clean-out level while a pump-down is due."""
-        c = st.cleanout
-        if c is None:
-            return st.levels.setpoint_m
-        self._since_clean_s += st.step_s
-        if cleaned(obs.level_m, c):
-            if self.cleaning:
-                self.cleanouts += 1
-            self.cleaning = False
-            self._since_clean_s = 0.0
-        elif not self.cleaning and self._cleanout_due(obs, st):
-            self.cleaning = True
-        return c.level_m if self.cleaning else st.levels.setpoint_m
+    @property
+    def cleaning(self) -> bool:
+        """A clean-out (pump-down) is under way: due by the schedule, the level not yet at it."""
+        return self._clock is not None and self._clock.cleaning
 
-    def _cleanout_due(self, obs: Observation, st: Station) -> bool:
-        """The rules' clean-out schedule: due ``every_h − lead_h`` after the last one, or, with a
-        window, inside it (local time of ``obs.time_utc``, :func:`~wetwell.control.cleanout.in_window`,
-        the constrained optimum's and the KPIs' reading) once ``every_h − 24 h + window length`` have
-        passed."""
-        c = st.cleanout
-        assert c is not None
-        elapsed_h = self._since_clean_s / 3600.0
-        if c.window_h is None or obs.time_utc is None:
-            return elapsed_h >= c.every_h - c.lead_h
-        a, b = c.window_h
-        inside = in_window(c.window_h, pd.DatetimeIndex([obs.time_utc]), cleanout_timezone(st))[0]
-        length_h = (b - a) % 24.0
-        return bool(inside and elapsed_h >= c.every_h - 24.0 + length_h)
+    @property
+    def cleanouts(self) -> int:
+        """Clean-outs completed since :meth:`reset`."""
+        return self._clock.done if self._clock is not None else 0
+
+    def _setpoint_m(self, obs: Observation, st: Station) -> float:
+        """The level the PI holds: the set-point, or the clean-out level while a pump-down is due
+        (:class:`~wetwell.control.cleanout.CleanoutClock`, the one reckoning of due and done)."""
+        if self._clock is None or st.cleanout is None:
+            return st.levels.setpoint_m
+        return st.cleanout.level_m if self._clock.update(obs) else st.levels.setpoint_m
 
     def _frequencies(self, f_mod: float, n_pumps: int) -> np.ndarray:
         freq = np.zeros(n_pumps)

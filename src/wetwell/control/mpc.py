@@ -54,6 +54,20 @@ prices reach it: the service fills them as published, and a replay of records pa
 the closed loop (``price_fn`` of :func:`wetwell.station.simulate.run_closed_loop`; the
 evaluation's :func:`wetwell.evaluate.scenarios.episode_prices`).
 
+**Clean-out.** On a station with ``cleanout:`` and motor limits (the constrained planner), MPC
+runs the clean-out itself (``does_cleanout`` True, so the supervisor leaves it in charge): it
+keeps the rules' own reckoning of when one is due and done
+(:class:`~wetwell.control.cleanout.CleanoutClock`, from the levels and times it observes), and
+while one is due it plans on the constrained optimum's clean-out DP
+(:meth:`~wetwell.control.constrained.ConstrainedOptimum.backward_cleanout`) over the current
+step and the horizon, with one block that must reach ``cleanout.level_m`` by a deadline: the end
+of the horizon seen when the clean-out fell due (a fixed time, so the receding horizon cannot
+put the pump-down off step after step), and, missed, the end of the horizon then. A block closed
+without it costs as an alarm record. The plan counts the level as reached one grid step inside
+the tolerance (the closed loop, a hair off the plan, still reaches it). Without motor limits
+(the unconstrained planner), or with ``cleanout=False``, MPC does not plan clean-outs and the
+supervisor runs them.
+
 ``docs/mpc.md`` compares them on the evaluation's test days. The DP needs no warm start: its
 cost is fixed by the grid (levels × actions × horizon, × combinations × hold steps under motor
 limits), and the outflow/power tables per pattern of pumps online are computed once and reused
@@ -70,7 +84,8 @@ import numpy.typing as npt
 
 from wetwell.config import Station
 from wetwell.control.base import Observation, PumpCommand
-from wetwell.control.constrained import ConstrainedOptimum, hold_steps
+from wetwell.control.cleanout import CleanoutClock, CleanoutSchedule
+from wetwell.control.constrained import CleanoutPlan, ConstrainedOptimum, hold_steps
 from wetwell.control.optimum import PerfectInformationOptimum, StepModel, assign_online
 from wetwell.control.safety import SafetyLimits
 
@@ -136,6 +151,7 @@ class ModelPredictiveController:
         hold: int | None = None,
         limits_station: Station | None = None,
         constrained: bool | None = None,
+        cleanout: bool = True,
     ) -> None:
         if uncertainty not in UNCERTAINTIES:
             raise ValueError(f"uncertainty must be one of {UNCERTAINTIES}, got {uncertainty!r}")
@@ -178,6 +194,26 @@ class ModelPredictiveController:
         self._seen_combo = -1
         self._seen_steps = 0
         self._seen_online: BoolArray | None = None
+        # the clean-out: the station file's (not an emulator's copy), planned by the constrained DP only
+        st_file = limits_station or self.station
+        self._cleanout_station = (
+            st_file if cleanout and st_file.cleanout is not None and self.constrained else None
+        )
+        if self._cleanout_station is not None:
+            assert isinstance(self.dp, ConstrainedOptimum) and st_file.cleanout is not None
+            c = st_file.cleanout
+            self.dp.planned_cleanout = c.model_copy(
+                update={"tolerance_m": c.tolerance_m - self.dp.level_step_m}
+            )
+        self._clock: CleanoutClock | None = None
+        self._deadline = -1  # the step by which the level must reach the clean-out level
+        self._k = 0  # steps since reset
+        self._cleanout_plans: list[CleanoutPlan] = []
+
+    @property
+    def does_cleanout(self) -> bool:
+        """It plans the station's clean-out itself (module docstring): a supervisor leaves it be."""
+        return self._cleanout_station is not None
 
     def least_specific_energy_kwh_m3(self, online: BoolArray | None = None) -> float:
         """Least energy per m³ pumped [kWh/m³] over the actions at the top of the band."""
@@ -208,6 +244,8 @@ class ModelPredictiveController:
         self.solve_s, self.solve_cpu_s = [], []
         self._plan = []
         self._seen_combo, self._seen_steps, self._seen_online = -1, 0, None
+        self._clock = CleanoutClock(self._cleanout_station) if self._cleanout_station is not None else None
+        self._deadline, self._k, self._cleanout_plans = -1, 0, []
 
     def plan_prices(self, obs: Observation, n: int) -> FloatArray | None:
         """(n,) price [currency/kWh] of each planned step (step 0: now) from ``obs.price_per_kwh``,
@@ -276,6 +314,10 @@ class ModelPredictiveController:
         Between plans the stored cost-to-go tables act as a feedback policy, as the optimum's do.
         """
         t0, c0 = time.perf_counter(), time.process_time()
+        k, self._k = self._k, self._k + 1
+        if self._clock is not None and self._clock.update(obs):
+            return self._cleanout_move(obs, k, t0, c0)
+        self._deadline = -1
         online = np.asarray(obs.online, dtype=bool)
         stale = (
             not self._plan
@@ -323,4 +365,42 @@ class ModelPredictiveController:
             starts = ((frac > 0.0) & stopped[None, :]).sum(axis=1)
             total = total + len(self._plan) * self.start_cost_kwh * starts
         self._plan_age += 1
+        return PumpCommand(power_frac=frac[int(np.argmin(total))].copy())
+
+    def _cleanout_move(self, obs: Observation, k: int, t0: float, c0: float) -> PumpCommand:
+        """The move while a clean-out is due: a fresh plan on the clean-out DP over this step and
+        the horizon, one block ending at the deadline (module docstring)."""
+        assert isinstance(self.dp, ConstrainedOptimum)
+        online = np.asarray(obs.online, dtype=bool)
+        scenarios = self.intake_scenarios(obs)  # (S, n): now, then the leads
+        n = scenarios.shape[1]
+        if self._deadline < k:  # fell due now, or the last deadline passed: the horizon's end
+            self._deadline = k + n - 1
+        ends = np.zeros(n, dtype=bool)
+        ends[min(self._deadline - k, n - 1)] = True
+        schedule = CleanoutSchedule(np.ones(n, dtype=bool), ends, every_blocks=1, start_state=1)
+        avail = np.broadcast_to(online, (n, online.size))
+        prices = self.plan_prices(obs, n)
+        weight = self.dp.price_weights(prices, n)
+        terminal = self._terminal * weight[-1]
+        self._cleanout_plans = [
+            self.dp.backward_cleanout(row, avail, schedule, terminal, prices) for row in scenarios
+        ]
+        self._plan = []  # the plain plan is stale once the clean-out is done
+        self.solve_s.append(time.perf_counter() - t0)
+        self.solve_cpu_s.append(time.process_time() - c0)
+        combo, held = self.pump_state(obs)
+        total: FloatArray | None = None
+        frac: FloatArray | None = None
+        for plan in self._cleanout_plans:
+            frac, cost, _ = self.dp.cleanout_step_costs(
+                plan, 0, (1, combo, held), obs.level_m, obs.inflow_m3h, online, float(weight[0])
+            )
+            total = cost if total is None else total + cost
+        assert total is not None and frac is not None
+        if self.start_cost_kwh > 0:
+            stopped = np.asarray(obs.power_kw, dtype=float) <= 0.0
+            total = total + len(self._cleanout_plans) * self.start_cost_kwh * (
+                (frac > 0.0) & stopped[None, :]
+            ).sum(axis=1)
         return PumpCommand(power_frac=frac[int(np.argmin(total))].copy())

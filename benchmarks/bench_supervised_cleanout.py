@@ -8,9 +8,10 @@ motor limits, a two-rate tariff), ``--days`` of the virtual station's own intake
 :func:`wetwell.evaluate.scenarios.run_episode` on the physics, supervised as the evaluation and
 the service deploy it (:class:`~wetwell.evaluate.scenarios.Supervised`, default
 :class:`SafetyLimits`): a policy that holds the level high and never pumps down (the tests'
-``HoldHigh``) and MPC (perfect forecasts, planned on the physics, the evaluation's settings),
-each with the supervisor's clean-out and with it left to the controller (``does_cleanout`` set,
-so the supervisor leaves it be: what the evaluation did before). The rules as the reference.
+``HoldHigh``), with the supervisor's clean-out and with it left to the policy (``does_cleanout``
+set, so the supervisor leaves it be: what the evaluation did before); MPC (perfect forecasts,
+planned on the physics, the evaluation's settings) planning its own clean-out, leaving it to the
+supervisor (``cleanout=False``) and with none. The rules as the reference.
 Figures from ``evaluate/kpis.py``. Writes ``benchmarks/results/supervised_cleanout.md``.
 """
 
@@ -86,9 +87,12 @@ def main() -> None:
     prices = episode_prices(st, ep, HORIZON)
     lim = SafetyLimits()
 
-    def mpc() -> Controller:
+    def mpc(cleanout: bool = True) -> Controller:
         return ModelPredictiveController(
-            PhysicsStepModel(st), alarm_margin_m=supervised_margin_m(st, lim), limits_station=st
+            PhysicsStepModel(st),
+            alarm_margin_m=supervised_margin_m(st, lim),
+            limits_station=st,
+            cleanout=cleanout,
         )
 
     scenarios: dict[str, tuple[object, str | None]] = {
@@ -98,8 +102,12 @@ def main() -> None:
             lambda: Supervised(LeftBe(HoldHigh()), lim),
             None,
         ),
-        "MPC perfect, supervised": (lambda: Supervised(mpc(), lim), "perfect"),
-        "MPC perfect, supervised, clean-out left to it": (lambda: Supervised(LeftBe(mpc()), lim), "perfect"),
+        "MPC perfect, supervised, plans its clean-out": (lambda: Supervised(mpc(), lim), "perfect"),
+        "MPC perfect, supervised, the supervisor's clean-out": (
+            lambda: Supervised(mpc(False), lim),
+            "perfect",
+        ),
+        "MPC perfect, supervised, no clean-out": (lambda: Supervised(LeftBe(mpc(False)), lim), "perfect"),
     }
     rows = []
     for name, (make, variant) in scenarios.items():

@@ -212,3 +212,38 @@ def test_a_fallback_without_a_clean_out_schedule_is_refused(motors) -> None:
     with pytest.raises(ConfigError, match="cleanout.*RuleController"):
         sup.reset(motors)
     sup.reset(motors.model_copy(update={"cleanout": None}))  # without a clean-out it is fine
+
+
+def test_the_rules_window_is_the_schedules_across_a_dst_change(motors) -> None:
+    """The rules' (and so the supervisor's and MPC's) clean-out window and the constrained
+    optimum's and KPIs' schedule read one local time: Lisbon's spring change, 2024-03-31 01:00 UTC."""
+    from wetwell.control.cleanout import CleanoutClock, CleanoutSchedule
+
+    start = pd.Timestamp("2024-03-30 00:00", tz="UTC")
+    n = int(3 * 86400 / motors.step_s)
+    schedule = CleanoutSchedule.of(motors, n, start)
+    clock = CleanoutClock(motors)
+    clock.since_s = 1e9  # long since the last clean-out: due wherever the window says
+    zeros = np.zeros(motors.n_pumps)
+    due = np.array(
+        [
+            clock.due(
+                Observation(
+                    step=k,
+                    level_m=6.0,
+                    inflow_m3h=0.0,
+                    online=np.ones(motors.n_pumps, dtype=bool),
+                    power_kw=zeros,
+                    freq_hz=zeros,
+                    time_utc=start + pd.Timedelta(seconds=(k + 1) * motors.step_s),
+                )
+            )
+            for k in range(n)
+        ]
+    )
+    np.testing.assert_array_equal(due, schedule.counts)  # counts[k]: the end of step k, in the window
+    # by hand: 02:00-06:00 local is 02:00-06:00 UTC on the 30th (WET) and 01:00-05:00 UTC after
+    ends = start + pd.to_timedelta((np.arange(n) + 1) * motors.step_s, unit="s")
+    first = ends[due & (ends.day == 30)][0]
+    after = ends[due & (ends.day == 31)][0]
+    assert (first.hour, first.minute) == (2, 0) and (after.hour, after.minute) == (1, 0)

@@ -150,9 +150,11 @@ def test_clean_out_steps_are_named_sent_by_the_fallback_and_handed_back(motors, 
         n = SafetyLimits().recovery_steps
         between = [r.split(":")[0] for d in decisions[k + 1 : back] for r in d.reasons]
         assert set(between) <= {"recovering", "low_level_guard"}, set(between)
-        assert [d.reasons[0].split(":")[0] for d in decisions[back - n + 1 : back]] == ["recovering"] * (
-            n - 1
-        )
+        # the clean steps before the hand-back, with guard steps in between counting for neither
+        recovering = [
+            d for d in decisions[k + 1 : back] if d.reasons and d.reasons[0].startswith("recovering")
+        ]
+        assert len(recovering) == n - 1
         assert back - (k + 1) <= 15
     # the detail names the level and the target
     detail = next(r for r in decisions[named[0]].reasons if r.startswith("cleanout:"))
@@ -190,7 +192,8 @@ def _decisions(name: str) -> dict[str, list]:
 @pytest.mark.parametrize("name", ["default.yaml", "default_motors.yaml"])
 def test_a_station_without_cleanout_is_unchanged(name: str) -> None:
     """The decisions of a fixed run equal those the supervisor made before it ran clean-outs
-    (the reference was written at commit 457be7b by this module's ``_decisions``)."""
+    (the reference was written by this module's ``_decisions`` at commit e55180b: the supervisor
+    with its all-on guard that hands back as it releases, before it ran clean-outs)."""
     ref = json.loads(REFERENCE.read_text())[name]
     now = _decisions(name)
     assert now["fallback"] == ref["fallback"] and any(ref["fallback"])  # the guards are exercised

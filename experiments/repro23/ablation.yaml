@@ -6,7 +6,7 @@
 # 13 test episodes costs ~25 s; training ~14.5 min per job on one idle core).
 # Seeds are the outer axis: every setting has its seed-0 run before any has its seed-1 run, so
 # an interrupted sweep leaves whole seeds; a re-run finds finished jobs by identity and resumes
-# an unfinished one from its checkpoint.
+# an unfinished one from its checkpoint. 26 jobs.
 name: repro23
 retries: 1
 base:
@@ -22,6 +22,9 @@ jobs:
   - {seed: 0, forecasts: probabilistic, learning_rate: 5.0e-4, lr_final_frac: 0.02}
   - {seed: 0, forecasts: probabilistic, reward.c2: 4.0}
   - {seed: 0, forecasts: probabilistic, reward.start_cost: 0.5}
+  # Appendix B trained without ending an episode at its first alarm (the evaluation runs every
+  # episode to its end; training that stops at the first alarm never sees what follows one)
+  - {seed: 0, forecasts: probabilistic, env_options: {terminate_on_alarm: false}}
   - {seed: 0, forecasts: probabilistic, learning_rate: 5.0e-4, lr_final_frac: 0.02, reward.c2: 4.0, reward.start_cost: 0.5}
   # the other two agents under Appendix B (learning curves of all three side by side)
   - {seed: 0, forecasts: none}
@@ -31,6 +34,7 @@ jobs:
   - {seed: 0, forecasts: probabilistic, env_options: {forecast_inputs: delta}}
   # seeds 1 and 2 of the five settings and the two other agents
   - {seed: 1, forecasts: probabilistic}
+  - {seed: 1, forecasts: probabilistic, env_options: {terminate_on_alarm: false}}
   - {seed: 1, forecasts: probabilistic, learning_rate: 5.0e-4, lr_final_frac: 0.02}
   - {seed: 1, forecasts: probabilistic, reward.c2: 4.0}
   - {seed: 1, forecasts: probabilistic, reward.start_cost: 0.5}
@@ -38,6 +42,7 @@ jobs:
   - {seed: 1, forecasts: none}
   - {seed: 1, forecasts: perfect}
   - {seed: 2, forecasts: probabilistic}
+  - {seed: 2, forecasts: probabilistic, env_options: {terminate_on_alarm: false}}
   - {seed: 2, forecasts: probabilistic, learning_rate: 5.0e-4, lr_final_frac: 0.02}
   - {seed: 2, forecasts: probabilistic, reward.c2: 4.0}
   - {seed: 2, forecasts: probabilistic, reward.start_cost: 0.5}

@@ -68,6 +68,9 @@ def setting_of(job: dict[str, Any]) -> str:
     inputs = cfg["env_options"].get("forecast_inputs")
     if inputs:
         parts.append(f"inputs {inputs}")
+    to_end = cfg["env_options"].get("terminate_on_alarm") is False
+    if to_end:
+        parts.append("trained to the episode's end")
     lr = ppo["learning_rate"] != 1.5e-4 or ppo["lr_final_frac"] != 0.1
     c2 = ppo["reward"]["c2"] != 0.4
     start = ppo["reward"]["start_cost"] != 0
@@ -83,7 +86,7 @@ def setting_of(job: dict[str, Any]) -> str:
             )
             if on
         ]
-    if len(parts) == 1 or (len(parts) == 2 and inputs):
+    if len(parts) == 1 + bool(inputs) + to_end:
         parts.append("Appendix B")
     return ", ".join(parts)
 
@@ -184,11 +187,12 @@ PANELS = (
         ],
     ),
     (
-        "probabilistic agent: forecast inputs (Appendix B)",
+        "probabilistic agent: inputs, training to the end (Appendix B)",
         [
             "probabilistic, Appendix B",
             "probabilistic, inputs q50, Appendix B",
             "probabilistic, inputs delta, Appendix B",
+            "probabilistic, trained to the episode's end, Appendix B",
             "none, Appendix B",
         ],
     ),

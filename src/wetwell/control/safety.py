@@ -72,7 +72,7 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -173,6 +173,157 @@ class SafetyLimits(BaseModel):
         return station.levels.band_low_m + self.low_guard_above_band_m
 
 
+# ---------------------------------------------------------------- the shared shaping
+# One definition of what the supervisor does to power set-points on a step, vectorised over a
+# batch (arrays (..., n_pumps) and per-slot levels (...,)): SafetySupervisor calls it with one
+# slot, the training environment (wetwell.emulator.env, EnvConfig.supervisor) with n.
+
+
+def rate_limit_frac(v: FloatArray, ref: FloatArray, max_delta_frac: float, stop_frac: float) -> FloatArray:
+    """Power set-points ``v`` [-] (in [0, 1]) within ``max_delta_frac`` of the last ones ``ref`` [-].
+
+    Stopping (a set-point at or below ``stop_frac``) is always allowed; a start from standstill
+    (``ref`` at or below ``stop_frac``) reaches at most max(``max_delta_frac``, ``stop_frac``);
+    otherwise the set-point stays within ±``max_delta_frac`` of ``ref``. Shapes broadcast.
+    """
+    ref = np.clip(ref, 0.0, 1.0)
+    d = max_delta_frac
+    lo = np.where(v <= stop_frac, 0.0, ref - d)
+    hi = ref + np.where(ref <= stop_frac, max(d, stop_frac), d)
+    stepped = np.where(v <= stop_frac, v, np.clip(v, lo, hi))
+    return np.asarray(np.clip(stepped, 0.0, 1.0), dtype=float)
+
+
+def snap_frac(v: FloatArray, online: np.ndarray, is_vfd: np.ndarray) -> FloatArray:
+    """Fixed-speed pumps on (1.0) at a set-point ≥ 0.5, else stopped; pumps not online stopped."""
+    v = np.where(~is_vfd, np.where(v >= 0.5, 1.0, 0.0), v)
+    return np.asarray(np.where(online, v, 0.0), dtype=float)
+
+
+def step_down_frac(
+    v: FloatArray,
+    level_m: FloatArray | float,
+    low_on: np.ndarray | bool,
+    is_vfd: np.ndarray,
+    stop_frac: float,
+    bottom_m: float,
+) -> FloatArray:
+    """The low-level guard's cap on power set-points ``v`` (..., n_pumps) [-].
+
+    Where ``low_on`` (per slot) and the level [m] is finite: a running VFD (set-point above
+    ``stop_frac``) at most at the stop threshold (which its drive realises at minimum speed,
+    ``station/drives.py``), a fixed-speed pump stopped. At or below ``bottom_m`` every pump stops.
+    A non-finite level leaves ``v`` as it is.
+    """
+    level = np.asarray(level_m, dtype=float)[..., None]
+    low = np.asarray(low_on, dtype=bool)[..., None] & np.isfinite(level)
+    floor = max(stop_frac, 1e-3)
+    capped = np.where(is_vfd, np.where(v > stop_frac, np.minimum(v, floor), 0.0), 0.0)
+    out = np.where(low, capped, v)
+    return np.asarray(np.where(level <= bottom_m, 0.0, out), dtype=float)
+
+
+class LevelGuards:
+    """The supervisor's two level guards for ``n`` slots, with their hysteresis.
+
+    High guard: on at or above ``limits.guard_m(station)``, off below it less
+    ``guard_release_m``. Low guard: on when the level, or the level one step ahead at the last
+    step's rate of fall (a tank at full power falls further in a step than any fixed margin),
+    is at or below ``limits.low_guard_m(station)``; off above it plus ``guard_release_m``.
+    A non-finite level keeps a slot's guards (and its last level) as they were.
+    """
+
+    def __init__(self, station: Station, limits: SafetyLimits, n: int = 1) -> None:
+        self.guard_m = limits.guard_m(station)
+        self.low_m = limits.low_guard_m(station)
+        self.release_m = limits.guard_release_m
+        self.high = np.zeros(n, dtype=bool)
+        self.low = np.zeros(n, dtype=bool)
+        self.prev_level_m = np.full(n, math.nan)
+
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        """Forget the guards and the last level of the slots in ``mask`` (default: all)."""
+        m = np.ones(len(self.high), dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        self.high[m], self.low[m], self.prev_level_m[m] = False, False, math.nan
+
+    def update(self, level_m: FloatArray | float) -> None:
+        """Step the guards on this step's level [m] (n,)."""
+        lvl = np.broadcast_to(np.asarray(level_m, dtype=float), self.high.shape)
+        fin = np.isfinite(lvl)
+        self.high = np.where(
+            fin & (lvl >= self.guard_m),
+            True,
+            np.where(fin & (lvl < self.guard_m - self.release_m), False, self.high),
+        )
+        fall_m = lvl - self.prev_level_m
+        ahead_m = np.where(np.isfinite(fall_m), lvl + np.minimum(fall_m, 0.0), lvl)
+        self.low = np.where(
+            fin & (ahead_m <= self.low_m),
+            True,
+            np.where(fin & (ahead_m > self.low_m + self.release_m), False, self.low),
+        )
+        self.prev_level_m = np.where(fin, lvl, self.prev_level_m)
+
+    def state(self) -> dict[str, Any]:
+        return {"high": self.high.copy(), "low": self.low.copy(), "prev_level_m": self.prev_level_m.copy()}
+
+    def restore(self, state: dict[str, Any]) -> None:
+        self.high = np.array(state["high"], dtype=bool)
+        self.low = np.array(state["low"], dtype=bool)
+        self.prev_level_m = np.array(state["prev_level_m"], dtype=float)
+
+
+class SetpointShaper:
+    """The supervisor's per-step shaping of power set-points for ``n`` slots (the training env's).
+
+    :meth:`shape` does, per slot, what :class:`SafetySupervisor` sends for a policy's power
+    command before the motor limits: the level guards stepped on the level; the command
+    clipped to [0, 1], rate-limited against the last set-point (:func:`rate_limit_frac`),
+    fixed-speed pumps snapped, offline pumps stopped (:func:`snap_frac`) and the low guard's
+    cap (:func:`step_down_frac`). While a guard holds, the deployed supervisor sends its
+    fallback's command without the rate limit; here the agent's command stands in for the
+    fallback's (an environment has no rule control), shaped the same way, and with
+    ``guard_action: all_on`` the high guard sends every online pump at 1.0.
+    The motor limits follow (``control/limits.py``); the outflow limit is not applied here.
+    """
+
+    def __init__(self, station: Station, limits: SafetyLimits, n: int) -> None:
+        limits.check_against(station)
+        self.limits = limits
+        self.guards = LevelGuards(station, limits, n)
+        self.is_vfd = station.is_vfd
+        self.stop_frac = float(station.control.power_stop_frac)
+        self.bottom_m = station.levels.bottom_m
+
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        self.guards.reset(mask)
+
+    @property
+    def held(self) -> np.ndarray:
+        """(n,) slots whose step was held by a level guard (the fallback's in deployment)."""
+        return np.asarray(self.guards.high | self.guards.low)
+
+    def shape(
+        self, action: FloatArray, ref: FloatArray, online: np.ndarray, level_m: FloatArray
+    ) -> FloatArray:
+        """What the supervisor sends for ``action`` (n, n_pumps) [-] at ``level_m`` (n,) [m].
+
+        ``ref`` (n, n_pumps) [-]: the last set-points sent (the measured power / rated where the
+        last step was held by a guard, as the supervisor's reference falls back to the
+        measurement); ``online`` (n, n_pumps). Steps the guards.
+        """
+        g = self.guards
+        g.update(level_m)
+        v = np.clip(np.asarray(action, dtype=float), 0.0, 1.0)
+        own = rate_limit_frac(v, ref, self.limits.max_delta_frac, self.stop_frac)
+        held = self.held[:, None]
+        v = snap_frac(np.where(held, v, own), online, self.is_vfd)
+        v = step_down_frac(v, level_m, g.low, self.is_vfd, self.stop_frac, self.bottom_m)
+        if self.limits.guard_action == "all_on":
+            v = np.where(g.high[:, None], np.where(online, 1.0, 0.0), v)
+        return np.asarray(v, dtype=float)
+
+
 @dataclass(frozen=True)
 class Decision:
     """What the supervisor decided on one step.
@@ -225,12 +376,8 @@ class SafetySupervisor:
         self._stop_frac = float(getattr(station.control, "power_stop_frac", 0.0))
         self._in_fallback = True  # until the policy has shown recovery_steps clean steps
         self._clean_steps = self.limits.recovery_steps  # a clean start hands over at once
-        self._guard_on = False
-        self._low_on = False
-        self._low_m = self.limits.low_guard_m(station)
-        self._guard_m = self.limits.guard_m(station)
+        self._guards = LevelGuards(station, self.limits, 1)
         self._bottom_m = station.levels.bottom_m
-        self._prev_level_m = math.nan
         self._last_sent: PumpCommand | None = None
         self._last_fallback: PumpCommand | None = None
         self._motors = MotorLimiter(station, 1) if station.has_motor_limits else None
@@ -279,21 +426,8 @@ class SafetySupervisor:
         if not forecast_ok:
             reasons.append(REASON_FORECAST)
 
-        # Level guard with hysteresis (a NaN level keeps the guard as it was).
-        if math.isfinite(obs.level_m):
-            if obs.level_m >= self._guard_m:
-                self._guard_on = True
-            elif obs.level_m < self._guard_m - lim.guard_release_m:
-                self._guard_on = False
-            # Look one step ahead at the last step's rate of fall: at full power a tank can fall
-            # further in a step than any fixed margin (0.5 m on the default station).
-            fall_m = obs.level_m - self._prev_level_m
-            ahead_m = obs.level_m + min(fall_m, 0.0) if math.isfinite(fall_m) else obs.level_m
-            if ahead_m <= self._low_m:
-                self._low_on = True
-            elif ahead_m > self._low_m + lim.guard_release_m:
-                self._low_on = False
-            self._prev_level_m = obs.level_m
+        # The level guards with hysteresis (a NaN level keeps them as they were).
+        self._guards.update(obs.level_m)
         if self._guard_on:
             reasons.append(f"{REASON_GUARD}:{obs.level_m:.3f}m")
         if self._low_on:
@@ -378,6 +512,14 @@ class SafetySupervisor:
         self.last = decision
         return decision
 
+    @property
+    def _guard_on(self) -> bool:
+        return bool(self._guards.high[0])
+
+    @property
+    def _low_on(self) -> bool:
+        return bool(self._guards.low[0])
+
     # ------------------------------------------------------------------ limits
     def _require_station(self) -> Station:
         if self._station is None:
@@ -440,20 +582,14 @@ class SafetySupervisor:
             notes.append("power_frac clipped to [0, 1]")
         v = np.clip(v, 0.0, 1.0)
         if rate_limit:
-            ref = np.clip(self._reference("power_frac", obs), 0.0, 1.0)
             d = self.limits.max_delta_frac
-            # Stopping is always allowed; a start may reach max(d, the stop threshold).
-            lo = np.where(v <= self._stop_frac, 0.0, ref - d)
-            hi = ref + np.where(ref <= self._stop_frac, max(d, self._stop_frac), d)
-            stepped = np.where(v <= self._stop_frac, v, np.clip(v, lo, hi))
+            stepped = rate_limit_frac(v, self._reference("power_frac", obs), d, self._stop_frac)
             if not np.allclose(stepped, v):
                 notes.append(f"power_frac rate-limited to ±{d}/step")
-            v = np.clip(stepped, 0.0, 1.0)
-        fixed = ~self._is_vfd
-        v = np.where(fixed, np.where(v >= 0.5, 1.0, 0.0), v)
-        if (v[~online] > 0).any():
+            v = stepped
+        if (snap_frac(v, np.ones_like(online), self._is_vfd)[~online] > 0).any():
             notes.append("offline pumps stopped")
-        return np.where(online, v, 0.0)
+        return snap_frac(v, online, self._is_vfd)
 
     def _limit_hz(
         self, v: FloatArray, online: np.ndarray, obs: Observation, rate_limit: bool, notes: list[str]
@@ -492,9 +628,7 @@ class SafetySupervisor:
             return cmd
         v = np.asarray(cmd.values, dtype=float)
         if cmd.power_frac is not None:
-            # A set-point at the stop threshold runs a VFD at its minimum speed (station/drives.py).
-            floor = max(self._stop_frac, 1e-3)
-            out = np.where(self._is_vfd, np.where(v > self._stop_frac, np.minimum(v, floor), 0.0), 0.0)
+            out = step_down_frac(v, obs.level_m, True, self._is_vfd, self._stop_frac, self._bottom_m)
         else:
             out = np.where(self._is_vfd, np.where(v > 0, np.minimum(v, self._min_hz), 0.0), 0.0)
         if not np.allclose(out, v):

@@ -30,6 +30,7 @@ from wetwell.config import Station
 from wetwell.control.base import Observation
 from wetwell.control.limits import MotorLimiter, running_of
 from wetwell.control.ppo.protocol import EvalStats, PolicyFn
+from wetwell.control.safety import SafetyLimits, SetpointShaper
 from wetwell.emulator.episodes import EpisodeBank, load_bank
 from wetwell.emulator.model import Emulator, load_emulator
 from wetwell.errors import ConfigError
@@ -55,7 +56,13 @@ class EnvConfig:
     (uniform in ``initial_level_range_m``, default band_low_m + 1 m … alarm_m − 0.5 m) or
     ``"recorded"`` (the record's level at the episode's first step). ``max_episode_steps``:
     cap a training episode at this many steps, starting at a random step of the episode
-    (None: whole episodes from their start, as in the paper).
+    (None: whole episodes from their start, as in the paper). ``supervisor``: the deployed
+    supervisor's limits (:class:`wetwell.control.safety.SafetyLimits`, e.g. a tag map's
+    ``safety:`` block); when given, each step's action is shaped as the supervisor shapes a
+    policy's power command (:class:`~wetwell.control.safety.SetpointShaper`: rate limit,
+    fixed-speed snap, offline pumps stopped, the two level guards) before the motor limits,
+    so the agent trains under what it will run with; None: the action reaches the motor
+    limits as it is. A dict of ``SafetyLimits`` fields is accepted too.
     """
 
     reward: RewardWeights = RewardWeights()
@@ -63,6 +70,7 @@ class EnvConfig:
     initial_level: Literal["random", "recorded"] = "random"
     initial_level_range_m: tuple[float, float] | None = None
     max_episode_steps: int | None = None
+    supervisor: SafetyLimits | None = None
 
     @classmethod
     def from_options(cls, **options: Any) -> EnvConfig:
@@ -71,6 +79,19 @@ class EnvConfig:
         given = options.pop("reward", None)
         base = given.model_dump() if isinstance(given, RewardWeights) else dict(given or {})
         reward = {**base, **{k: options.pop(k) for k in list(options) if k in weights}}
+        sup = options.get("supervisor")
+        if isinstance(sup, dict):
+            try:
+                options["supervisor"] = SafetyLimits.model_validate(sup)
+            except ValueError as err:
+                raise ConfigError(
+                    f"invalid supervisor limits {sup}: {err}; give SafetyLimits fields "
+                    "(a tag map's safety: block, wetwell.control.safety)"
+                ) from None
+        elif sup is not None and not isinstance(sup, SafetyLimits):
+            raise ConfigError(
+                f"supervisor={sup!r}: expected SafetyLimits or a dict of its fields (a tag map's safety: block)"
+            )
         try:
             return cls(reward=RewardWeights.model_validate(reward), **options)
         except TypeError as err:
@@ -96,8 +117,12 @@ class EmulatorCore:
     State per slot: ``pos`` (flat row of the current step in ``bank``), ``last`` (flat row of
     the episode's last step), ``level_m`` [m] and ``setpoint`` (power drawn last step as a
     fraction of rated [-]). Step ``t`` → ``t+1``: the action (a power set-point per pump in
-    [0, 1], offline pumps forced to 0) is realised as power [kW], the emulator gives outflow
-    and the next level, the reward is that of the level reached.
+    [0, 1], offline pumps forced to 0) — shaped by the supervisor first when
+    ``config.supervisor`` is set, then masked by the motor limits — is realised as power [kW],
+    the emulator gives outflow and the next level, the reward is that of the level reached.
+    With a supervisor, ``sent`` holds per slot the set-points sent last step (NaN where a level
+    guard held it or at a start: the supervisor's rate limit then starts from the measurement,
+    ``setpoint``).
     """
 
     def __init__(
@@ -132,6 +157,10 @@ class EmulatorCore:
         self.motors = MotorLimiter(self.station, n) if self.station.has_motor_limits else None
         stop = self.station.control.power_stop_frac
         self._hold_frac = np.where(self.station.is_vfd, max(stop, 1e-3), 1.0)
+        # The deployed supervisor's shaping of the set-points, before the motor limits (its order).
+        sup = config.supervisor
+        self.shaper = None if sup is None else SetpointShaper(self.station, sup, n)
+        self.sent = np.full((n, self.act_dim), np.nan)
         self._hour, self._prices = bank_time_features(self.station, bank, self.layout, self.reward)
 
     def start(
@@ -167,6 +196,9 @@ class EmulatorCore:
         self.setpoint[mask] = 0.0
         if self.motors is not None:
             self.motors.reset(mask)
+        if self.shaper is not None:
+            self.shaper.reset(mask)
+            self.sent[mask] = np.nan
 
     def obs(self) -> ObsArray:
         b, p = self.bank, self.pos
@@ -192,13 +224,20 @@ class EmulatorCore:
         if a.shape != (self.n_envs, self.act_dim):
             raise ValueError(f"action must have shape ({self.n_envs}, {self.act_dim}), got {a.shape}")
         online = b.online[self.pos]
+        if self.shaper is not None:  # what the supervisor sends for the agent's command
+            ref = np.where(np.isnan(self.sent), self.setpoint, self.sent)
+            a = self.shaper.shape(a, ref, online, self.level_m)
         if self.motors is not None:  # refuse starts that break a limit, hold stops before min run
             want = running_of(a, True, st.is_vfd, st.control.power_stop_frac)
             run, _ = self.motors.enforce(want, online)
             a = np.where(run & ~want, self._hold_frac, np.where(want & ~run, 0.0, a))
+            if self.shaper is not None:  # the supervisor: dry running beats the motor's minimum run
+                a = np.where((self.level_m <= st.levels.bottom_m)[:, None], 0.0, a)
         power_kw = self.emulator.power.from_setpoint(a, online, self.level_m)
         if self.motors is not None:
             self.motors.commit(power_kw > 0)
+        if self.shaper is not None:
+            self.sent = np.where(self.shaper.held[:, None], np.nan, a)
         q_out, h_next = self.emulator.advance(power_kw, self.level_m, b.inflow_m3h[self.pos])
         total_kw = power_kw.sum(axis=1)
         energy_kwh = total_kw * self._dt_h
@@ -217,6 +256,8 @@ class EmulatorCore:
         }
         if self.motors is not None:
             out["motors"] = self.motors.state()
+        if self.shaper is not None:
+            out["supervisor"] = {"sent": self.sent.copy(), "guards": self.shaper.guards.state()}
         return out
 
     def restore(self, state: dict[str, Any]) -> None:
@@ -224,6 +265,9 @@ class EmulatorCore:
             setattr(self, k, np.array(state[k], copy=True))
         if self.motors is not None and "motors" in state:
             self.motors.restore(state["motors"])
+        if self.shaper is not None and "supervisor" in state:
+            self.sent = np.array(state["supervisor"]["sent"], copy=True)
+            self.shaper.guards.restore(state["supervisor"]["guards"])
 
 
 class BatchedWetWellEnv:
@@ -247,6 +291,7 @@ class BatchedWetWellEnv:
     ):
         self.core = EmulatorCore(emulator, bank, config, n_envs, reward, layout)
         self.station = emulator.station
+        self.supervisor = config.supervisor  # what train.json and policy.json record
         self.reward, self.layout = self.core.reward, self.core.layout
         self.n_envs, self.obs_dim, self.act_dim = n_envs, self.core.obs_dim, self.core.act_dim
         self.obs_names = self.core.obs_names
@@ -313,6 +358,7 @@ class EvalWetWellEnv:
     ):
         self.emulator, self.bank = emulator, bank
         self.config = replace(config, terminate_on_alarm=False, initial_level="recorded")
+        self.supervisor = config.supervisor  # the training's evaluations see what deployment sees
         self.station = emulator.station
         self.reward = reward if reward is not None else Reward.for_station(self.station, config.reward)
         self.layout = bank_layout(self.station, bank, layout)

@@ -101,6 +101,15 @@ def register(app: typer.Typer) -> None:
             min=0,
             help="observe the energy price of this step and the next P as published (price_k0 … price_kP)",
         ),
+        supervised: bool = typer.Option(
+            False,
+            "--supervised",
+            help="train under the deployed supervisor: the tag map's safety: limits shape every action "
+            "(rate limit, level guards) as in service (also --set supervised=true; docs/ppo.md)",
+        ),
+        tags: Path | None = typer.Option(
+            None, "--tags", help="tag map whose safety: block --supervised reads (default: the built-in one)"
+        ),
     ) -> None:
         """Train the PPO controller (DIGEST §6) on the learned emulator; writes RUN_DIR."""
         from wetwell.control.ppo.train import PPOConfig, train
@@ -108,6 +117,14 @@ def register(app: typer.Typer) -> None:
 
         try:
             overrides = _parse_sets(sets)
+            supervised = bool(overrides.pop("supervised", supervised))
+            if toy and supervised:
+                raise ConfigError(
+                    "--supervised trains under the deployed supervisor on the learned emulator; the toy "
+                    "tank has no supervisor: drop --toy, or drop --supervised"
+                )
+            if tags is not None and not supervised:
+                raise ConfigError(f"--tags {tags} is read only with --supervised; add --supervised")
             if iterations is not None:
                 overrides["iterations"] = iterations
             if seed is not None:
@@ -137,6 +154,15 @@ def register(app: typer.Typer) -> None:
                     layout = train_layout(emulator, data, variant, clock, price_steps)
                     if layout is not None:
                         options["layout"] = layout
+                limits_from = None
+                if supervised and emulator is not None:
+                    from wetwell.emulator.model import load_emulator
+                    from wetwell.evaluate.evaluate import deployed_limits
+
+                    # the limits as the evaluation and the service read them (the tag map's safety:)
+                    options["supervisor"], limits_from = deployed_limits(
+                        load_emulator(emulator).station, tags
+                    )
                 env, eval_env = build_envs(
                     cfg, toy=toy, data_dir=data, emulator_dir=emulator, forecasts=variant, **options
                 )
@@ -156,6 +182,7 @@ def register(app: typer.Typer) -> None:
                     "iterations": result.iterations,
                     "env_steps": result.env_steps,
                     "steps_per_s": round(result.steps_per_s),
+                    "supervised": limits_from,
                     "policy": str(result.policy_dir),
                     "eval": None
                     if fe is None

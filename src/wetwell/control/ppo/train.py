@@ -15,7 +15,9 @@ Each iteration
 Outputs in ``out_dir``: ``curves.csv`` and ``curves.png`` (training curves), ``checkpoint.pkl``
 (the latest; also ``checkpoints/iter_NNNNNN.pkl``), ``policy/`` (the artifact of ``policy.py``,
 with ``reward.json``: the :class:`wetwell.reward.Reward` the environment paid, which the
-service logs) and ``train.json`` (the run summary, the reward too). A run resumed from a checkpoint continues bit-identically:
+service logs) and ``train.json`` (the run summary, the reward too). An environment trained
+under the deployed supervisor's limits (``EnvConfig.supervisor``, ``wetwell train --supervised``)
+has them recorded in ``train.json`` and ``policy/policy.json`` (``supervisor``; null: none). A run resumed from a checkpoint continues bit-identically:
 the checkpoint holds parameters, Adam state, observation statistics, every RNG state and the
 environment's own state; the learning rate is a function of the iteration number.
 """
@@ -483,11 +485,29 @@ def train(
     summary["steps_per_s_this_call"] = (done_iters - start_iter) * len(keep_idx) / max(t_roll + t_upd, 1e-9)
     summary["reward"] = None if env_reward is None else env_reward.to_dict()
     summary["reward_file"] = None if env_reward is None else str(policy_dir / REWARD_JSON)
+    summary["supervisor"] = _record_supervisor(policy_dir, env)
     (out / "train.json").write_text(json.dumps(summary, indent=2, default=str))
     return result
 
 
 # ---------------------------------------------------------------- helpers
+
+
+def _record_supervisor(policy_dir: Path, env: BatchedEnv) -> dict[str, Any] | None:
+    """The supervisor limits the env shaped the actions by (None: none), also written into policy.json.
+
+    A top-level ``supervisor`` key of ``policy.json``: its ``config`` stays the PPOConfig that
+    fine-tuning reads back.
+    """
+    limits = getattr(env, "supervisor", None)  # the BatchedEnv contract leaves it optional
+    doc = None if limits is None else limits.model_dump(mode="json")
+    meta = policy_dir / "policy.json"
+    policy_doc = json.loads(meta.read_text())
+    policy_doc["supervisor"] = doc
+    tmp = meta.with_name(f".{meta.name}.tmp")
+    tmp.write_text(json.dumps(policy_doc, indent=2))
+    os.replace(tmp, meta)
+    return doc
 
 
 def _check_env(env: BatchedEnv, eval_env: EvalEnv | None, cfg: PPOConfig) -> None:

@@ -27,14 +27,15 @@ def _core(fitted, n, supervisor, split="test"):
 
 
 def test_a_swinging_agent_is_rate_limited_as_the_supervisor_sends_it(fitted):
-    """Agent 0 ↔ 1 every step: per slot, a SafetySupervisor on the same observations is the reference."""
+    """Agent low ↔ 1 every step: per slot, a SafetySupervisor on the same observations is the reference."""
     n = 3
     emu, bank, core = _core(fitted, n, LIMITS)
     core.start(np.ones(n, dtype=bool), None, episode=np.arange(n) % bank.n_episodes)
     st = core.station
     rated = emu.rated_kw
     steps = int(min(120, (core.last - core.pos).min()))
-    swing = np.array([[1.0 if (t + i) % 2 == 0 else 0.0 for i in range(n)] for t in range(steps)])
+    lows = (0.0, 0.2, 0.4)  # 0.2: a VFD draws more than asked (its minimum speed), the reference matters
+    swing = np.array([[1.0 if (t + i) % 2 == 0 else lows[i] for i in range(n)] for t in range(steps)])
     sups = []
     for i in range(n):
         sup = SafetySupervisor(
@@ -69,7 +70,9 @@ def test_a_swinging_agent_is_rate_limited_as_the_supervisor_sends_it(fitted):
             sent = d.command.power_frac
             np.testing.assert_allclose(core.sent[i], sent, rtol=0, atol=1e-12)
             want_kw = emu.power.from_setpoint(sent[None, :], online[i : i + 1], level[i : i + 1])[0]
-            np.testing.assert_allclose(core.setpoint[i] * rated, want_kw, rtol=1e-9)  # the reference divides kW by rated
+            np.testing.assert_allclose(
+                core.setpoint[i] * rated, want_kw, rtol=1e-6
+            )  # the reference divides kW by rated; the curve solve amplifies an ulp
             changed += int(not np.allclose(sent, np.where(online[i], action[i], 0.0)))
     assert compared > steps  # the policy was in charge on most steps
     assert changed > compared // 4  # and the rate limit changed what it asked

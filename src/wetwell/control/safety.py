@@ -62,6 +62,13 @@ The fallback runs on every step, even while the policy is in charge, so its inte
 (PI integrator, pump staging) stays warm and the switch is bumpless. Each step's
 :class:`Decision` records what was proposed, what was sent, and every reason.
 
+What the supervisor does to a policy's power set-points on a step — the rate limit, the
+fixed-speed snap, offline pumps stopped, the two level guards — is written once, vectorised over
+a batch (:func:`rate_limit_frac`, :func:`snap_frac`, :func:`step_down_frac`,
+:class:`LevelGuards`, chained by :class:`SetpointShaper`): the supervisor calls it with one
+slot, the training environment (``EnvConfig.supervisor``) with many, so an agent can be
+trained under what it will run with.
+
 Nothing here knows about OPC UA; the service (``wetwell.service``) feeds it observations
 and a list of invalid sensors.
 """

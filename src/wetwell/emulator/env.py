@@ -442,7 +442,9 @@ class WetWellEnv(gym.Env[ObsArray, ObsArray]):
     Action (``Box(0, 1, (n,))``, float32): a power set-point per pump as a fraction of rated
     power. Offline pumps are forced to 0; below ``control.power_stop_frac`` a pump stops; a
     fixed-speed pump runs (at rated speed) when its set-point is ≥ 0.5; a running VFD draws the
-    set-point clipped to the power range of its speed range at the current level.
+    set-point clipped to the power range of its speed range at the current level. With
+    ``supervisor=`` (``SafetyLimits``) the action is first shaped as the deployed supervisor
+    shapes a policy's command (rate limit per step, the level guards; ``EnvConfig``).
 
     Reward: :class:`wetwell.reward.Reward` of the level reached and the power drawn —
     ``c1·r_level + c2·r_power`` with r_level = R+ inside the band [``levels.band_low_m``,

@@ -188,3 +188,19 @@ def test_cli_train_supervised_records_the_limits(fitted, tmp_path):
 
     bad = runner.invoke(app, ["train", "--toy", "--supervised", "--out", str(tmp_path / "toy")])
     assert bad.exit_code == 2 and "--supervised" in bad.output and "Traceback" not in bad.output
+
+
+def test_the_gymnasium_env_takes_the_supervisor_and_refuses_bad_limits(fitted):
+    import pytest
+    from gymnasium.utils.env_checker import check_env
+
+    from wetwell.emulator.env import WetWellEnv
+    from wetwell.errors import ConfigError
+
+    env = WetWellEnv(fitted.data_dir, fitted.model_dir, forecasts="none", supervisor={"max_delta_frac": 0.2})
+    check_env(env, skip_render_check=True)
+    assert env.core.shaper is not None and env.core.shaper.limits.max_delta_frac == 0.2
+    with pytest.raises(ConfigError, match="max_delta_frac"):
+        EnvConfig.from_options(supervisor={"max_delta_frac": 2.0})
+    with pytest.raises(ConfigError, match="guard_level_m"):  # above the station's alarm level
+        WetWellEnv(fitted.data_dir, fitted.model_dir, forecasts="none", supervisor={"guard_level_m": 7.5})

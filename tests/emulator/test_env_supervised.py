@@ -204,3 +204,40 @@ def test_the_gymnasium_env_takes_the_supervisor_and_refuses_bad_limits(fitted):
         EnvConfig.from_options(supervisor={"max_delta_frac": 2.0})
     with pytest.raises(ConfigError, match="guard_level_m"):  # above the station's alarm level
         WetWellEnv(fitted.data_dir, fitted.model_dir, forecasts="none", supervisor={"guard_level_m": 7.5})
+
+
+def test_under_motor_limits_the_bottom_still_stops_every_pump(fitted):
+    """As deployed, at or below bottom_m every pump stops, even one whose stop the motor limits hold
+    (the power model draws nothing there; the low guard holds the step)."""
+    from wetwell.emulator.env import make_batched_env
+
+    limits = {"min_run_s": 3600}
+    st = fitted.station.model_copy(
+        update={
+            "pumps": [
+                p.model_copy(update={"limits": p.limits.model_copy(update=limits)})
+                for p in fitted.station.pumps
+            ]
+        }
+    )
+    env = make_batched_env(
+        data_dir=fitted.data_dir,
+        emulator_dir=fitted.model_dir,
+        forecasts="none",
+        n_envs=2,
+        station=st,
+        terminate_on_alarm=False,
+        supervisor=LIMITS,
+    )
+    env.reset(np.random.default_rng(1))
+    core = env.core
+    core.level_m[:] = 5.0
+    online = core.bank.online[core.pos].copy()
+    env.step(np.ones((2, st.n_pumps)))
+    assert ((core.setpoint > 0) == online).all()  # started (VFDs within the rate limit)
+    core.level_m[:] = 5.0
+    env.step(np.zeros((2, st.n_pumps)))  # a stop before min_run_s: held at the minimum
+    assert ((core.setpoint > 0) == online).all()
+    core.level_m[:] = st.levels.bottom_m - 0.01
+    env.step(np.zeros((2, st.n_pumps)))
+    assert not core.setpoint.any() and core.shaper is not None and core.shaper.guards.low.all()

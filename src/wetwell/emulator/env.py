@@ -231,8 +231,6 @@ class EmulatorCore:
             want = running_of(a, True, st.is_vfd, st.control.power_stop_frac)
             run, _ = self.motors.enforce(want, online)
             a = np.where(run & ~want, self._hold_frac, np.where(want & ~run, 0.0, a))
-            if self.shaper is not None:  # the supervisor: dry running beats the motor's minimum run
-                a = np.where((self.level_m <= st.levels.bottom_m)[:, None], 0.0, a)
         power_kw = self.emulator.power.from_setpoint(a, online, self.level_m)
         if self.motors is not None:
             self.motors.commit(power_kw > 0)

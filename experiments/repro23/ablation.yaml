@@ -17,14 +17,14 @@ base:
   eval_every: 1000
   checkpoint_every: 500
 jobs:
+  # Appendix B trained without ending an episode at its first alarm (the evaluation runs every
+  # episode to its end; training that stops at the first alarm never sees what follows one)
+  - {seed: 0, forecasts: probabilistic, env_options: {terminate_on_alarm: false}}
   # seed 0: the probabilistic agent under Appendix B, each departure alone, all three (= DEMO_TRAINING)
   - {seed: 0, forecasts: probabilistic}
   - {seed: 0, forecasts: probabilistic, learning_rate: 5.0e-4, lr_final_frac: 0.02}
   - {seed: 0, forecasts: probabilistic, reward.c2: 4.0}
   - {seed: 0, forecasts: probabilistic, reward.start_cost: 0.5}
-  # Appendix B trained without ending an episode at its first alarm (the evaluation runs every
-  # episode to its end; training that stops at the first alarm never sees what follows one)
-  - {seed: 0, forecasts: probabilistic, env_options: {terminate_on_alarm: false}}
   - {seed: 0, forecasts: probabilistic, learning_rate: 5.0e-4, lr_final_frac: 0.02, reward.c2: 4.0, reward.start_cost: 0.5}
   # the other two agents under Appendix B (learning curves of all three side by side)
   - {seed: 0, forecasts: none}

@@ -9,6 +9,7 @@ import pandas as pd
 from wetwell.config import Station, default_station_path, load_station
 from wetwell.control.base import Observation, PumpCommand
 from wetwell.control.safety import Decision, SafetySupervisor
+from wetwell.evaluate.kpis import EpisodeResult
 from wetwell.station.intake import generate_intake
 from wetwell.station.plant import VirtualStation
 from wetwell.station.simulate import run_closed_loop
@@ -100,4 +101,18 @@ def run(st: Station, controller, days: float = 2.0, seed: int = 3) -> pd.DataFra
         np.ones((q.size, st.n_pumps), dtype=bool),
         st.levels.setpoint_m,
         start_utc=START,
+    )
+
+
+def episode_result(st: Station, traj: pd.DataFrame) -> EpisodeResult:
+    """A closed-loop run from the set-point at ``START`` as the KPIs read it (all pumps online)."""
+    power = traj[[st.pump_columns(i)[0] for i in range(st.n_pumps)]].to_numpy()
+    return EpisodeResult(
+        level_m=np.r_[st.levels.setpoint_m, traj["level_m"].to_numpy()],
+        energy_kwh=traj["energy_kwh"].to_numpy(),
+        outflow_m3h=traj["outflow_m3h"].to_numpy(),
+        power_kw=power,
+        overflow_m3=None,
+        start_utc=START,
+        online=np.ones(power.shape, dtype=bool),
     )

@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from tests.control.cleanout_helpers import START, Recorder, intake, station
+from tests.control.cleanout_helpers import START, Recorder, episode_result, intake, station
 from wetwell.alarm import cleaned
 from wetwell.config import Station
 from wetwell.control.limits import violations
@@ -36,17 +36,7 @@ def _run(st: Station, controller) -> tuple[pd.DataFrame, EpisodeResult]:
         forecast_fn=lambda i: perfect[i][None, :],
         start_utc=START,
     )
-    power = traj[[st.pump_columns(i)[0] for i in range(st.n_pumps)]].to_numpy()
-    res = EpisodeResult(
-        level_m=np.r_[st.levels.setpoint_m, traj["level_m"].to_numpy()],
-        energy_kwh=traj["energy_kwh"].to_numpy(),
-        outflow_m3h=traj["outflow_m3h"].to_numpy(),
-        power_kw=power,
-        overflow_m3=None,
-        start_utc=START,
-        online=np.ones(power.shape, dtype=bool),
-    )
-    return traj, res
+    return traj, episode_result(st, traj)
 
 
 def _mpc(st: Station, cleanout: bool = True) -> ModelPredictiveController:

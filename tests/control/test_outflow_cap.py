@@ -11,6 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from tests.control.cleanout_helpers import Recorder
 from wetwell.config import Station, default_station_path, load_station
 from wetwell.control.base import Controller, Observation, PumpCommand
 from wetwell.control.rules import RuleController
@@ -117,22 +118,6 @@ class FullPower:
 
     def act(self, obs: Observation) -> PumpCommand:
         return PumpCommand(power_frac=np.ones(self.n))
-
-
-class Recorder:
-    """The supervisor in a closed loop, keeping every step's Decision."""
-
-    def __init__(self, supervisor: SafetySupervisor) -> None:
-        self.supervisor, self.decisions = supervisor, []
-
-    def reset(self, station: Station) -> None:
-        self.supervisor.reset(station)
-        self.decisions = []
-
-    def act(self, obs: Observation) -> PumpCommand:
-        d = self.supervisor.decide(obs)
-        self.decisions.append(d)
-        return d.command
 
 
 @pytest.mark.parametrize("limits", [True, False], ids=["motor_limits", "no_motor_limits"])

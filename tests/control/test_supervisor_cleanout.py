@@ -19,6 +19,7 @@ from tests.control.cleanout_helpers import (
     JitterHigh,
     OwnCleanout,
     Recorder,
+    episode_result,
     run,
     station,
 )
@@ -27,23 +28,10 @@ from wetwell.control.base import Observation, PumpCommand
 from wetwell.control.rules import RuleController
 from wetwell.control.safety import SafetyLimits, SafetySupervisor
 from wetwell.errors import ConfigError
-from wetwell.evaluate.kpis import EpisodeResult, money_figures
+from wetwell.evaluate.kpis import money_figures
 
 DAYS = 3.0
 REFERENCE = Path(__file__).parent / "data" / "supervisor_no_cleanout.json"
-
-
-def _result(st: Station, traj: pd.DataFrame) -> EpisodeResult:
-    power = traj[[st.pump_columns(i)[0] for i in range(st.n_pumps)]].to_numpy()
-    return EpisodeResult(
-        level_m=np.r_[st.levels.setpoint_m, traj["level_m"].to_numpy()],
-        energy_kwh=traj["energy_kwh"].to_numpy(),
-        outflow_m3h=traj["outflow_m3h"].to_numpy(),
-        power_kw=power,
-        overflow_m3=None,
-        start_utc=START,
-        online=np.ones(power.shape, dtype=bool),
-    )
 
 
 def _windows_without_cleanout(st: Station, traj: pd.DataFrame) -> tuple[int, int]:
@@ -95,10 +83,10 @@ def test_the_supervisor_cleans_out_in_every_window_where_the_policy_alone_does_n
     whole, raw_missed = _windows_without_cleanout(motors, raw)
     assert whole == 3  # three nights from a Monday 00:00 (Lisbon = UTC in January)
     assert raw_missed == 3, "the policy alone holds the level high all night: the test can fail"
-    assert money_figures(motors, [_result(motors, raw)])["cleanouts_missed"] == 3
+    assert money_figures(motors, [episode_result(motors, raw)])["cleanouts_missed"] == 3
     _, sup_missed = _windows_without_cleanout(motors, sup)
     assert sup_missed == 0
-    figures = money_figures(motors, [_result(motors, sup)])
+    figures = money_figures(motors, [episode_result(motors, sup)])
     assert figures["cleanouts_missed"] == 0 and figures["cleanouts_done"] >= 3
     # a pump-down is not dry running, and it never raises an alarm record
     level = sup["level_m"].to_numpy()
@@ -109,8 +97,8 @@ def test_the_supervisor_cleans_out_in_every_window_where_the_policy_alone_does_n
 def test_the_supervised_clean_out_breaks_no_motor_limit(motors, runs) -> None:
     raw, _ = runs["raw"]
     sup, _ = runs["supervised"]
-    assert money_figures(motors, [_result(motors, raw)])["limit_violations"] > 0  # the test can fail
-    figures = money_figures(motors, [_result(motors, sup)])
+    assert money_figures(motors, [episode_result(motors, raw)])["limit_violations"] > 0  # the test can fail
+    figures = money_figures(motors, [episode_result(motors, sup)])
     assert figures["limit_violations"] == 0
     # by hand: no pump starts more than max_starts_per_hour times in any 60 min, none rests
     # less than min_rest_s between runs
@@ -165,14 +153,16 @@ def test_a_controller_that_cleans_out_itself_is_left_in_charge(motors, runs) -> 
     own, decisions = runs["own"]
     assert not any(r.startswith("cleanout:") for d in decisions for r in d.reasons)
     assert not any(d.fallback for d in decisions)  # this policy never needs the fallback otherwise
-    assert money_figures(motors, [_result(motors, own)])["cleanouts_missed"] == 3  # it does not, in fact
+    assert (
+        money_figures(motors, [episode_result(motors, own)])["cleanouts_missed"] == 3
+    )  # it does not, in fact
 
 
 def test_the_rules_under_the_supervisor_are_not_taken_over_for_their_clean_out(motors) -> None:
     rec = Recorder(SafetySupervisor(RuleController(), RuleController(), SafetyLimits()))
     traj = run(motors, rec, days=1.0)
     assert not any(r.startswith("cleanout:") for d in rec.decisions for r in d.reasons)
-    assert money_figures(motors, [_result(motors, traj)])["cleanouts_missed"] == 0
+    assert money_figures(motors, [episode_result(motors, traj)])["cleanouts_missed"] == 0
 
 
 def _decisions(name: str) -> dict[str, list]:

@@ -21,6 +21,7 @@ from wetwell.control.ppo.policy import load_policy
 from wetwell.control.ppo.protocol import EvalStats
 from wetwell.control.ppo.train import PPOConfig, train
 from wetwell.control.rules import RuleController
+from wetwell.control.safety import SafetyLimits
 from wetwell.data.ingest import ingest
 from wetwell.emulator.env import make_batched_env
 from wetwell.emulator.fit import fit_emulator
@@ -131,6 +132,30 @@ def test_finetune_refits_trains_and_decides(setup: Setup, tmp_path: Path) -> Non
     assert doc["promoted"] is promotion_decision(old, new)[0] is res.promoted
     assert (tmp_path / "out" / "policy" / "policy.json").is_file() is res.promoted
     assert doc["ppo"]["iterations"] == 2
+    assert doc["supervised"] is False
+    assert (
+        json.loads((Path(res.decision["candidate"]["policy"]) / "policy.json").read_text())["supervisor"]
+        is None
+    )
+
+
+def test_a_supervised_policy_is_finetuned_under_its_limits(setup: Setup, tmp_path: Path) -> None:
+    """A policy trained under the supervisor keeps its limits: the candidate records the same ones."""
+    st = setup.station
+    limits = SafetyLimits(max_delta_frac=0.25)  # not the default, so a dropped setting shows
+    cfg = PPOConfig(**SMALL)  # type: ignore[arg-type]
+    common = dict(data_dir=setup.data_dir, emulator_dir=setup.model_dir, forecasts="none", station=st)
+    env = make_batched_env(n_envs=cfg.n_envs, supervisor=limits, **common)
+    train(env, None, cfg, tmp_path / "run", progress=False)
+    running = json.loads((tmp_path / "run" / "policy" / "policy.json").read_text())["supervisor"]
+    assert running == limits.model_dump(mode="json")
+    tags = load_tagmap(default_tagmap(), st)
+    res = finetune(
+        setup.log, tmp_path / "run" / "policy", setup.model_dir, tmp_path / "out", st, tags, iterations=1
+    )
+    assert res.decision["supervised"] is True
+    candidate = Path(res.decision["candidate"]["policy"]) / "policy.json"
+    assert json.loads(candidate.read_text())["supervisor"] == running
 
 
 def test_warm_start_begins_from_the_running_policy(setup: Setup, tmp_path: Path) -> None:

@@ -15,7 +15,9 @@
    emulator refitted on it by :func:`wetwell.emulator.fit.fit_emulator`. ``MODEL_DIR`` is only
    used to check the station; the refit replaces its models, it does not update them.
 3. **Continue PPO** from the running policy's weights (``train(..., init_policy=...)``) with its
-   own training config, at the learning rate its schedule ended on, on the train episodes.
+   own training config, at the learning rate its schedule ended on, on the train episodes; a
+   policy trained under the deployed supervisor (``policy.json`` → ``supervisor``, from
+   ``wetwell train --supervised``) continues under the same limits, and is judged under them.
 4. **Promote** iff, on the held-out episodes of the refitted emulator, the new policy has fewer
    alarm records, or as many and no more energy [kWh] (:func:`promotion_decision`).
 
@@ -237,12 +239,16 @@ def finetune(
         },
         "finetune",
     )
+    # a policy trained under the deployed supervisor (policy.json "supervisor") keeps training,
+    # and is judged, under the same limits
+    supervisor = json.loads((pol_path / "policy.json").read_text()).get("supervisor")
     common: dict[str, Any] = dict(
         data_dir=data_dir,
         emulator_dir=model_dir,
         forecasts=variant,
         station=station,
         horizon=horizon or None,
+        supervisor=supervisor,
         **cfg.reward.model_dump(),
     )
     env = make_batched_env(n_envs=cfg.n_envs, seed=cfg.seed, **common)
@@ -270,6 +276,7 @@ def finetune(
         "running": {"policy": str(pol_path), **_stats(old)},
         "candidate": {"policy": str(result.policy_dir), **_stats(new)},
         "held_out_episodes": int(eval_env.bank.n_episodes),
+        "supervised": supervisor is not None,
         "log": str(log),
         "log_steps_complete": complete,
         "history": None if history is None else str(history),

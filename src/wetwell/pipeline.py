@@ -58,11 +58,18 @@ def run_demo(
     seed: int = 0,
     full: bool = False,
     forecast_trials: int | None = None,
+    supervised: bool | None = None,
     console: Console | None = None,
 ) -> dict[str, Any]:
-    """Simulate → ingest → forecast → emulate → train three agents → evaluate; returns evaluation.json."""
+    """Simulate → ingest → forecast → emulate → train three agents → evaluate; returns evaluation.json.
+
+    ``supervised`` (default: True, and False with ``full``): the agents train under the deployed
+    supervisor's limits (:func:`~wetwell.evaluate.evaluate.deployed_limits`, the built-in tag
+    map's ``safety:``), as ``wetwell train --supervised`` does, so what is evaluated and served
+    is what was trained (docs/ppo.md, "Training under the supervisor").
+    """
     from wetwell.control.ppo.train import PPOConfig, train
-    from wetwell.evaluate.evaluate import evaluate
+    from wetwell.evaluate.evaluate import deployed_limits, evaluate
     from wetwell.stages import build_envs, prepare_station
 
     con = console or Console()
@@ -70,6 +77,8 @@ def run_demo(
     st = station if isinstance(station, Station) else load_station(station or default_station_path())
     days = days if days is not None else (FULL_DAYS if full else DEMO_DAYS)
     iterations = max(1, int(round((FULL_ITERATIONS if full else DEMO_ITERATIONS) * budget)))
+    supervised = (not full) if supervised is None else supervised
+    limits = deployed_limits(st)[0] if supervised else None
     timings: dict[str, float] = {}
     if root.exists():  # a demo starts afresh (prepare_station clears its own stages)
         for sub in ("runs", "report"):
@@ -97,7 +106,10 @@ def run_demo(
     timings.update({stage: float(info["seconds"]) for stage, info in stages.items()})
 
     t = _stage(
-        con, f"5/6 PPO: three agents × {iterations:,} iterations" + (f", {FULL_TITLE}" if full else "")
+        con,
+        f"5/6 PPO: three agents × {iterations:,} iterations"
+        + (", under the supervisor" if supervised else "")
+        + (f", {FULL_TITLE}" if full else ""),
     )
     run_dirs = []
     for variant in ("none", "probabilistic", "perfect"):
@@ -111,7 +123,11 @@ def run_demo(
             "demo",
         )
         env, eval_env = build_envs(
-            cfg, data_dir=root / "data", emulator_dir=root / "emulator", forecasts=variant
+            cfg,
+            data_dir=root / "data",
+            emulator_dir=root / "emulator",
+            forecasts=variant,
+            supervisor=limits,
         )
         con.log(f"training the agent with forecasts = {variant}")
         train(env, eval_env, cfg, root / "runs" / variant, progress=True)
@@ -128,6 +144,7 @@ def run_demo(
         "seed": seed,
         "training": FULL_TITLE if full else "the demo's: Appendix B with the overrides in training_overrides",
         "training_overrides": {} if full else dict(DEMO_TRAINING),
+        "supervised": None if limits is None else limits.model_dump(mode="json"),
         "seconds": timings,
     }
     (root / "report" / "evaluation.json").write_text(json.dumps(doc, indent=2, default=float) + "\n")

@@ -217,6 +217,12 @@ def register(app: typer.Typer) -> None:
             "c2 = 0.4, no start price), a year of history; it does not reproduce the paper's result here "
             "(docs/ppo.md)",
         ),
+        supervised: bool | None = typer.Option(
+            None,
+            "--supervised/--unsupervised",
+            help="train the agents under the deployed supervisor's limits, as they are evaluated and "
+            "served (default: supervised; --full: unsupervised, as the paper)",
+        ),
     ) -> None:
         """Run the whole chain on the built-in station: simulate → ingest → forecast → emulate → train → evaluate."""
         from wetwell.evaluate.commands import headline_table, print_warnings
@@ -224,7 +230,16 @@ def register(app: typer.Typer) -> None:
 
         console = Console()
         try:
-            doc = run_demo(out, station, days=days, budget=budget, seed=seed, full=full, console=console)
+            doc = run_demo(
+                out,
+                station,
+                days=days,
+                budget=budget,
+                seed=seed,
+                full=full,
+                supervised=supervised,
+                console=console,
+            )
         except WetwellError as err:
             console.print(f"[red]error:[/red] {err}")
             raise typer.Exit(2) from None

@@ -20,14 +20,8 @@ from hypothesis import strategies as st
 from wetwell.config import Station, load_station
 from wetwell.control.base import Observation, PumpCommand
 from wetwell.control.rules import RuleController
-from wetwell.control.safety import (
-    REASON_GUARD,
-    REASON_LOW_GUARD,
-    SafetyLimits,
-    SafetySupervisor,
-    SetpointShaper,
-    rate_limit_frac,
-)
+from wetwell.control.safety import REASON_GUARD, REASON_LOW_GUARD, SafetySupervisor
+from wetwell.control.shaping import SafetyLimits, SetpointShaper, rate_limit_frac
 
 STATIONS = Path(__file__).resolve().parents[2] / "stations"
 

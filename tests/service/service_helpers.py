@@ -1,13 +1,13 @@
-"""Shared parts of the service tests: real controllers, a real TCP proxy, server helpers.
+"""Shared parts of the service tests: server helpers, and the fault matrix's own policy and proxy.
 
-Nothing here is a mock: the controllers implement the Controller protocol, the proxy
-forwards real bytes between real sockets so a test can cut the network like a cable pull.
+Nothing here is a mock: ``LevelPolicy`` implements the Controller protocol, and ``TcpProxy``
+forwards real bytes between real sockets so a test can cut the network like a cable pull
+(both are :mod:`wetwell.service.faultmatrix`'s, so the tests and the matrix run the same parts).
 """
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import socket
 import sqlite3
 import time
@@ -18,11 +18,22 @@ from typing import Any
 import numpy as np
 
 from wetwell.config import Station
-from wetwell.control.base import Observation, PumpCommand
 from wetwell.control.rules import RuleController
+from wetwell.service.faultmatrix import LevelPolicy, TcpProxy
 from wetwell.service.opcua_server import PlantServer
 from wetwell.service.security import ServerSecurity
 from wetwell.station.plant import VirtualStation
+
+__all__ = [
+    "LevelPolicy",
+    "TcpProxy",
+    "SPEEDUP",
+    "free_port",
+    "make_server",
+    "rows",
+    "count_rows",
+    "wait_until",
+]
 
 SPEEDUP = 2400.0  # 120 s steps → 50 ms of wall time per step
 
@@ -54,87 +65,6 @@ def make_server(
         rng=np.random.default_rng(seed),
         local_controller=RuleController(),
     )
-
-
-class LevelPolicy:
-    """A small proportional policy on power set-points (a stand-in for PPO, same protocol).
-
-    Runs two variable-speed pumps (three above 6.6 m) at a power share that grows with the
-    level; ``fail`` makes it raise, ``delay_s`` makes it slow.
-    """
-
-    def __init__(self) -> None:
-        self.fail = False
-        self.delay_s = 0.0
-        self.calls = 0
-
-    def reset(self, station: Station) -> None:
-        self.station = station
-        self.calls = 0
-
-    def act(self, obs: Observation) -> PumpCommand:
-        self.calls += 1
-        if self.fail:
-            raise RuntimeError("policy blew up (injected)")
-        if self.delay_s:
-            time.sleep(self.delay_s)
-        n = self.station.n_pumps
-        vfd = np.flatnonzero(self.station.is_vfd & obs.online)
-        n_run = 3 if obs.level_m > 6.6 else 2
-        frac = np.zeros(n)
-        share = float(np.clip(0.55 + 0.6 * (obs.level_m - 6.0), 0.3, 1.0))
-        frac[vfd[:n_run]] = share
-        return PumpCommand(power_frac=frac)
-
-
-class TcpProxy:
-    """Forwards 127.0.0.1:listen_port → 127.0.0.1:target_port; :meth:`cut` drops every link."""
-
-    def __init__(self, target_port: int) -> None:
-        self.target_port = target_port
-        self.port = free_port()
-        self.refuse = False
-        self.blackhole = False  # swallow bytes silently: a link that hangs without closing
-        self._writers: list[asyncio.StreamWriter] = []
-        self._server: asyncio.base_events.Server | None = None
-
-    async def start(self) -> None:
-        self._server = await asyncio.start_server(self._handle, "127.0.0.1", self.port)
-
-    async def stop(self) -> None:
-        self.cut()
-        if self._server is not None:
-            self._server.close()
-            await self._server.wait_closed()
-
-    def cut(self) -> None:
-        for w in self._writers:
-            with contextlib.suppress(Exception):
-                w.transport.abort()
-        self._writers.clear()
-
-    async def _handle(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        if self.refuse:
-            writer.transport.abort()
-            return
-        try:
-            up_r, up_w = await asyncio.open_connection("127.0.0.1", self.target_port)
-        except OSError:
-            writer.transport.abort()
-            return
-        self._writers += [writer, up_w]
-
-        async def pipe(src: asyncio.StreamReader, dst: asyncio.StreamWriter) -> None:
-            with contextlib.suppress(Exception):
-                while data := await src.read(65536):
-                    if self.blackhole:
-                        continue
-                    dst.write(data)
-                    await dst.drain()
-            with contextlib.suppress(Exception):
-                dst.transport.abort()
-
-        await asyncio.gather(pipe(reader, up_w), pipe(up_r, writer))
 
 
 def rows(db: Path, sql: str = "SELECT * FROM transitions ORDER BY step") -> list[sqlite3.Row]:

@@ -167,7 +167,7 @@ def test_policy_exception(station: Station, tagmap: TagMap, pki: Path, tmp_path:
         policy.fail = False
 
     s_in, s_out, got = run_scenario(station, tagmap, pki, tmp_path / "log.sqlite", inject, repair)
-    hit = check_fallback_and_recovery(got, s_in, s_out, "policy_error:RuntimeError: policy blew up")
+    hit = check_fallback_and_recovery(got, s_in, s_out, "policy_error:RuntimeError: injected policy failure")
     assert all(r["proposed_json"] is None for r in hit)
 
 

@@ -30,7 +30,7 @@ from wetwell.config import Station
 from wetwell.control.base import Observation
 from wetwell.control.limits import MotorLimiter, running_of
 from wetwell.control.ppo.protocol import EvalStats, PolicyFn
-from wetwell.control.safety import SafetyLimits, SetpointShaper
+from wetwell.control.shaping import SafetyLimits, SetpointShaper
 from wetwell.emulator.episodes import EpisodeBank, load_bank
 from wetwell.emulator.model import Emulator, load_emulator
 from wetwell.errors import ConfigError

@@ -51,21 +51,30 @@ SPEEDUP = 2400.0
 _PASSWORD = "fault-matrix-only"
 
 
-class FlakyPolicy:
-    """A proportional policy on power set-points that can be made to raise (the policy-error fault).
+class LevelPolicy:
+    """A proportional policy on power set-points, a stand-in for PPO with the same protocol.
 
     Two variable-speed pumps (three above 6.6 m) at a share growing with the level: it keeps
-    the default station in band, so fallback rows in the matrix come from the faults.
+    the default station in band, so fallback rows come from the faults. ``fail`` makes it
+    raise (the policy-error fault), ``delay_s`` makes it slow (the watchdog's); ``calls``
+    counts its steps since the last reset.
     """
 
-    fail = False
+    def __init__(self) -> None:
+        self.fail = False
+        self.delay_s = 0.0
+        self.calls = 0
 
     def reset(self, station: Station) -> None:
         self.station = station
+        self.calls = 0
 
     def act(self, obs: Observation) -> PumpCommand:
+        self.calls += 1
         if self.fail:
             raise RuntimeError("injected policy failure")
+        if self.delay_s:
+            time.sleep(self.delay_s)
         vfd = np.flatnonzero(self.station.is_vfd & obs.online)
         frac = np.zeros(self.station.n_pumps)
         frac[vfd[: 3 if obs.level_m > 6.6 else 2]] = float(
@@ -74,8 +83,12 @@ class FlakyPolicy:
         return PumpCommand(power_frac=frac)
 
 
-class Proxy:
-    """127.0.0.1:port → 127.0.0.1:target; ``cut``, ``refuse`` and ``blackhole`` like a cable."""
+class TcpProxy:
+    """127.0.0.1:port → 127.0.0.1:target; ``cut``, ``refuse`` and ``blackhole`` like a cable.
+
+    ``port`` is the one the system gave at :meth:`start`; ``blackhole`` swallows the bytes
+    silently (a link that hangs without closing).
+    """
 
     def __init__(self, target: int) -> None:
         self.target = target
@@ -151,8 +164,8 @@ class Outcome:
 class _Rig:
     station: Station
     server: PlantServer
-    proxy: Proxy
-    policy: FlakyPolicy
+    proxy: TcpProxy
+    policy: LevelPolicy
     tmp: Path
     port: int
 
@@ -207,10 +220,10 @@ async def _scenario(
     port = _free_port()
     tagmap = load_tagmap(default_tagmap_path(), station)
     tagmap = tagmap.model_copy(update={"stale_after_s": 8 * station.step_s})
-    policy = FlakyPolicy()
+    policy = LevelPolicy()
     db = tmp / "log.sqlite"
     async with _server(station, tmp / "pki", port, users) as server:
-        proxy = Proxy(port)
+        proxy = TcpProxy(port)
         await proxy.start()
         rig = _Rig(station, server, proxy, policy, tmp, port)
         sec = ClientSecurity(

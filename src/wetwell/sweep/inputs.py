@@ -39,11 +39,14 @@ from wetwell.observation import FLOW_BOUND_M3H, QUANTILES, Feature, ObsLayout, O
 INPUTS: Final = ("quantiles", "q50", "delta")
 
 
-def forecast_input_layout(station: Station, horizon: int, inputs: str) -> ObsLayout:
-    """The probabilistic layout of ``station`` with its forecast block in the form ``inputs``."""
+def forecast_input_layout(
+    station: Station, horizon: int, inputs: str, *, clock: bool = False, price_steps: int | None = None
+) -> ObsLayout:
+    """The probabilistic layout of ``station`` with its forecast block in the form ``inputs``
+    (``clock``, ``price_steps``: as :meth:`~wetwell.observation.ObsLayout.standard`)."""
     if inputs not in INPUTS:
         raise ConfigError(f"env_options.forecast_inputs={inputs!r}: expected one of {', '.join(INPUTS)}")
-    base = ObsLayout.standard(station, "probabilistic", horizon)
+    base = ObsLayout.standard(station, "probabilistic", horizon, clock=clock, price_steps=price_steps)
     if inputs == "quantiles":
         return base
     h = horizon

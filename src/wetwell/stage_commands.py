@@ -110,6 +110,13 @@ def register(app: typer.Typer) -> None:
         tags: Path | None = typer.Option(
             None, "--tags", help="tag map whose safety: block --supervised reads (default: the built-in one)"
         ),
+        init_policy: Path | None = typer.Option(
+            None,
+            "--init-policy",
+            help="start from a saved policy's weights (a run's policy/ folder): one with these inputs, or "
+            "a subset of them (e.g. the agent without forecasts, for one with them: the new inputs start "
+            "at zero weight; docs/ppo.md)",
+        ),
     ) -> None:
         """Train the PPO controller (DIGEST §6) on the learned emulator; writes RUN_DIR."""
         from wetwell.control.ppo.train import PPOConfig, train
@@ -172,7 +179,11 @@ def register(app: typer.Typer) -> None:
 
                     # the training episodes' share of steps outside the emulator's envelope
                     watch = env = EnvelopeWatch(env)  # type: ignore[assignment]
-                result = train(env, eval_env, cfg, run_dir, progress=progress, resume=resume)
+                if init_policy is not None and not (init_policy / "policy.json").is_file():
+                    init_policy = init_policy / "policy"  # a run folder
+                result = train(
+                    env, eval_env, cfg, run_dir, progress=progress, resume=resume, init_policy=init_policy
+                )
                 fe = result.final_eval
                 summary = {
                     "run": str(run_dir),
@@ -183,6 +194,7 @@ def register(app: typer.Typer) -> None:
                     "env_steps": result.env_steps,
                     "steps_per_s": round(result.steps_per_s),
                     "supervised": limits_from,
+                    "init_policy": None if init_policy is None else str(init_policy),
                     "policy": str(result.policy_dir),
                     "eval": None
                     if fe is None

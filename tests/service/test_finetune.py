@@ -26,7 +26,7 @@ from wetwell.data.ingest import ingest
 from wetwell.emulator.env import make_batched_env
 from wetwell.emulator.fit import fit_emulator
 from wetwell.emulator.model import load_emulator
-from wetwell.errors import DataError
+from wetwell.errors import ConfigError, DataError
 from wetwell.service.finetune import (
     DECISION_JSON,
     finetune,
@@ -172,6 +172,42 @@ def test_warm_start_begins_from_the_running_policy(setup: Setup, tmp_path: Path)
     np.testing.assert_allclose(b.obs_mean, a.obs_mean, rtol=1e-3, atol=1e-3)
     cold = train(env, None, cfg, tmp_path / "cold", progress=False)
     assert not np.allclose(load_policy(cold.policy_dir).weights["pi_w0"], a.weights["pi_w0"])
+
+
+def test_warm_start_from_a_policy_reading_fewer_inputs(setup: Setup, tmp_path: Path) -> None:
+    """An agent with perfect forecasts started from the agent without: it acts as that agent at
+    iteration 0 (the forecast columns start at zero weight), and learns on from there."""
+    st = setup.station
+    cfg = PPOConfig(**{**SMALL, "iterations": 1, "learning_rate": 1e-30})  # type: ignore[arg-type]
+    common = dict(data_dir=setup.data_dir, emulator_dir=setup.model_dir, station=st)
+    env = make_batched_env(forecasts="perfect", n_envs=cfg.n_envs, **common)
+    out = train(env, None, cfg, tmp_path / "warm", progress=False, init_policy=setup.policy_dir)
+    base, warm = load_policy(setup.policy_dir), load_policy(out.policy_dir)
+    new = [n for n in warm.meta.obs_names if n not in base.meta.obs_names]
+    assert new and all(n.startswith("fc_true_k") for n in new)
+    # observations of the perfect-forecast env, read by name for the agent without forecasts
+    rows = env.reset(np.random.default_rng(4))
+    names = list(warm.meta.obs_names)
+    shared = [names.index(n) for n in base.meta.obs_names]
+    np.testing.assert_allclose(warm.act(rows), base.act(rows[:, shared]), rtol=1e-5, atol=1e-6)
+    assert np.abs(warm.weights["pi_w0"][[names.index(n) for n in new]]).max() < 1e-6
+    # with a real learning rate the forecast columns get weight
+    cfg2 = PPOConfig(**{**SMALL, "iterations": 2})  # type: ignore[arg-type]
+    env2 = make_batched_env(forecasts="perfect", n_envs=cfg2.n_envs, **common)
+    moved = load_policy(
+        train(env2, None, cfg2, tmp_path / "on", progress=False, init_policy=setup.policy_dir).policy_dir
+    )
+    assert np.abs(moved.weights["pi_w0"][[names.index(n) for n in new]]).max() > 1e-4
+    # the other way round is refused: the agent without forecasts cannot read fc_true_*
+    with pytest.raises(ConfigError, match="does not have"):
+        train(
+            make_batched_env(forecasts="none", n_envs=cfg.n_envs, **common),
+            None,
+            cfg,
+            tmp_path / "x",
+            progress=False,
+            init_policy=out.policy_dir,
+        )
 
 
 def test_promotion_rule() -> None:

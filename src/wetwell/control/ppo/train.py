@@ -187,11 +187,16 @@ class TrainResult:
 
 
 class RunningMeanStd:
-    """Mean and variance of observations over all rollouts so far (parallel Welford update)."""
+    """Mean and variance of observations over all rollouts so far (parallel Welford update).
+
+    ``count`` is one number, or one per column (a warm start from a policy that read fewer
+    columns: :func:`_warm_start`).
+    """
 
     def __init__(self, obs: npt.NDArray[np.floating]):
         x = obs.astype(np.float64)
-        self.mean, self.var, self.count = x.mean(axis=0), x.var(axis=0), float(len(x))
+        self.mean, self.var = x.mean(axis=0), x.var(axis=0)
+        self.count: float | npt.NDArray[np.float64] = float(len(x))
 
     def update(self, obs: npt.NDArray[np.floating]) -> None:
         x = obs.astype(np.float64)
@@ -243,8 +248,10 @@ def train(
     ``out_dir/checkpoint.pkl`` (or from the checkpoint file given); ``stop_after`` ends the call
     after that many iterations in total, like an interruption (tests use it).
     ``init_policy`` (a policy folder, :func:`~wetwell.control.ppo.policy.save_policy`) starts a
-    fresh run from that policy's weights and observation normalisation (continuous learning);
-    the value network starts fresh, as the artifact does not hold it. Ignored when resuming.
+    fresh run from that policy's weights and observation normalisation (continuous learning; or
+    a policy reading a subset of the inputs, e.g. the agent without forecasts, whose missing
+    inputs start at zero weight: :func:`_warm_start`); the value network starts fresh, as the
+    artifact does not hold it. Ignored when resuming.
     """
     cfg = config
     out = Path(out_dir)
@@ -486,6 +493,7 @@ def train(
     summary["reward"] = None if env_reward is None else env_reward.to_dict()
     summary["reward_file"] = None if env_reward is None else str(policy_dir / REWARD_JSON)
     summary["supervisor"] = _record_supervisor(policy_dir, env)
+    summary["init_policy"] = None if init_policy is None or resume else str(init_policy)
     (out / "train.json").write_text(json.dumps(summary, indent=2, default=str))
     return result
 
@@ -532,8 +540,14 @@ def _check_env(env: BatchedEnv, eval_env: EvalEnv | None, cfg: PPOConfig) -> Non
 def _warm_start(
     path: Path, env: BatchedEnv, cfg: PPOConfig, layout: NetLayout, params: Array, obs_rms: RunningMeanStd
 ) -> None:
-    """Copy a saved policy's weights into ``params`` and its normalisation into ``obs_rms``."""
-    policy = load_policy(path, station=env.station, obs_names=env.obs_names)
+    """Copy a saved policy's weights into ``params`` and its normalisation into ``obs_rms``.
+
+    The saved policy may read a subset of this run's inputs (e.g. the agent without forecasts,
+    for an agent with them): its columns are found by name, the first layer's rows of the other
+    columns start at zero — at iteration 0 the policy acts exactly as the saved one — and their
+    normalisation is estimated from the rollouts as in a fresh run (a count per column).
+    """
+    policy = load_policy(path, station=env.station)
     if tuple(policy.meta.hidden) != tuple(cfg.hidden) or policy.meta.activation != cfg.activation:
         raise ConfigError(
             f"{path}: policy network {list(policy.meta.hidden)} {policy.meta.activation} differs from the "
@@ -544,13 +558,28 @@ def _warm_start(
             f"{path}: policy obs_clip={policy.meta.obs_clip} but config normalize_obs={cfg.normalize_obs}; "
             "use the normalisation the policy was trained with"
         )
+    names = tuple(env.obs_names)
+    saved = tuple(policy.meta.obs_names)
+    missing = [n for n in saved if n not in names]
+    if missing or len(set(saved)) != len(saved):
+        raise ConfigError(
+            f"{path}: the policy reads {len(missing)} input(s) this run's observation does not have "
+            f"({missing[:3]}); start from a policy whose inputs are this run's, or a subset of them"
+        )
+    cols = np.array([names.index(n) for n in saved], dtype=int)
     for name, view in layout.policy_weights(params).items():
-        view[...] = policy.weights[name]
-    # A large pseudo-count: the saved normalisation stays (nearly) fixed, so the policy's
-    # behaviour at iteration 0 is the saved policy's and drifts only with its own updates.
-    obs_rms.mean = policy.obs_mean.astype(np.float64)
-    obs_rms.var = policy.obs_std.astype(np.float64) ** 2
-    obs_rms.count = 1e6
+        if name == "pi_w0":
+            view[...] = 0.0
+            view[cols, :] = policy.weights[name]
+        else:
+            view[...] = policy.weights[name]
+    # A large pseudo-count on the saved columns: their normalisation stays (nearly) fixed, so the
+    # policy's behaviour at iteration 0 is the saved policy's and drifts only with its own updates.
+    count = np.full(len(names), float(obs_rms.count))
+    obs_rms.mean[cols] = policy.obs_mean.astype(np.float64)
+    obs_rms.var[cols] = policy.obs_std.astype(np.float64) ** 2
+    count[cols] = 1e6
+    obs_rms.count = count if len(cols) < len(names) else 1e6
 
 
 def _save_checkpoint(out: Path, ckpt: dict[str, Any], iteration: int, keep: int) -> None:

@@ -1,6 +1,7 @@
 """Benchmark: the supervisor's clean-out, on the evaluation's code path.
 
     .venv/bin/python benchmarks/bench_supervised_cleanout.py [--days 3] [--start 2024-01-15] [--seed 3]
+        [--tariff two-rate | day-ahead] [--price-seed 1]
 
 On ``stations/default_motors.yaml`` (a daily clean-out to 3.5 m in the 02:00-06:00 local window,
 motor limits, a two-rate tariff), ``--days`` of the virtual station's own intake from ``--start``
@@ -12,13 +13,23 @@ the service deploy it (:class:`~wetwell.evaluate.scenarios.Supervised`, default
 set, so the supervisor leaves it be: what the evaluation did before); MPC (perfect forecasts,
 planned on the physics, the evaluation's settings) planning its own clean-out, leaving it to the
 supervisor (``cleanout=False``) and with none. The rules as the reference.
-Figures from ``evaluate/kpis.py``. Writes ``benchmarks/results/supervised_cleanout.md``.
+
+``--tariff day-ahead`` prices the days by a seeded day-ahead series instead of the station's
+two-rate table (:func:`wetwell.tariff.day_ahead_prices`, 15-min market time units, Lisbon,
+``--price-seed``) and adds MPC planning its clean-out with the window's prices in its
+observation (``H`` + :func:`~wetwell.control.cleanout.window_steps` ahead), so it can choose the
+cheapest start (``begin_pumpdown``), beside MPC seeing only its plan's ``H`` (the timing of
+before: it begins when the clean-out falls due). Each MPC row gives the local time each
+clean-out reached the level and its cost (the row's cost less MPC's without a clean-out).
+Figures from ``evaluate/kpis.py``. Writes ``benchmarks/results/supervised_cleanout.md``
+(``supervised_cleanout_day_ahead.md`` with ``--tariff day-ahead``).
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -30,6 +41,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the tests' polic
 from tests.control.cleanout_helpers import HoldHigh  # noqa: E402
 from wetwell.config import Station, default_station_path, load_station  # noqa: E402
 from wetwell.control.base import Controller, Observation, PumpCommand  # noqa: E402
+from wetwell.control.cleanout import cleanout_timezone, window_steps  # noqa: E402
 from wetwell.control.mpc import ModelPredictiveController, supervised_margin_m  # noqa: E402
 from wetwell.control.rules import RuleController  # noqa: E402
 from wetwell.control.safety import SafetyLimits  # noqa: E402
@@ -37,6 +49,7 @@ from wetwell.evaluate.kpis import figures, money_figures  # noqa: E402
 from wetwell.evaluate.scenarios import Supervised, TestEpisode, episode_prices, run_episode  # noqa: E402
 from wetwell.station.intake import generate_intake  # noqa: E402
 from wetwell.station.plant import PhysicsStepModel, VirtualStation  # noqa: E402
+from wetwell.tariff import day_ahead_prices, write_price_series  # noqa: E402
 
 HORIZON = 20  # the forecast's horizon [steps], as the evaluation's MPC sees it
 
@@ -75,16 +88,55 @@ def episode(st: Station, start: pd.Timestamp, days: float, seed: int) -> TestEpi
     )
 
 
+def day_ahead_station(st: Station, start: pd.Timestamp, days: float, seed: int, folder: Path) -> Station:
+    """``st`` priced by a seeded day-ahead series (15-min units, Lisbon) covering the days."""
+    frame = day_ahead_prices(
+        (start - pd.Timedelta(days=1)).date().isoformat(),
+        int(np.ceil(days)) + 3,
+        900,
+        np.random.default_rng(seed),
+        timezone="Europe/Lisbon",
+    )
+    path = write_price_series(frame, folder / "prices.csv")
+    tariff = {
+        "currency": "EUR",
+        "timezone": "Europe/Lisbon",
+        "series": {"file": str(path), "column": "price_eur_per_mwh", "unit": "per_mwh"},
+    }
+    return Station.model_validate(st.model_dump() | {"tariff": tariff})
+
+
+def reached_local(st: Station, level_m: np.ndarray, start: pd.Timestamp) -> list[str]:
+    """Local time (the window's zone) of the first end-of-step level at the clean-out level in
+    each local day, HH:MM."""
+    c = st.cleanout
+    assert c is not None
+    ends = (start + pd.to_timedelta((np.arange(level_m.size) + 1) * st.step_s, unit="s")).tz_convert(
+        cleanout_timezone(st)
+    )
+    out: dict[object, str] = {}
+    for t, lv in zip(ends, level_m, strict=True):
+        if lv <= c.level_m + c.tolerance_m and t.date() not in out:
+            out[t.date()] = t.strftime("%H:%M")
+    return list(out.values())
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--days", type=float, default=3.0)
     ap.add_argument("--start", default="2024-01-15")
     ap.add_argument("--seed", type=int, default=3)
+    ap.add_argument("--tariff", choices=["two-rate", "day-ahead"], default="two-rate")
+    ap.add_argument("--price-seed", type=int, default=1)
     args = ap.parse_args()
     st = load_station(default_station_path().parent / "default_motors.yaml")
     start = pd.Timestamp(args.start, tz="UTC")
+    tmp = tempfile.TemporaryDirectory()
+    if args.tariff == "day-ahead":
+        st = day_ahead_station(st, start, args.days, args.price_seed, Path(tmp.name))
     ep = episode(st, start, args.days, args.seed)
     prices = episode_prices(st, ep, HORIZON)
+    window_prices = episode_prices(st, ep, HORIZON + window_steps(st))
     lim = SafetyLimits()
 
     def mpc(cleanout: bool = True) -> Controller:
@@ -103,6 +155,16 @@ def main() -> None:
             None,
         ),
         "MPC perfect, supervised, plans its clean-out": (lambda: Supervised(mpc(), lim), "perfect"),
+        **(
+            {
+                "MPC perfect, supervised, plans its clean-out, the window's prices in view": (
+                    lambda: Supervised(mpc(), lim),
+                    "perfect",
+                )
+            }
+            if args.tariff == "day-ahead"
+            else {}
+        ),
         "MPC perfect, supervised, the supervisor's clean-out": (
             lambda: Supervised(mpc(False), lim),
             "perfect",
@@ -113,38 +175,57 @@ def main() -> None:
     for name, (make, variant) in scenarios.items():
         t0, c0 = time.perf_counter(), time.process_time()
         ctl = make()  # type: ignore[operator]
-        res = run_episode(VirtualStation(st), ctl, ep, variant, prices=prices)
+        seen = window_prices if "window's prices" in name else prices
+        res = run_episode(VirtualStation(st), ctl, ep, variant, prices=seen)
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         f, m = figures(st, [res]), money_figures(st, [res])
         share = None if res.fallback is None else float(res.fallback.mean())
-        rows.append((name, f, m, share, wall, cpu))
+        reached = reached_local(st, res.level_m[1:], start)
+        rows.append((name, f, m, share, wall, cpu, reached))
         print(
             name,
             f"{f['energy_mwh']:.3f} MWh, {m['cost']:.1f} EUR, clean-outs {m['cleanouts_done']}/"
-            f"{m['cleanouts_missed']}, {wall:.0f} s wall, {cpu:.1f} s CPU",
+            f"{m['cleanouts_missed']} at {reached}, {wall:.0f} s wall, {cpu:.1f} s CPU",
             flush=True,
         )
     cmd = (
         f"python benchmarks/bench_supervised_cleanout.py --days {args.days:g} --start {args.start} "
         f"--seed {args.seed}"
+        + (f" --tariff day-ahead --price-seed {args.price_seed}" if args.tariff == "day-ahead" else "")
+    )
+    priced = (
+        f"a seeded day-ahead series (`day_ahead_prices`, 15-min units, Europe/Lisbon, seed {args.price_seed}; "
+        "known as published at 13:00 local)"
+        if args.tariff == "day-ahead"
+        else "the station's two-rate tariff"
     )
     lines = [
         machine_header("The supervisor's clean-out on the evaluation's path", cmd, "numpy"),
         f"\nStation `default_motors` (daily clean-out to {st.cleanout.level_m if st.cleanout else '-'} m in "
         f"the local window {list(st.cleanout.window_h or ()) if st.cleanout else '-'}), {args.days:g} days of "
-        f"generated intake from {args.start} (seed {args.seed}) as one episode, the physics, "
-        "`evaluate.scenarios.run_episode` under `Supervised` (default `SafetyLimits`).\n",
-        "| scenario | alarm records | energy [MWh] | energy corr. [MWh] | cost [EUR] | limit violations | "
-        "clean-outs done / missed | fallback share | wall [s] | CPU [s] |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        f"generated intake from {args.start} (seed {args.seed}) as one episode, priced by {priced}, the "
+        "physics, `evaluate.scenarios.run_episode` under `Supervised` (default `SafetyLimits`). The "
+        f"observations carry {HORIZON} prices ahead (the forecast's horizon, as the evaluation gives them), "
+        f"{HORIZON + window_steps(st)} in the row with the window's prices in view. Clean-out cost: the "
+        "row's cost less that of MPC with no clean-out.\n",
+        "| scenario | alarm records | energy [MWh] | energy corr. [MWh] | cost [EUR] | clean-out cost [EUR] | "
+        "limit violations | clean-outs done / missed | level reached (local) | fallback share | wall [s] | CPU [s] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for name, f, m, share, wall, cpu in rows:
+    base = next(m["cost"] for name, _, m, *_ in rows if name.endswith("no clean-out"))
+    for name, f, m, share, wall, cpu, reached in rows:
+        extra = (
+            f"{m['cost'] - base:.1f}" if name.startswith("MPC") and not name.endswith("no clean-out") else "-"
+        )
         lines.append(
             f"| {name} | {f['alarm_records']} | {f['energy_mwh']:.3f} | {f['energy_corrected_mwh']:.3f} | "
-            f"{m['cost']:.1f} | {m['limit_violations']} | {m['cleanouts_done']} / {m['cleanouts_missed']} | "
+            f"{m['cost']:.1f} | {extra} | {m['limit_violations']} | {m['cleanouts_done']} / "
+            f"{m['cleanouts_missed']} | {', '.join(reached) or '-'} | "
             f"{'-' if share is None else f'{100 * share:.1f} %'} | {wall:.0f} | {cpu:.1f} |"
         )
-    write_result("supervised_cleanout", "\n".join(lines) + "\n")
+    name = "supervised_cleanout_day_ahead" if args.tariff == "day-ahead" else "supervised_cleanout"
+    write_result(name, "\n".join(lines) + "\n")
+    tmp.cleanup()
 
 
 if __name__ == "__main__":

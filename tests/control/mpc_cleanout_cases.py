@@ -49,14 +49,19 @@ def day_ahead_station(folder: Path, step_s: float = 120.0) -> Station:
         "timezone": "Europe/Lisbon",
         "series": {"file": str(path), "column": "price_eur_per_mwh", "unit": "per_mwh"},
     }
-    d["control"]["step_s"] = step_s
-    return Station.model_validate(d)
+    return Station.model_validate(_step(d, step_s))
+
+
+def _step(d: dict, step_s: float) -> dict:
+    """The station's dict at ``control.step_s`` = ``step_s`` (a changed step takes the derived
+    physics sub-steps, as a station file that gives only ``step_s`` would)."""
+    if step_s != d["control"]["step_s"]:
+        d["control"] = {k: v for k, v in d["control"].items() if k != "physics_substeps"} | {"step_s": step_s}
+    return d
 
 
 def two_rate_station(step_s: float = 120.0) -> Station:
-    d = station("default_motors.yaml").model_dump()
-    d["control"]["step_s"] = step_s
-    return Station.model_validate(d)
+    return Station.model_validate(_step(station("default_motors.yaml").model_dump(), step_s))
 
 
 class CommandLog:
@@ -84,10 +89,10 @@ class Night:
     cost: float  # [EUR] the plant's energy log × the step prices
 
 
-def night(st: Station, prices_ahead: int | None = None, **mpc_kwargs: object) -> Night:
+def night(st: Station, prices_ahead: int | None = None, hours: float = HOURS, **mpc_kwargs: object) -> Night:
     """MPC (upper quantile of three forecast rows, the physics, unsupervised) over the night;
     the observation carries the next ``prices_ahead`` prices (default: the plan's ``H``)."""
-    n = int(round(HOURS * 3600 / st.step_s))
+    n = int(round(hours * 3600 / st.step_s))
     q = generate_intake(
         st.virtual.intake, START.tz_localize(None), n + H + 1, st.step_s, np.random.default_rng(3)
     )["inflow_m3h"].to_numpy()

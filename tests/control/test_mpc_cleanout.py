@@ -85,7 +85,10 @@ def test_mpc_without_its_clean_out_misses_it_alone_and_the_supervisor_runs_it(mo
     assert any(r.startswith("cleanout:") for d in rec.decisions for r in d.reasons)
 
 
-def test_unconstrained_mpc_leaves_the_clean_out_to_the_supervisor(motors: Station) -> None:
+def test_without_motor_limits_mpc_plans_the_clean_out_on_a_hold_of_one_step(motors: Station) -> None:
     free = station("default.yaml").model_copy(update={"cleanout": motors.cleanout, "tariff": motors.tariff})
     mpc = _mpc(free)
-    assert not mpc.constrained and not mpc.does_cleanout
+    assert mpc.hold == 1 and mpc.constrained and mpc.does_cleanout
+    # told to leave the clean-out, it keeps the unconstrained plan and the supervisor runs it
+    alone = _mpc(free, cleanout=False)
+    assert not alone.constrained and not alone.does_cleanout

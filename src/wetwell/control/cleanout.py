@@ -52,6 +52,17 @@ def cleanout_timezone(station: Station) -> str:
     return station.tariff.timezone if station.tariff is not None else "UTC"
 
 
+def window_steps(station: Station) -> int:
+    """The most control steps a clean-out window of the station lasts [steps]: its length, plus
+    an hour for a local day that DST lengthens, rounded up; 0 without a window. The prices an
+    observation must carry beyond a plan's for MPC to see a whole window from its opening."""
+    c = station.cleanout
+    if c is None or c.window_h is None:
+        return 0
+    a, b = c.window_h
+    return math.ceil((((b - a) % 24.0) + 1.0) * 3600.0 / station.step_s - 1e-9)
+
+
 def in_window(window_h: tuple[float, float], times_utc: pd.DatetimeIndex, timezone: str) -> BoolArray:
     """True where the local time [h of the day] of each instant lies in ``[a, b)``; ``a > b`` wraps
     past midnight. Local time follows the zone's DST (``times_utc`` naive means UTC)."""
@@ -183,6 +194,17 @@ class CleanoutClock:
         elif not self.cleaning and self.due(obs):
             self.cleaning = True
         return self.cleaning
+
+    def steps_left(self, obs: Observation) -> int | None:
+        """How many steps after this one still end inside the clean-out window (``j`` ≥ 0: a level
+        reached by the end of step ``obs.step + j`` counts; −1: this step's end lies outside it),
+        read off the schedule's own window (:meth:`CleanoutSchedule.of`, its ``counts``); None
+        without a ``window_h`` or without a time."""
+        if self.cleanout.window_h is None or obs.time_utc is None:
+            return None
+        counts = CleanoutSchedule.of(self.station, window_steps(self.station) + 1, obs.time_utc).counts
+        outside = np.flatnonzero(~counts)
+        return int(outside[0] if outside.size else counts.size) - 1
 
     def due(self, obs: Observation) -> bool:
         """The schedule asks for a clean-out now (class docstring)."""

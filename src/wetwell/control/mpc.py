@@ -82,6 +82,7 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
+from wetwell.alarm import cleaned
 from wetwell.config import Station
 from wetwell.control.base import Observation, PumpCommand
 from wetwell.control.cleanout import CleanoutClock, CleanoutSchedule
@@ -170,7 +171,11 @@ class ModelPredictiveController:
         self.hold = hold_steps(limits_station or self.station) if hold is None else int(hold)
         if self.hold < 1:
             raise ValueError(f"hold must be at least 1 step, got {self.hold}")
-        self.constrained = self.hold > 1 if constrained is None else bool(constrained)
+        st_file = limits_station or self.station
+        plans_cleanout = cleanout and st_file.cleanout is not None
+        # a clean-out is planned on the constrained DP (its clean-out state); without limits a
+        # hold of one step, the unconstrained plan by another route
+        self.constrained = self.hold > 1 or plans_cleanout if constrained is None else bool(constrained)
         grids = {"level_step_m": level_step_m, "power_levels": power_levels, "alarm_margin_m": alarm_margin_m}
         self.dp: PerfectInformationOptimum = (
             ConstrainedOptimum(model, hold=self.hold, **grids)
@@ -195,10 +200,7 @@ class ModelPredictiveController:
         self._seen_steps = 0
         self._seen_online: BoolArray | None = None
         # the clean-out: the station file's (not an emulator's copy), planned by the constrained DP only
-        st_file = limits_station or self.station
-        self._cleanout_station = (
-            st_file if cleanout and st_file.cleanout is not None and self.constrained else None
-        )
+        self._cleanout_station = st_file if plans_cleanout and self.constrained else None
         if self._cleanout_station is not None:
             assert isinstance(self.dp, ConstrainedOptimum) and st_file.cleanout is not None
             c = st_file.cleanout
@@ -207,6 +209,7 @@ class ModelPredictiveController:
             )
         self._clock: CleanoutClock | None = None
         self._deadline = -1  # the step by which the level must reach the clean-out level
+        self._pumping_down = False  # the pump-down of the clean-out due has begun
         self._k = 0  # steps since reset
         self._cleanout_plans: list[CleanoutPlan] = []
 
@@ -246,6 +249,7 @@ class ModelPredictiveController:
         self._seen_combo, self._seen_steps, self._seen_online = -1, 0, None
         self._clock = CleanoutClock(self._cleanout_station) if self._cleanout_station is not None else None
         self._deadline, self._k, self._cleanout_plans = -1, 0, []
+        self._pumping_down = False
 
     def plan_prices(self, obs: Observation, n: int) -> FloatArray | None:
         """(n,) price [currency/kWh] of each planned step (step 0: now) from ``obs.price_per_kwh``,
@@ -316,7 +320,11 @@ class ModelPredictiveController:
         t0, c0 = time.perf_counter(), time.process_time()
         k, self._k = self._k, self._k + 1
         if self._clock is not None and self._clock.update(obs):
-            return self._cleanout_move(obs, k, t0, c0)
+            if self._pumping_down or self.begin_pumpdown(obs):
+                self._pumping_down = True
+                return self._cleanout_move(obs, k, t0, c0)
+        else:
+            self._pumping_down = False
         self._deadline = -1
         online = np.asarray(obs.online, dtype=bool)
         stale = (
@@ -374,8 +382,11 @@ class ModelPredictiveController:
         online = np.asarray(obs.online, dtype=bool)
         scenarios = self.intake_scenarios(obs)  # (S, n): now, then the leads
         n = scenarios.shape[1]
-        if self._deadline < k:  # fell due now, or the last deadline passed: the horizon's end
-            self._deadline = k + n - 1
+        if self._deadline < k:  # begun now, or the last deadline passed: the horizon's end, or
+            # the window's close if sooner
+            assert self._clock is not None
+            left = self._clock.steps_left(obs)
+            self._deadline = k + (n - 1 if left is None or left < 0 else min(n - 1, left))
         ends = np.zeros(n, dtype=bool)
         ends[min(self._deadline - k, n - 1)] = True
         schedule = CleanoutSchedule(np.ones(n, dtype=bool), ends, every_blocks=1, start_state=1)
@@ -404,3 +415,54 @@ class ModelPredictiveController:
                 (frac > 0.0) & stopped[None, :]
             ).sum(axis=1)
         return PumpCommand(power_frac=frac[int(np.argmin(total))].copy())
+
+    def pumpdown_steps(self, obs: Observation, max_steps: int) -> int | None:
+        """Steps [control steps] every online pump at its fullest needs to bring the level from
+        ``obs.level_m`` to the clean-out level (as the plan counts it reached), against the
+        forecast's highest row (the upper quantile; the last lead held past its end, the observed
+        intake without a forecast); None if not within ``max_steps``. On the plan's own model."""
+        assert isinstance(self.dp, ConstrainedOptimum) and self.dp.planned_cleanout is not None
+        online = np.asarray(obs.online, dtype=bool)
+        fc = obs.forecast_m3h
+        upper = (
+            np.atleast_2d(np.asarray(fc, dtype=float))[-1] if fc is not None else np.full(1, obs.inflow_m3h)
+        )
+        level = float(obs.level_m)
+        for j in range(max_steps):
+            q_in = obs.inflow_m3h if j == 0 else float(upper[min(j - 1, upper.size - 1)])
+            _, q, _, nxt, feasible = self.dp.action_outcomes(level, q_in, online)
+            level = float(nxt[int(np.argmax(np.where(feasible, q, -np.inf)))])
+            if cleaned(level, self.dp.planned_cleanout):
+                return j + 1
+        return None
+
+    def begin_pumpdown(self, obs: Observation) -> bool:
+        """While a clean-out is due: begin the pump-down now (True) or wait for a cheaper start (False).
+
+        The pump-down runs on the clean-out DP over the plan's ``n`` steps, so a start at step
+        ``s`` from now prices it over the observed prices ``s … s + n − 1``. It waits while a later
+        start whose prices are all observed is cheaper (on their mean) and no later than the
+        *latest start*: the window's close (:meth:`CleanoutClock.steps_left`) less the longer of
+        the plan's span and :meth:`pumpdown_steps` (every pump online at full against the
+        forecast's upper quantile), less ``hold`` steps — the longest the motor limits can hold back
+        a change of the running pumps (``hold_steps`` of the station file). It begins at once
+        without a window or a time, without prices, past the latest start, when the level cannot
+        be reached by the window's close, or when no observed later start is cheaper (so under a
+        flat price in the window it begins when the clean-out falls due, as the rules do).
+        """
+        assert self._clock is not None
+        left = self._clock.steps_left(obs)
+        given = obs.price_per_kwh
+        if left is None or left < 0 or given is None:
+            return True
+        prices = np.asarray(given, dtype=float).reshape(-1)
+        n = self.intake_scenarios(obs).shape[1]
+        need = self.pumpdown_steps(obs, left + 1)
+        if need is None:
+            return True
+        latest = min(left - max(need, n - 1) - self.hold, prices.size - n)
+        if latest < 1:
+            return True
+        csum = np.concatenate([[0.0], np.cumsum(prices[: latest + n])])
+        mean = (csum[n:] - csum[:-n]) / n  # (latest + 1,) mean price of a start at 0 … latest
+        return not bool(mean[1:].min() < mean[0] * (1.0 - 1e-9))

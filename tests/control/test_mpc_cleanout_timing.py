@@ -195,9 +195,11 @@ def test_a_flat_night_rate_keeps_the_clean_out_where_it_was(before) -> None:
 
 def test_at_a_15_min_step_every_clean_out_is_made(tmp_path: Path) -> None:
     """``control.step_s: 900``: the limits hold no combination longer than a step (hold 1), MPC
-    still plans the clean-outs itself (the constrained DP with a hold of one step), two nights,
-    each clean-out inside its window and in its cheapest hour where the plan sees it."""
+    still plans the clean-outs itself (the constrained DP with a hold of one step; its 21-step
+    plan spans the whole window, so the deadline is the window's close): two nights, each
+    clean-out inside its window, no limit broken."""
     st = day_ahead_station(tmp_path, step_s=900.0)
     assert hold_steps(st) == 1
+    assert ModelPredictiveController(PhysicsStepModel(st), limits_station=st).does_cleanout
     r = night(st, prices_ahead=H + window_steps(st), hours=33.0)
     _checks(r, windows=2)

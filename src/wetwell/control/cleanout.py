@@ -1,7 +1,8 @@
 """When a clean-out must happen: on an episode's control grid, one schedule for the constrained
 optimum's DP, its controller and the KPIs' count of clean-outs missed (:class:`CleanoutSchedule`);
 in a closed loop, the rules' own reckoning of when one is due and done (:class:`CleanoutClock`),
-for the rules, the supervisor (which reads its fallback rules') and MPC.
+for the rules, the supervisor (which reads its fallback rules') and MPC, and how many steps of the
+window are left (:meth:`CleanoutClock.steps_left`, read off the schedule: MPC's latest start).
 
 The station file's ``cleanout:`` asks for the level to reach ``level_m`` (within
 ``tolerance_m``, :func:`wetwell.alarm.cleaned`) at least once every ``every_h`` hours, inside

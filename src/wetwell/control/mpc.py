@@ -54,18 +54,25 @@ prices reach it: the service fills them as published, and a replay of records pa
 the closed loop (``price_fn`` of :func:`wetwell.station.simulate.run_closed_loop`; the
 evaluation's :func:`wetwell.evaluate.scenarios.episode_prices`).
 
-**Clean-out.** On a station with ``cleanout:`` and motor limits (the constrained planner), MPC
-runs the clean-out itself (``does_cleanout`` True, so the supervisor leaves it in charge): it
-keeps the rules' own reckoning of when one is due and done
-(:class:`~wetwell.control.cleanout.CleanoutClock`, from the levels and times it observes), and
-while one is due it plans on the constrained optimum's clean-out DP
-(:meth:`~wetwell.control.constrained.ConstrainedOptimum.backward_cleanout`) over the current
-step and the horizon, with one block that must reach ``cleanout.level_m`` by a deadline: the end
-of the horizon seen when the clean-out fell due (a fixed time, so the receding horizon cannot
-put the pump-down off step after step), and, missed, the end of the horizon then. A block closed
-without it costs as an alarm record. The plan counts the level as reached one grid step inside
-the tolerance (the closed loop, a hair off the plan, still reaches it). Without motor limits
-(the unconstrained planner), or with ``cleanout=False``, MPC does not plan clean-outs and the
+**Clean-out.** On a station with ``cleanout:`` MPC runs the clean-out itself (``does_cleanout``
+True, so the supervisor leaves it in charge) on the constrained DP (with a hold of one step where
+the station has no motor limits): it keeps the rules' own reckoning of when one is due and done
+(:class:`~wetwell.control.cleanout.CleanoutClock`, from the levels and times it observes). Once
+one is due it chooses when to begin the pump-down (:meth:`ModelPredictiveController.begin_pumpdown`):
+it waits while a later start, whose plan span of prices the observation shows, is cheaper and
+comes no later than the *latest start* — the window's close (``CleanoutClock.steps_left``, the
+schedule's own window) less the longer of the plan's span and the pump-down with every pump
+online at full against the forecast's upper quantile (:meth:`pumpdown_steps`), less
+``hold_steps`` (the longest the motor limits can hold a change back). Seeing no cheaper start
+(a flat price in the window, or prices only as far as the plan) it begins when the clean-out
+falls due, as before. From the start it plans on the constrained optimum's clean-out DP
+(:meth:`~wetwell.control.constrained.ConstrainedOptimum.backward_cleanout`) over the current step
+and the horizon, with one block that must reach ``cleanout.level_m`` by a deadline: the end of
+the horizon seen when it began, or the window's close if sooner (a fixed time, so the receding
+horizon cannot put the pump-down off step after step), and, missed, the end of the horizon
+then. A block closed without it costs as an alarm record. The plan counts the level as reached
+one grid step inside the tolerance (the closed loop, a hair off the plan, still reaches it).
+With ``cleanout=False`` (or ``constrained=False``) MPC does not plan clean-outs and the
 supervisor runs them.
 
 ``docs/mpc.md`` compares them on the evaluation's test days. The DP needs no warm start: its
@@ -85,7 +92,7 @@ import numpy.typing as npt
 from wetwell.alarm import cleaned
 from wetwell.config import Station
 from wetwell.control.base import Observation, PumpCommand
-from wetwell.control.cleanout import CleanoutClock, CleanoutSchedule
+from wetwell.control.cleanout import CleanoutClock, CleanoutSchedule, window_steps
 from wetwell.control.constrained import CleanoutPlan, ConstrainedOptimum, hold_steps
 from wetwell.control.optimum import PerfectInformationOptimum, StepModel, assign_online
 from wetwell.control.safety import SafetyLimits
@@ -100,6 +107,15 @@ def supervised_margin_m(station: Station, limits: SafetyLimits, level_step_m: fl
     """The planning margin [m] below the alarm level that keeps plans one grid step under the
     supervisor's high-level guard (``limits.guard_m``)."""
     return float(station.levels.alarm_m - limits.guard_m(station) + level_step_m)
+
+
+def price_steps_wanted(station: Station, horizon_steps: int) -> int:
+    """Prices ahead [steps] an observation should carry for MPC on ``station``: its plan's
+    ``horizon_steps`` and, where it plans a clean-out in a window, the window's steps
+    (:func:`~wetwell.control.cleanout.window_steps`), so that from the window's opening it sees
+    every start it may choose (:meth:`ModelPredictiveController.begin_pumpdown`). With fewer it
+    sees only the starts whose prices it is shown (with the plan's alone, none but now)."""
+    return int(horizon_steps) + window_steps(station)
 
 
 class ModelPredictiveController:
@@ -134,8 +150,10 @@ class ModelPredictiveController:
         The station whose motor limits apply (``None``: the model's); the evaluation and the
         service pass the station file's, which an emulator's own copy may lack.
     constrained
-        Plan with the constrained DP; ``None``: exactly when ``hold`` > 1 (``True`` with a hold
-        of 1 is the unconstrained plan by another route, for tests).
+        Plan with the constrained DP; ``None``: when ``hold`` > 1 or MPC plans a clean-out
+        (``True`` with a hold of 1 is the unconstrained plan by another route).
+    cleanout
+        Plan the station's clean-out (module docstring); ``False`` leaves it to the supervisor.
     """
 
     def __init__(

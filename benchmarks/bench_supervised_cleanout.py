@@ -17,7 +17,7 @@ supervisor (``cleanout=False``) and with none. The rules as the reference.
 ``--tariff day-ahead`` prices the days by a seeded day-ahead series instead of the station's
 two-rate table (:func:`wetwell.tariff.day_ahead_prices`, 15-min market time units, Lisbon,
 ``--price-seed``) and adds MPC planning its clean-out with the window's prices in its
-observation (``H`` + :func:`~wetwell.control.cleanout.window_steps` ahead), so it can choose the
+observation (:func:`~wetwell.control.mpc.price_steps_wanted`: ``H`` + the window's steps ahead), so it can choose the
 cheapest start (``begin_pumpdown``), beside MPC seeing only its plan's ``H`` (the timing of
 before: it begins when the clean-out falls due). Each MPC row gives the local time each
 clean-out reached the level and its cost (the row's cost less MPC's without a clean-out).
@@ -41,8 +41,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the tests' polic
 from tests.control.cleanout_helpers import HoldHigh  # noqa: E402
 from wetwell.config import Station, default_station_path, load_station  # noqa: E402
 from wetwell.control.base import Controller, Observation, PumpCommand  # noqa: E402
-from wetwell.control.cleanout import cleanout_timezone, window_steps  # noqa: E402
-from wetwell.control.mpc import ModelPredictiveController, supervised_margin_m  # noqa: E402
+from wetwell.control.cleanout import cleanout_timezone  # noqa: E402
+from wetwell.control.mpc import ModelPredictiveController, price_steps_wanted, supervised_margin_m  # noqa: E402
 from wetwell.control.rules import RuleController  # noqa: E402
 from wetwell.control.safety import SafetyLimits  # noqa: E402
 from wetwell.evaluate.kpis import figures, money_figures  # noqa: E402
@@ -136,7 +136,7 @@ def main() -> None:
         st = day_ahead_station(st, start, args.days, args.price_seed, Path(tmp.name))
     ep = episode(st, start, args.days, args.seed)
     prices = episode_prices(st, ep, HORIZON)
-    window_prices = episode_prices(st, ep, HORIZON + window_steps(st))
+    window_prices = episode_prices(st, ep, price_steps_wanted(st, HORIZON))
     lim = SafetyLimits()
 
     def mpc(cleanout: bool = True) -> Controller:
@@ -206,7 +206,7 @@ def main() -> None:
         f"generated intake from {args.start} (seed {args.seed}) as one episode, priced by {priced}, the "
         "physics, `evaluate.scenarios.run_episode` under `Supervised` (default `SafetyLimits`). The "
         f"observations carry {HORIZON} prices ahead (the forecast's horizon, as the evaluation gives them), "
-        f"{HORIZON + window_steps(st)} in the row with the window's prices in view. Clean-out cost: the "
+        f"{price_steps_wanted(st, HORIZON)} in the row with the window's prices in view. Clean-out cost: the "
         "row's cost less that of MPC with no clean-out.\n",
         "| scenario | alarm records | energy [MWh] | energy corr. [MWh] | cost [EUR] | clean-out cost [EUR] | "
         "limit violations | clean-outs done / missed | level reached (local) | fallback share | wall [s] | CPU [s] |",

@@ -28,7 +28,7 @@ from wetwell.control.base import Observation
 from wetwell.control.cleanout import CleanoutClock, window_steps
 from wetwell.control.constrained import hold_steps
 from wetwell.control.limits import violations
-from wetwell.control.mpc import ModelPredictiveController
+from wetwell.control.mpc import ModelPredictiveController, price_steps_wanted
 from wetwell.evaluate.kpis import EpisodeResult, money_figures
 from wetwell.station.plant import PhysicsStepModel
 
@@ -103,6 +103,8 @@ def day_ahead(tmp_path_factory: pytest.TempPathFactory) -> Station:
 
 def test_the_window_s_steps_and_what_is_left_of_it(day_ahead: Station) -> None:
     assert window_steps(day_ahead) == 150  # 4 h + an hour for DST, at 2 min
+    assert price_steps_wanted(day_ahead, H) == H + 150
+    assert price_steps_wanted(day_ahead.model_copy(update={"cleanout": None}), H) == H
     clock = CleanoutClock(day_ahead)
     n = day_ahead.n_pumps
 
@@ -155,7 +157,7 @@ def test_with_the_window_s_prices_it_pumps_down_in_the_cheapest_hour(day_ahead: 
     window = [t for t in hourly if t.date() == pd.Timestamp("2024-01-15").date() and 2 <= t.hour < 6]
     cheapest = min(window, key=lambda t: hourly[t])
     assert cheapest.hour == 4 and hourly[cheapest] < 0.8 * hourly[window[0]]  # not the first hour
-    r = night(day_ahead, prices_ahead=H + window_steps(day_ahead))
+    r = night(day_ahead, prices_ahead=price_steps_wanted(day_ahead, H))
     _checks(r, windows=1)
     (reach,) = _reaches(r)
     assert cheapest <= reach < cheapest + pd.Timedelta(hours=1)
@@ -186,7 +188,7 @@ def test_a_flat_night_rate_keeps_the_clean_out_where_it_was(before) -> None:
     """The two-rate tariff prices the whole window at the night rate: no later start is cheaper,
     so with the window's prices in view it begins when due, as before, and costs the same."""
     st = two_rate_station()
-    r = night(st, prices_ahead=H + window_steps(st))
+    r = night(st, prices_ahead=price_steps_wanted(st, H))
     _checks(r, windows=1)
     old = before["two_rate"]
     np.testing.assert_allclose(r.commands, np.array(old["commands"]), rtol=0, atol=1e-12)
@@ -201,5 +203,5 @@ def test_at_a_15_min_step_every_clean_out_is_made(tmp_path: Path) -> None:
     st = day_ahead_station(tmp_path, step_s=900.0)
     assert hold_steps(st) == 1
     assert ModelPredictiveController(PhysicsStepModel(st), limits_station=st).does_cleanout
-    r = night(st, prices_ahead=H + window_steps(st), hours=33.0)
+    r = night(st, prices_ahead=price_steps_wanted(st, H), hours=33.0)
     _checks(r, windows=2)

@@ -1,7 +1,8 @@
 """When a clean-out must happen: on an episode's control grid, one schedule for the constrained
 optimum's DP, its controller and the KPIs' count of clean-outs missed (:class:`CleanoutSchedule`);
 in a closed loop, the rules' own reckoning of when one is due and done (:class:`CleanoutClock`),
-for the rules, the supervisor (which reads its fallback rules') and MPC.
+for the rules, the supervisor (which reads its fallback rules') and MPC, and how many steps of the
+window are left (:meth:`CleanoutClock.steps_left`, read off the schedule: MPC's latest start).
 
 The station file's ``cleanout:`` asks for the level to reach ``level_m`` (within
 ``tolerance_m``, :func:`wetwell.alarm.cleaned`) at least once every ``every_h`` hours, inside
@@ -50,6 +51,17 @@ IntArray = npt.NDArray[np.int64]
 def cleanout_timezone(station: Station) -> str:
     """The time zone a clean-out window is read in: the tariff's, else UTC (as the rules read it)."""
     return station.tariff.timezone if station.tariff is not None else "UTC"
+
+
+def window_steps(station: Station) -> int:
+    """The most control steps a clean-out window of the station lasts [steps]: its length, plus
+    an hour for a local day that DST lengthens, rounded up; 0 without a window. The prices an
+    observation must carry beyond a plan's for MPC to see a whole window from its opening."""
+    c = station.cleanout
+    if c is None or c.window_h is None:
+        return 0
+    a, b = c.window_h
+    return math.ceil((((b - a) % 24.0) + 1.0) * 3600.0 / station.step_s - 1e-9)
 
 
 def in_window(window_h: tuple[float, float], times_utc: pd.DatetimeIndex, timezone: str) -> BoolArray:
@@ -183,6 +195,17 @@ class CleanoutClock:
         elif not self.cleaning and self.due(obs):
             self.cleaning = True
         return self.cleaning
+
+    def steps_left(self, obs: Observation) -> int | None:
+        """How many steps after this one still end inside the clean-out window (``j`` ≥ 0: a level
+        reached by the end of step ``obs.step + j`` counts; −1: this step's end lies outside it),
+        read off the schedule's own window (:meth:`CleanoutSchedule.of`, its ``counts``); None
+        without a ``window_h`` or without a time."""
+        if self.cleanout.window_h is None or obs.time_utc is None:
+            return None
+        counts = CleanoutSchedule.of(self.station, window_steps(self.station) + 1, obs.time_utc).counts
+        outside = np.flatnonzero(~counts)
+        return int(outside[0] if outside.size else counts.size) - 1
 
     def due(self, obs: Observation) -> bool:
         """The schedule asks for a clean-out now (class docstring)."""

@@ -114,10 +114,17 @@ def test_the_evaluation_gives_each_episode_its_prices_over_the_horizon():
             forecasts={"perfect": np.full((n, 1, h), 5000.0)},
         )
         ahead = price_steps_needed(st, {}, [ep])
-        assert ahead == h and price_steps_needed(st, {}) == 0  # without MPC: what the policies read
+        # with a clean-out window, MPC is shown the window's prices beyond its plan (DST: +1 h)
+        extra = 0
+        if st.cleanout is not None and st.cleanout.window_h is not None:
+            a, b = st.cleanout.window_h
+            extra = round(((b - a) % 24 + 1) * 3600 / st.step_s)
+        assert ahead == h + extra and price_steps_needed(st, {}) == 0  # without MPC: the policies' need
+        no_window = st.model_copy(update={"cleanout": None})
+        assert price_steps_needed(no_window, {}, [ep]) == h
         seen.clear()
         run_episode(VirtualStation(st), Recorder(), ep, "perfect", prices=episode_prices(st, ep, ahead))
         assert len(seen) == n - 1
         for k in (0, 3):
-            want, _ = prices_ahead(PriceBook.of(st.tariff), t[k], st.step_s, h)
+            want, _ = prices_ahead(PriceBook.of(st.tariff), t[k], st.step_s, ahead)
             np.testing.assert_array_equal(seen[k], want)

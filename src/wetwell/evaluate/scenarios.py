@@ -34,7 +34,12 @@ import pandas as pd
 from wetwell.config import Station
 from wetwell.control.base import Controller, Observation, PumpCommand
 from wetwell.control.constrained import ConstrainedOptimum, ConstrainedOptimumController
-from wetwell.control.mpc import ModelPredictiveController, Uncertainty, supervised_margin_m
+from wetwell.control.mpc import (
+    ModelPredictiveController,
+    Uncertainty,
+    price_steps_wanted,
+    supervised_margin_m,
+)
 from wetwell.control.optimum import OptimumController, PerfectInformationOptimum, StepModel
 from wetwell.control.ppo.policy import load_policy, load_policy_controller
 from wetwell.control.rules import RuleController
@@ -395,8 +400,11 @@ def price_steps_needed(
 ) -> int:
     """How many prices ahead the observations carry: the most any run's policy reads (its
     ``price_k…`` columns less this step's; a policy takes the first it needs) and, given the
-    episodes MPC plans on, their forecasts' horizon (as the service's observation carries)."""
-    need = max((f.shape[-1] for ep in mpc_episodes or () for f in ep.forecasts.values()), default=0)
+    episodes MPC plans on, their forecasts' horizon and, on a station with a clean-out window,
+    the window's steps beyond it (:func:`~wetwell.control.mpc.price_steps_wanted`, so MPC sees
+    every start it may choose; the service's observation carries the same)."""
+    horizon = max((f.shape[-1] for ep in mpc_episodes or () for f in ep.forecasts.values()), default=0)
+    need = price_steps_wanted(station, horizon) if mpc_episodes else 0
     for run in runs.values():
         layout = ObsLayout.for_names(station, load_policy(run.run_dir / "policy").meta.obs_names)
         cols = layout.slices.get("price")

@@ -360,6 +360,7 @@ class ControlService:
         now = self.station_time(step)
         prices = None
         if self._prices is not None:
+            from wetwell.control.mpc import price_steps_wanted
             from wetwell.tariff import prices_ahead
 
             ahead = 0  # the forecast's horizon: the steps a policy sees ahead
@@ -368,6 +369,9 @@ class ControlService:
                 ahead = (
                     len(sel.leads) if sel is not None else len(getattr(self.forecast.forecaster, "leads", ()))
                 )
+            # and a clean-out window's steps beyond it, so MPC sees every start it may choose
+            # (a policy reads the first prices it needs)
+            ahead = price_steps_wanted(self.station, ahead)
             prices = prices_ahead(self._prices, now, self.station.step_s, ahead)[0]
         obs = Observation(
             step=step,

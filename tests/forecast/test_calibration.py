@@ -164,7 +164,7 @@ def _assert_refitted_on_every_row(f: Forecaster, s: pd.Series) -> None:
     t0 = int(s.index[0].value)
     for a, k in enumerate(f.leads):
         reg, e = f.regressors[a], f.calibration["per_lead"][a]
-        assert isinstance(reg, Blend) and reg.flat is None
+        assert isinstance(reg, Blend) and not reg.trees
         x, y = f.design(w, t0, idx, k), ft.targets(w, idx, k)
         ok = np.isfinite(x).all(axis=1) & np.isfinite(y)
         assert f.fit_report["rows_used_per_lead"][a] == int(ok.sum())

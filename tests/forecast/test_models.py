@@ -148,3 +148,57 @@ def test_one_binned_dataset_serves_every_quantile() -> None:
     changed = {**g._lgb_params(0.5), "max_bin": 63}
     with pytest.raises(lgb.basic.LightGBMError):
         lgb.train(changed, data, num_boost_round=5)
+
+
+def test_a_bagged_gbt_is_the_mean_of_its_seeded_members(tmp_path: Path) -> None:
+    """params n_bags = 2: the quantiles are the mean of two GBTs with seeds s and s + BAG_SEED_STEP
+    (fitted here on their own), and the mean's pinball loss is at most the members' mean (convexity)."""
+    from wetwell.forecast.metrics import crps_quantiles, rearrange
+    from wetwell.forecast.models import BAG_SEED_STEP
+
+    rng = np.random.default_rng(8)
+    x = rng.normal(size=(3000, 4))
+    y = x[:, 0] + np.sin(2 * x[:, 1]) + rng.normal(0.0, 0.5, 3000) * (1 + np.abs(x[:, 2]))
+    taus = (0.1, 0.5, 0.9)
+    p = {"n_estimators": 30, "min_data_in_leaf": 30, "feature_fraction": 0.5}
+    bag = GradientBoosted(taus, {**p, "n_bags": 2}, seed=3)
+    bag.fit(x[:2000], y[:2000])
+    assert bag.n_bags == 2 and len(bag.boosters) == 6
+    members = []
+    for seed in (3, 3 + BAG_SEED_STEP):
+        m = GradientBoosted(taus, p, seed=seed)
+        m.fit(x[:2000], y[:2000])
+        members.append(
+            np.column_stack([b.predict(x[2000:]) for b in m.boosters]) + m._offset(x[2000:])[:, None]
+        )
+    np.testing.assert_allclose(bag.predict(x[2000:]), rearrange((members[0] + members[1]) / 2), rtol=1e-12)
+    assert not np.allclose(members[0], members[1])  # the seeds differ (feature_fraction 0.5)
+    scores = [crps_quantiles(y[2000:], rearrange(m), taus) for m in members]
+    assert crps_quantiles(y[2000:], bag.predict(x[2000:]), taus) <= np.mean(scores) + 1e-12
+    one = GradientBoosted(taus, p, seed=3)
+    one.fit(x[:2000], y[:2000])
+    np.testing.assert_array_equal(one.predict(x[2000:]), rearrange(members[0]))  # 1 bag: as before
+
+
+def test_a_bagged_forecaster_serves_one_row_as_the_batch_and_reloads(
+    series_40d: pd.Series, tmp_path: Path
+) -> None:
+    f = Forecaster(
+        "gbt",
+        horizon=3,
+        quantiles=(0.1, 0.5, 0.9),
+        n_lags=3,
+        n_jobs=1,
+        params={"n_estimators": 20, "n_bags": 2},
+    ).fit(series_40d.iloc[:3000])
+    w = series_40d.to_numpy()
+    rows = np.zeros(len(w), dtype=bool)
+    rows[3100:3400:37] = True
+    _, q, _ = f.predict_array(series_40d, rows)
+    f.save(tmp_path / "bag")
+    g = load_forecaster(tmp_path / "bag")
+    assert all(r.n_bags == 2 for r in g.regressors)
+    for j, i in enumerate(np.flatnonzero(rows)):
+        for m in (f, g):
+            one = m.predict_one(w[i - m.history_steps + 1 : i + 1], series_40d.index[i])
+            np.testing.assert_allclose(one, q[j].T, rtol=1e-9, atol=1e-6)

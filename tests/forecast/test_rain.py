@@ -133,3 +133,92 @@ def test_load_rain_from_a_file_of_its_own_step(tmp_path: Path, wet: tuple[pd.Ser
         load_rain(tmp_path, RainSource(file="gauge.csv", column="Regen2"), tmp_path)
     with pytest.raises(DataError, match="not found"):
         load_rain(tmp_path, RainSource(file="nope.csv"), tmp_path)
+
+
+def test_a_muted_gbt_never_reads_its_muted_column() -> None:
+    """GradientBoosted(muted=...) fits as if the column were absent: no split, zero base slope."""
+    from wetwell.forecast.models import GradientBoosted
+
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=(2000, 3))
+    y = 2.0 * x[:, 0] + 3.0 * x[:, 2] + rng.normal(0.0, 0.1, 2000)  # the muted column 2 explains most
+    g = GradientBoosted((0.1, 0.5, 0.9), {"n_estimators": 20, "min_data_in_leaf": 20}, muted=(2,))
+    g.fit(x, y)
+    assert g.base is not None and g.base[3] == 0.0 and abs(g.base[1] - 2.0) < 0.3
+    for b in g.boosters:
+        assert b.feature_importance()[2] == 0
+    moved = x.copy()
+    moved[:, 2] = rng.normal(size=2000) * 100
+    np.testing.assert_array_equal(g.predict(moved), g.predict(x))
+    full = GradientBoosted((0.1, 0.5, 0.9), {"n_estimators": 20, "min_data_in_leaf": 20})
+    full.fit(x, y)
+    assert all(b.feature_importance()[2] > 0 for b in full.boosters)
+
+
+def test_auto_chooses_the_rain_forecast_per_lead_and_serves_it(
+    wet: tuple[pd.Series, pd.DataFrame], tmp_path: Path
+) -> None:
+    """With rain_fc among the features, each lead's choice is the best of every candidate on the
+    window, with and without it; the kept GBT serves the same forecasts batch, one-row and reloaded."""
+    from wetwell.forecast.models import Blend
+
+    s, rain = wet
+    feats = (*ft.all_features(3), "rain_1h", "rain_12h", "rain_fc")
+    f = Forecaster(
+        "auto",
+        horizon=4,
+        quantiles=(0.1, 0.5, 0.9),
+        n_lags=3,
+        features=feats,
+        n_jobs=2,
+        params={"n_estimators": 30},
+        calibration_frac=0.3,
+    ).fit(s, exog=rain)
+    col = feats.index("rain_fc")
+    starts = {"linear", "flat", "linear-no_rain_fc", "flat-no_rain_fc"}
+    for e, reg in zip(f.calibration["per_lead"], f.regressors, strict=True):
+        choices = e["crps_by_choice_m3h"]
+        assert set(choices) == {"linear/0"} | {f"{a}/{w}" for a in starts for w in ("0.5", "1")}
+        best = min(choices, key=lambda c: choices[c])
+        assert isinstance(reg, Blend) and not reg.trees
+        if e["weight_gbt"] > 0:
+            assert best == f"{e['gbt_start']}{'' if e['rain_fc'] else '-no_rain_fc'}/{e['weight_gbt']:g}"
+            assert reg.gbt.muted == (() if e["rain_fc"] else (col,))
+        assert e["crps_rain_fc_m3h"]["with"] == min(v for c, v in choices.items() if "no_rain" not in c)
+    w, r, fc = s.to_numpy(), rain["rain_mm_h"].to_numpy(), rain["rain_fc_mm_h"].to_numpy()
+    rows = np.zeros(len(w), dtype=bool)
+    rows[np.arange(300, len(w) - 10, 131)] = True
+    _, q, _ = f.predict_array(s, rows, exog=rain)
+    f.save(tmp_path / "m")
+    g = load_forecaster(tmp_path / "m")
+    assert [getattr(r.gbt, "muted", ()) for r in g.regressors] == [r.gbt.muted for r in f.regressors]
+    need = g.history_steps
+    for j, i in enumerate(np.flatnonzero(rows)):
+        one = g.predict_one(w[i - need + 1 : i + 1], s.index[i], r[i - need + 1 : i + 1], fc[i + 1 : i + 5])
+        np.testing.assert_allclose(one, q[j].T, rtol=1e-9, atol=1e-6)
+
+
+def test_a_gbt_saved_before_the_rain_choice_reads_every_column(tmp_path: Path) -> None:
+    """A lead model without the "muted" key (saved before) loads as reading every column."""
+    import json
+
+    from wetwell.forecast.forecaster import MANIFEST
+
+    rng = np.random.default_rng(4)
+    t = pd.date_range("2024-01-01", periods=3000, freq="15min", tz="UTC")
+    s = pd.Series(1000 + 200 * np.sin(np.arange(3000) / 96 * 2 * np.pi) + rng.normal(0, 20, 3000), index=t)
+    f = Forecaster(
+        "gbt", horizon=2, quantiles=(0.1, 0.5, 0.9), n_lags=3, n_jobs=1, params={"n_estimators": 10}
+    )
+    f.fit(s)
+    path = f.save(tmp_path / "old")
+    man = json.loads(path.read_text())
+    for state in man["lead_models"]:
+        state.pop("muted")
+    (tmp_path / "old" / MANIFEST).write_text(json.dumps(man))
+    g = load_forecaster(tmp_path / "old")
+    assert all(r.muted == () for r in g.regressors)
+    w = s.to_numpy()
+    np.testing.assert_allclose(
+        g.predict_one(w[-g.history_steps :], t[-1]), f.predict_one(w[-f.history_steps :], t[-1])
+    )

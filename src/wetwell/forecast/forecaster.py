@@ -57,6 +57,7 @@ from wetwell.forecast.models import (
     Blend,
     GradientBoosted,
     QuantileRegressor,
+    bag_mean,
     load_regressor,
     make_regressor,
     qlabel,
@@ -102,6 +103,11 @@ def default_jobs() -> int:
 def _fitted(reg: QuantileRegressor, x: FloatArray, y: FloatArray) -> QuantileRegressor:
     reg.fit(x, y)
     return reg
+
+
+def _choice_label(start: str, rain_fc: bool, weight_gbt: float) -> str:
+    """``auto``'s name of a candidate in ``forecaster.json``: ``flat/0.5``, ``linear-no_rain_fc/1``."""
+    return f"{start}{'' if rain_fc else '-no_rain_fc'}/{weight_gbt:g}"
 
 
 def default_features(kind: str, n_lags: int) -> tuple[str, ...]:
@@ -400,9 +406,22 @@ class Forecaster:
     def _chosen(self, reg: QuantileRegressor, lead: int) -> QuantileRegressor:
         """A fresh, unfitted blend of the members ``reg`` chose (the candidates' trees are let go)."""
         assert isinstance(reg, Blend)
-        fresh = Blend(self.quantiles, self.params, n_jobs=self.n_jobs, seed=self.seed + lead)
-        fresh.choose("linear" if reg.gbt.linear_base else "flat", reg.weight_gbt)
+        fresh = Blend(
+            self.quantiles,
+            self.params,
+            n_jobs=self.n_jobs,
+            seed=self.seed + lead,
+            rain_fc_col=self._rain_fc_col,
+        )
+        fresh.choose("linear" if reg.gbt.linear_base else "flat", reg.weight_gbt, rain_fc=not reg.gbt.muted)
         return fresh
+
+    @property
+    def _rain_fc_col(self) -> int | None:
+        """``auto``'s design column of the rain forecast, whose use it chooses per lead (None: not read)."""
+        if self.kind != "auto" or ft.RAIN_FORECAST not in self.features:
+            return None
+        return self.features.index(ft.RAIN_FORECAST)
 
     def _fit_leads(
         self,
@@ -436,7 +455,9 @@ class Forecaster:
                 if self.max_rows is not None and sel.size > self.max_rows:
                     sel = np.sort(rng.choice(sel, size=self.max_rows, replace=False))
                 reg = (
-                    make_regressor(self.kind, self.quantiles, self.params, self.n_jobs, self.seed + k)
+                    make_regressor(
+                        self.kind, self.quantiles, self.params, self.n_jobs, self.seed + k, self._rain_fc_col
+                    )
                     if regs is None
                     else regs[a]
                 )
@@ -489,15 +510,22 @@ class Forecaster:
                 for key, q in reg.candidates(x).items():
                     off = conformal.conformal_shifts(y, q, taus)
                     scores[key] = crps_quantiles(y, rearrange(q + off), self.quantiles)
-                start, best = min(scores, key=lambda v: scores[v])
-                reg.choose(start, best)
+                start, rain, best = min(scores, key=lambda v: scores[v])
+                reg.choose(start, best, rain_fc=rain)
                 entry["weight_gbt"] = best
                 entry["gbt_start"] = start if best > 0 else None
                 # the chosen GBT's row (the LQR alone is shared), and every candidate
                 entry["crps_by_weight_m3h"] = {
-                    f"{v:g}": scores[(start if v > 0 else "linear", v)] for v in BLEND_WEIGHTS
+                    f"{v:g}": scores[(start, rain, v) if v > 0 else ("linear", True, 0.0)]
+                    for v in BLEND_WEIGHTS
                 }
-                entry["crps_by_choice_m3h"] = {f"{k[0]}/{k[1]:g}": v for k, v in scores.items()}
+                entry["crps_by_choice_m3h"] = {_choice_label(*c): v for c, v in scores.items()}
+                if self._rain_fc_col is not None:
+                    # does the kept GBT read the rain forecast (None: the LQR alone, which does)
+                    entry["rain_fc"] = rain if best > 0 else None
+                    with_fc = min(v for c, v in scores.items() if c[1])
+                    without = min(v for c, v in scores.items() if not c[1])
+                    entry["crps_rain_fc_m3h"] = {"with": with_fc, "without": without}
             q = reg.predict(x)
             offsets[a] = conformal.conformal_shifts(y, q, taus)
             med = int(np.argmin(np.abs(taus - 0.5)))
@@ -724,6 +752,11 @@ class Forecaster:
                 if r.lqr.coef is not None:
                     lqr_rows.append(a)
                     lqr_coef.append(r.lqr.coef)
+        if len({len(g.boosters) for g in gbt_models}) > 1:  # one reshape serves every lead
+            raise ModelError(
+                f"{self.kind}: leads hold different bag counts "
+                f"{sorted({g.n_bags for g in gbt_models})}; refit with `wetwell forecast fit`"
+            )
         boosters = [b for g in gbt_models for b in g.boosters]
         rows = [a for a, g in zip(gbt_rows, gbt_models, strict=True) for _ in g.boosters]
         base = np.array([g.base for g in gbt_models], dtype=float).reshape(len(gbt_models), 1 + n_f)
@@ -748,7 +781,7 @@ class Forecaster:
         q = np.zeros((len(self.leads), n_q))
         if plan.boosters is not None:
             at = plan.gbt_rows
-            raw = plan.boosters.predict(x).reshape(at.size, n_q)
+            raw = bag_mean(plan.boosters.predict(x).reshape(at.size, -1), n_q)
             base = plan.gbt_base[:, 0] + np.einsum("gf,gf->g", plan.gbt_base[:, 1:], x[at])
             q[at] = np.sort(raw + base[:, None], axis=1) * plan.weight[at, None]
         if plan.lqr_rows.size:

@@ -14,7 +14,8 @@ cond_by_hour    LQR on hour-of-day indicators only = the sample quantile of  ``h
                 with one dummy per hour and no other regressor)
 persistence     ``W(t + k) = W(t)`` for every quantile (a point forecast)    ``lag1``
 auto            per lead, the GBT, the LQR or their mean, whichever scored   any
-                best on the calibration window (:class:`Blend`)
+                best on the calibration window (:class:`Blend`); the GBT
+                from either start, with or without the rain forecast
 =============== ============================================================ =========
 
 State is saved without pickles: LightGBM boosters as text, coefficients as JSON.
@@ -52,6 +53,22 @@ GBT_DEFAULTS: dict[str, Any] = {
     "lambda_l2": 5.0,
     "n_estimators": 120,
 }
+
+# Seed offset between the bags of a GBT (params["n_bags"] > 1): bag b trains with seed + b * this.
+BAG_SEED_STEP = 7919
+
+
+def bag_mean(raw: FloatArray, n_quantiles: int) -> FloatArray:
+    """The mean over bags of raw booster outputs ``(n, n_bags * n_quantiles)``, bag-major.
+
+    Returns ``(n, n_quantiles)``. The pinball loss is convex in the forecast, so on any rows
+    the mean's CRPS is at most the members' mean CRPS (it removes part of the seed's luck).
+    """
+    n_bags = raw.shape[1] // n_quantiles
+    if n_bags == 1:
+        return raw
+    return np.asarray(raw.reshape(raw.shape[0], n_bags, n_quantiles).mean(axis=1), dtype=float)
+
 
 # Binning of a lead's training Dataset, shared by its quantiles' boosters (changing any of
 # these between two training calls would make LightGBM re-bin the data).
@@ -211,6 +228,7 @@ class GradientBoosted:
         boosters: list[lgb.Booster] | None = None,
         base: FloatArray | None = None,
         linear_base: bool = True,
+        muted: Sequence[int] = (),
     ) -> None:
         self.quantiles = tuple(quantiles)
         self.params = {**GBT_DEFAULTS, **(params or {})}
@@ -220,6 +238,10 @@ class GradientBoosted:
         self.base = base
         # False: boost from zero (LightGBM's own start, the τ-quantile of y), base all zeros
         self.linear_base = linear_base
+        # Design columns this model does not read: zeroed for the fit, so no tree splits on
+        # them (a constant column has one bin) and their base slope is 0; the design keeps
+        # its layout, so every predict path (the packed trees included) serves it unchanged.
+        self.muted = tuple(int(j) for j in muted)
 
     def _offset(self, x: FloatArray) -> FloatArray:
         """The linear base [m³/h] for rows ``x``."""
@@ -227,8 +249,13 @@ class GradientBoosted:
             raise ModelError("gbt: predict before fit")
         return np.asarray(self.base[0] + x @ self.base[1:], dtype=float)
 
-    def _lgb_params(self, tau: float) -> dict[str, Any]:
-        p = {k: v for k, v in self.params.items() if k != "n_estimators"}
+    @property
+    def n_bags(self) -> int:
+        """Members averaged per quantile (``params["n_bags"]``, default 1), each with its own seed."""
+        return int(self.params.get("n_bags", 1))
+
+    def _lgb_params(self, tau: float, bag: int = 0) -> dict[str, Any]:
+        p = {k: v for k, v in self.params.items() if k not in ("n_estimators", "n_bags")}
         return {
             **p,
             **DATASET_PARAMS,
@@ -240,13 +267,18 @@ class GradientBoosted:
             # Fixed layout (no per-fit timing test): row-wise measured 12 % less CPU than
             # col-wise on a year of 2-min rows, 9 features, one thread.
             "force_row_wise": True,
-            "seed": self.seed,
+            # bag 0 keeps the model's own seed, so one bag is the model of before
+            "seed": self.seed + BAG_SEED_STEP * bag,
         }
 
     def fit(self, x: FloatArray, y: FloatArray) -> None:
+        if self.muted:
+            x = x.copy()
+            x[:, list(self.muted)] = 0.0
         design = np.column_stack([np.ones(len(x)), x])
         if self.linear_base:
             self.base = np.asarray(np.linalg.lstsq(design, y, rcond=None)[0], dtype=np.float64)
+            self.base[[1 + j for j in self.muted]] = 0.0  # lstsq's min-norm answer for a zero column
         else:
             self.base = np.zeros(design.shape[1])
         # One binned Dataset serves every quantile of this lead: its parameters equal the
@@ -254,24 +286,29 @@ class GradientBoosted:
         data = lgb.Dataset(x, y - self._offset(x), free_raw_data=False, params=dict(DATASET_PARAMS))
         data.construct()
         rounds = int(self.params["n_estimators"])
+        # bag-major: bag 0's quantiles, then bag 1's, … (the fast path reads this order)
         self.boosters = [
-            lgb.train(self._lgb_params(tau), data, num_boost_round=rounds) for tau in self.quantiles
+            lgb.train(self._lgb_params(tau, bag), data, num_boost_round=rounds)
+            for bag in range(self.n_bags)
+            for tau in self.quantiles
         ]
 
     def predict(self, x: FloatArray) -> FloatArray:
         if not self.boosters:
             raise ModelError("gbt: predict before fit")
         q = np.column_stack([b.predict(x, num_threads=self.n_jobs) for b in self.boosters])
+        q = bag_mean(q, len(self.quantiles))
         return rearrange(q + self._offset(x)[:, None])
 
     def save(self, folder: Path, prefix: str) -> dict[str, Any]:
         files = []
-        for tau, b in zip(self.quantiles, self.boosters, strict=True):
-            name = f"{prefix}_{qlabel(tau)}.txt"
+        taus = [(bag, tau) for bag in range(self.n_bags) for tau in self.quantiles]  # the boosters' order
+        for (bag, tau), b in zip(taus, self.boosters, strict=True):
+            name = f"{prefix}_{qlabel(tau)}.txt" if bag == 0 else f"{prefix}_bag{bag}_{qlabel(tau)}.txt"
             b.save_model(str(folder / name))
             files.append(name)
         assert self.base is not None
-        return {"files": files, "base": self.base.tolist()}
+        return {"files": files, "base": self.base.tolist(), "muted": list(self.muted)}
 
     @classmethod
     def load(
@@ -283,7 +320,17 @@ class GradientBoosted:
             if not path.is_file():
                 raise ModelError(f"{path}: booster file missing; refit with `wetwell forecast fit`")
             boosters.append(lgb.Booster(model_file=str(path)))
-        return cls(quantiles, params, boosters=boosters, base=np.asarray(state["base"], dtype=float))
+        base = np.asarray(state["base"], dtype=float)
+        n_q = len(tuple(quantiles))
+        if len(boosters) % n_q:
+            raise ModelError(
+                f"{folder}: {len(boosters)} booster files for {n_q} quantiles (expected a multiple); "
+                "refit with `wetwell forecast fit`"
+            )
+        # the bag count is what was saved (files), whatever the manifest's params say
+        params = {**params, "n_bags": len(boosters) // n_q}
+        # saved before the rain choice: no "muted" (every column read)
+        return cls(quantiles, params, boosters=boosters, base=base, muted=state.get("muted", ()))
 
 
 class Blend:
@@ -292,14 +339,19 @@ class Blend:
     Every candidate is fitted: the LQR and two GBTs, one boosting from the linear
     least-squares base and one from LightGBM's own start (``flat``, no base): on hourly
     intake with a strong daily cycle the linear base cost 4-10 % CRPS at leads of 2-24 h,
-    on 2-min data it helps at short leads (``docs/forecast.md``). :meth:`Forecaster.fit`
-    picks the GBT and ``w`` per lead on its calibration window (the candidates fitted on
-    every k-th row of a long history, ``choice_rows``) and :meth:`choose` drops what is
-    not used, so a lead that chose the LQR costs no tree evaluation; the kept
-    GBT, whichever it is, is :attr:`gbt` (a flat one has a base of zeros, so it saves,
-    loads and serves like any). The mean of two sorted quantile vectors is sorted, so no
-    rearrangement is needed beyond each member's own.
+    on 2-min data it helps at short leads (``docs/forecast.md``). With ``rain_fc_col`` (the
+    design column of the rain forecast) each start also has a GBT that does not read it
+    (:attr:`GradientBoosted.muted`): a forecast of the next minutes can add more noise than
+    the gauge's last hours leave to explain. :meth:`Forecaster.fit` picks the GBT and ``w``
+    per lead on its calibration window (the candidates fitted on every k-th row of a long
+    history, ``choice_rows``) and :meth:`choose` drops what is not used, so a lead that
+    chose the LQR costs no tree evaluation; the kept GBT, whichever it is, is :attr:`gbt` (a
+    flat one has a base of zeros, a muted one a zero slope, so it saves, loads and serves
+    like any). The LQR reads every column. The mean of two sorted quantile vectors is
+    sorted, so no rearrangement is needed beyond each member's own.
     """
+
+    STARTS = ("linear", "flat")
 
     def __init__(
         self,
@@ -310,53 +362,66 @@ class Blend:
         gbt: GradientBoosted | None = None,
         lqr: LinearQuantile | None = None,
         weight_gbt: float = 1.0,
+        rain_fc_col: int | None = None,
     ) -> None:
         self.quantiles = tuple(quantiles)
-        self.gbt = gbt if gbt is not None else GradientBoosted(quantiles, params, n_jobs=n_jobs, seed=seed)
         self.lqr = lqr if lqr is not None else LinearQuantile(quantiles)
-        # the flat GBT candidate: fitted only by a fresh blend (a loaded one has chosen)
-        self.flat: GradientBoosted | None = (
-            GradientBoosted(quantiles, params, n_jobs=n_jobs, seed=seed, linear_base=False)
-            if gbt is None
-            else None
-        )
+        # The GBT candidates before the choice, by (start, reads the rain forecast); a loaded
+        # blend has chosen and has none.
+        self.trees: dict[tuple[str, bool], GradientBoosted] = {}
+        if gbt is None:
+            no_rain = () if rain_fc_col is None else (int(rain_fc_col),)
+            for start in self.STARTS:
+                for rain in (True, False) if no_rain else (True,):
+                    self.trees[(start, rain)] = GradientBoosted(
+                        quantiles,
+                        params,
+                        n_jobs=n_jobs,
+                        seed=seed,
+                        linear_base=start == "linear",
+                        muted=() if rain else no_rain,
+                    )
+        self.gbt = gbt if gbt is not None else self.trees[("linear", True)]
         self.weight_gbt = float(weight_gbt)
         self.seed = seed
 
     def fit(self, x: FloatArray, y: FloatArray) -> None:
         """Fit every member still in the blend (all candidates before :meth:`choose`)."""
-        if self.weight_gbt > 0.0 or self.flat is not None:
+        if self.trees:
+            for tree in self.trees.values():
+                tree.fit(x, y)
+        elif self.weight_gbt > 0.0:
             self.gbt.fit(x, y)
-        if self.flat is not None:
-            self.flat.fit(x, y)
-        if self.weight_gbt < 1.0 or self.flat is not None:
+        if self.weight_gbt < 1.0 or self.trees:
             sel = np.arange(len(x))
             if sel.size > LQR_MAX_ROWS:  # a seeded, time-ordered subsample
                 sel = np.sort(np.random.default_rng(self.seed).choice(sel, size=LQR_MAX_ROWS, replace=False))
             self.lqr.fit(x[sel], y[sel])
 
-    def candidates(self, x: FloatArray) -> dict[tuple[str, float], FloatArray]:
-        """Quantiles ``(n, n_quantiles)`` of every (GBT start, weight) choice on rows ``x``.
+    def candidates(self, x: FloatArray) -> dict[tuple[str, bool, float], FloatArray]:
+        """Quantiles ``(n, n_quantiles)`` of every (GBT start, reads rain_fc, weight) choice on rows ``x``.
 
-        Keys ``("linear" | "flat", w)``; the LQR alone (w = 0) appears once, as ``("linear", 0)``.
+        Keys ``("linear" | "flat", rain_fc, w)``; the LQR alone (w = 0) appears once, as
+        ``("linear", True, 0)``.
         """
         lq = self.lqr.predict(x)
-        trees = {"linear": self.gbt, **({"flat": self.flat} if self.flat is not None else {})}
-        out: dict[tuple[str, float], FloatArray] = {}
-        for name, tree in trees.items():
+        out: dict[tuple[str, bool, float], FloatArray] = {}
+        for (start, rain), tree in self.trees.items():
             g = tree.predict(x)
             for w in BLEND_WEIGHTS:
-                if w > 0.0 or name == "linear":
-                    out[(name, w)] = self.mix(g, lq, w)
+                if w > 0.0 or (start, rain) == ("linear", True):
+                    out[(start, rain, w)] = self.mix(g, lq, w)
         return out
 
-    def choose(self, start: str, weight_gbt: float) -> None:
-        """Keep the GBT of ``start`` (``"linear"`` or ``"flat"``) at ``weight_gbt``; drop the rest."""
-        if start == "flat":
-            if self.flat is None:
-                raise ModelError("auto: the flat GBT candidate was not fitted")
-            self.gbt = self.flat
-        self.flat = None
+    def choose(self, start: str, weight_gbt: float, rain_fc: bool = True) -> None:
+        """Keep the GBT of ``start`` (``"linear"`` or ``"flat"``, reading the rain forecast or
+        not) at ``weight_gbt``; drop the rest."""
+        if (start, rain_fc) not in self.trees:
+            raise ModelError(
+                f"auto: no GBT candidate {start!r} (rain_fc {rain_fc}) was fitted; have {sorted(self.trees)}"
+            )
+        self.gbt = self.trees[(start, rain_fc)]
+        self.trees = {}
         self.weight_gbt = float(weight_gbt)
         self.prune()
 
@@ -400,7 +465,7 @@ class Blend:
         g = GradientBoosted.load(quantiles, folder, state["gbt"], params) if state["gbt"] else None
         lq = LinearQuantile.load(quantiles, folder, state["lqr"]) if state["lqr"] else None
         b = cls(quantiles, params, gbt=g, lqr=lq, weight_gbt=float(state["weight_gbt"]))
-        b.flat = None  # a saved blend has chosen
+        b.trees = {}  # a saved blend has chosen
         return b
 
 
@@ -410,8 +475,9 @@ def make_regressor(
     params: dict[str, Any] | None,
     n_jobs: int,
     seed: int,
+    rain_fc_col: int | None = None,
 ) -> QuantileRegressor:
-    """A fresh, unfitted regressor of ``kind``."""
+    """A fresh, unfitted regressor of ``kind`` (``rain_fc_col``: ``auto``'s rain-forecast column)."""
     if kind == "gbt":
         return GradientBoosted(quantiles, params, n_jobs=n_jobs, seed=seed)
     if kind == "lqr":
@@ -421,7 +487,7 @@ def make_regressor(
     if kind == "persistence":
         return Persistence(quantiles)
     if kind == "auto":
-        return Blend(quantiles, params, n_jobs=n_jobs, seed=seed)
+        return Blend(quantiles, params, n_jobs=n_jobs, seed=seed, rain_fc_col=rain_fc_col)
     raise ModelError(f"unknown model kind {kind!r}; choose one of {', '.join(KINDS)}")
 
 

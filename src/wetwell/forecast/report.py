@@ -212,9 +212,13 @@ def forecast_json(
             "gbt_start_per_lead": [e.get("gbt_start") for e in auto["per_lead"]],
             "rule": "per lead, the weight of the GBT in w*GBT + (1-w)*LQR (1 = GBT, 0 = LQR) and the GBT's "
             "start (linear: from the least-squares base; flat: from LightGBM's own) with the lowest CRPS on "
-            "the calibration window after the conformal shift; the chosen members then refitted on every row",
+            "the calibration window after the conformal shift; with a rain forecast among the features, also "
+            "whether the GBT reads it; the chosen members then refitted on every row",
             "window": auto.get("window"),
         }
+        if any("rain_fc" in e for e in auto["per_lead"]):
+            # True: the kept GBT reads the rain forecast; False: not; None: the LQR alone (it does)
+            out["choice"]["rain_fc_per_lead"] = [e.get("rain_fc") for e in auto["per_lead"]]
     return out
 
 

@@ -378,7 +378,6 @@ def peer(
     frame = pd.DataFrame(
         {"time_ns": t_ns, "inflow_m3h": filled[day:], **cal, "day_lag": filled[:-day], "train_weight": weight}
     )
-    frame.to_parquet(folder / "series.parquet", index=False)
     spec = {
         "step_s": step_s,
         "lags": n_lags,
@@ -390,17 +389,32 @@ def peer(
         "issues": issues.tolist(),
         "configs": [PEER_CONFIGS[j] for j in peer_configs],
     }
-    (folder / "spec.json").write_text(json.dumps(spec, indent=1))
-    for old in folder.glob("peer_*"):
-        old.unlink()
-    print(f"[study] ours scored; skforecast side ({load_avg()})", flush=True)
-    proc = subprocess.run(
-        [str(PEER_PY), str(PEER_SCRIPT), str(folder)], capture_output=True, text=True, timeout=3600
+    # The peer's quantiles depend only on the series and the spec: a work folder that holds
+    # them for the same inputs is reused (its peer fit is the slow part of a study).
+    cached = (
+        (folder / "spec.json").is_file()
+        and json.loads((folder / "spec.json").read_text()) == json.loads(json.dumps(spec))
+        and (folder / "peer_result.json").is_file()
+        and (folder / "series.parquet").is_file()
+        and pd.read_parquet(folder / "series.parquet").equals(frame)
+        and all((folder / f"peer_quantiles_{j}.parquet").is_file() for j in range(len(spec["configs"])))
     )
-    if proc.returncode != 0:
-        tail = (proc.stderr or proc.stdout).strip().splitlines()[-3:]
-        out["peer_note"] = f"skforecast side failed (exit {proc.returncode}): {' / '.join(tail)}"
-        return out
+    if cached:
+        print(f"[study] ours scored; skforecast side reused from {folder}", flush=True)
+        out["peer_reused_from"] = str(folder)
+    else:
+        frame.to_parquet(folder / "series.parquet", index=False)
+        (folder / "spec.json").write_text(json.dumps(spec, indent=1))
+        for old in folder.glob("peer_*"):
+            old.unlink()
+        print(f"[study] ours scored; skforecast side ({load_avg()})", flush=True)
+        proc = subprocess.run(
+            [str(PEER_PY), str(PEER_SCRIPT), str(folder)], capture_output=True, text=True, timeout=3600
+        )
+        if proc.returncode != 0:
+            tail = (proc.stderr or proc.stdout).strip().splitlines()[-3:]
+            out["peer_note"] = f"skforecast side failed (exit {proc.returncode}): {' / '.join(tail)}"
+            return out
     res = json.loads((folder / "peer_result.json").read_text())
     cols = [f"q{q:g}" for q in quantiles]
     out["peer"] = []
@@ -661,6 +675,11 @@ def rain_gains(
         "past rain": (*base, *past),
         "past rain + rain forecast": (*base, *past, "rain_fc"),
     }
+    kinds = {label: "gbt" for label in variants}
+    # auto reads every rain input and chooses per lead on its window whether its GBT reads
+    # the rain forecast (docs/forecast.md): the variant the station would be served
+    variants["auto, rain forecast chosen per lead"] = (*base, *past, "rain_fc")
+    kinds["auto, rain forecast chosen per lead"] = "auto"
     w = s.to_numpy()
     idx = np.flatnonzero(test)
     y = np.stack([ft.targets(w, idx, k) for k in range(1, horizon + 1)], axis=1)
@@ -668,9 +687,10 @@ def rain_gains(
     per: dict[str, np.ndarray] = {}
     timing: dict[str, dict] = {}
     ok = np.isfinite(y).all(axis=1)
+    choice: list[bool | None] = []
     for label, feats in variants.items():
         f = Forecaster(
-            "gbt",
+            kinds[label],
             horizon=horizon,
             quantiles=quantiles,
             n_lags=n_lags,
@@ -682,6 +702,8 @@ def rain_gains(
         t = time.perf_counter()
         f.fit(s, train, exog=rain)
         fit_s = time.perf_counter() - t
+        if kinds[label] == "auto":
+            choice = [e.get("rain_fc") for e in f.calibration["per_lead"]]
         _, q, _ = f.predict_array(s, test, exog=rain)
         ok &= np.isfinite(q).all(axis=(1, 2))
         per[label] = q
@@ -700,16 +722,24 @@ def rain_gains(
         for label, q in per.items()
     }
     rng = np.random.default_rng(0)
-    out = {"scored_rows": int(ok.sum()), "timing": timing, "crps_per_lead_m3h": {}, "ratio_to_no_rain": {}}
+    out: dict = {
+        "scored_rows": int(ok.sum()),
+        "timing": timing,
+        "crps_per_lead_m3h": {},
+        "ratio_to_no_rain": {},
+        "auto_rain_fc_per_lead": choice,
+    }
+
+    def ratio_of(num: np.ndarray, den: np.ndarray) -> dict:
+        ratio, lo, hi = day_block_ratio(num, den, days_of[ok], n_boot, rng)
+        return {"ratio": ratio.tolist(), "low": lo.tolist(), "high": hi.tolist()}
+
     for label, r in rows.items():
         out["crps_per_lead_m3h"][label] = r.mean(axis=0).tolist()
         if label != "no rain":
-            ratio, lo, hi = day_block_ratio(r, rows["no rain"], days_of[ok], n_boot, rng)
-            out["ratio_to_no_rain"][label] = {
-                "ratio": ratio.tolist(),
-                "low": lo.tolist(),
-                "high": hi.tolist(),
-            }
+            out["ratio_to_no_rain"][label] = ratio_of(r, rows["no rain"])
+    # the paired figure the per-lead choice is about: the same GBT with / without the forecast
+    out["forecast_over_past_only"] = ratio_of(rows["past rain + rain forecast"], rows["past rain"])
     return out
 
 
@@ -1057,14 +1087,30 @@ def study_markdown(
             "(the virtual station's noisy forecast: storms moved by N(0, 0.5 h), amounts x lognormal(0.4), "
             "10 % missed). Ratio to the GBT without rain, 95 % day-block interval; gain = 1 − ratio.",
             "",
-            "| lead | CRPS no rain (m³/h) | past rain / no rain | past rain + forecast / no rain |",
-            "|---|---|---|---|",
+            "| lead | CRPS no rain (m³/h) | past rain / no rain | past rain + forecast / no rain | "
+            "with forecast / past rain only | auto's GBT reads the forecast | auto / no rain |",
+            "|---|---|---|---|---|---|---|",
         ]
         base = rain["crps_per_lead_m3h"]["no rain"]
+        auto_label = "auto, rain forecast chosen per lead"
+        chosen = rain.get("auto_rain_fc_per_lead") or []
         for a in range(len(base)):
+            pick = chosen[a] if a < len(chosen) else "–"
             lines.append(
                 f"| {a + 1} | {base[a]:.0f} | {_interval(rain['ratio_to_no_rain']['past rain'], a)} | "
-                f"{_interval(rain['ratio_to_no_rain']['past rain + rain forecast'], a)} |"
+                f"{_interval(rain['ratio_to_no_rain']['past rain + rain forecast'], a)} | "
+                + (
+                    _interval(rain["forecast_over_past_only"], a)
+                    if "forecast_over_past_only" in rain
+                    else "–"
+                )
+                + f" | {'yes' if pick is True else 'no' if pick is False else 'LQR' if pick is None else '–'} | "
+                + (
+                    _interval(rain["ratio_to_no_rain"][auto_label], a)
+                    if auto_label in rain["ratio_to_no_rain"]
+                    else "–"
+                )
+                + " |"
             )
         t = rain["timing"]
         lines += [
@@ -1186,6 +1232,8 @@ def run_study(args: argparse.Namespace) -> None:
         s = with_gaps(s, 8, 3.0, np.random.default_rng(200 + j))
         n_fit = int(0.7 * len(s))
         params = {**GBT_DEFAULTS, "min_data_in_leaf": int(min(500, max(20, n_fit // 100)))}
+        if args.bags > 1:  # our side only: the peer's LGBMRegressor has no such parameter
+            params["n_bags"] = args.bags
         n_lags = 4
         print(f"[study] {case['label']}: {len(s)} rows", flush=True)
         cmp = peer(
@@ -1265,6 +1313,9 @@ def main() -> None:
         "--issue-stride", type=int, default=None, help="score every N-th issue row of the last 30 %%"
     )
     ap.add_argument("--study-kinds", nargs="*", default=["gbt", "auto"], help="our models in the study")
+    ap.add_argument(
+        "--bags", type=int, default=1, help="study: GBT members averaged per quantile (params n_bags)"
+    )
     ap.add_argument("--no-rain-gains", action="store_true", help="skip the rain table (3 more GBT fits)")
     ap.add_argument(
         "--year-fit-kinds", nargs="*", default=["auto"], help="models --year-fit times (auto: what fit saves)"

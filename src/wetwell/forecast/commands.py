@@ -55,6 +55,9 @@ def register(app: typer.Typer) -> None:
             DEFAULT_ADAPT_RATE,
             help="step of the tracked calibration shifts, a share of the median's MAE (0 = fixed shifts)",
         ),
+        bags: int = typer.Option(
+            1, help="GBT boosters averaged per quantile, each with its own seed (gbt, auto; 1 = none)"
+        ),
     ) -> None:
         """Tune and fit gbt, lqr, cond_by_hour, persistence and auto; forecast every episode step."""
         from wetwell.config import load_station
@@ -82,6 +85,7 @@ def register(app: typer.Typer) -> None:
                     adapt_rate=adapt_rate,
                     rain=st.rain if st is not None else None,
                     station_dir=station.parent if station is not None else None,
+                    bags=bags,
                 )
         except WetwellError as err:
             console.print(f"[red]error:[/red] {err}")

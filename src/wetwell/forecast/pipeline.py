@@ -30,7 +30,7 @@ import numpy.typing as npt
 import pandas as pd
 
 from wetwell.config import RainSource
-from wetwell.errors import DataError, ModelError
+from wetwell.errors import ConfigError, DataError, ModelError
 from wetwell.forecast import features as ft
 from wetwell.forecast import io, plots, report
 from wetwell.forecast.conformal import DEFAULT_ADAPT_RATE
@@ -110,13 +110,17 @@ def fit_suite(
     adapt_rate: float = DEFAULT_ADAPT_RATE,
     rain: RainSource | None = None,
     station_dir: str | Path | None = None,
+    bags: int = 1,
 ) -> dict[str, Any]:
     """Fit, save and (optionally) forecast the episodes; returns the suite summary.
 
     ``timezone`` (the station's ``scada.timestamp.timezone``) sets the calendar's wall
     clock; ``rain`` (the station's ``rain:`` section, files relative to ``station_dir``)
-    adds the rain features to gbt, lqr and auto.
+    adds the rain features to gbt, lqr and auto. ``bags`` > 1 averages that many seeded
+    boosters per quantile in gbt and auto (``params["n_bags"]``; tuning fits one).
     """
+    if bags < 1:
+        raise ConfigError(f"bags must be at least 1 (boosters averaged per quantile), got {bags}")
     say = progress or (lambda _m: None)
     t_start = time.perf_counter()
     exog = io.load_rain(data_dir, rain, station_dir) if rain is not None else None
@@ -164,7 +168,7 @@ def fit_suite(
             say(f"tuning skipped, the GBT defaults are used: the tuning folds are too short ({err})")
             tuning = {**tuning, "skipped": str(err)}
         timings["tuning"] = time.perf_counter() - t0
-    params = {**GBT_DEFAULTS, **tuning["params"]}
+    params = {**GBT_DEFAULTS, **tuning["params"], **({"n_bags": bags} if bags > 1 else {})}
 
     out = Path(model_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -1085,7 +1085,10 @@ def study_markdown(
             f"Calibrated GBT, same split (every valid issue row of the last 30 %: {rain['scored_rows']} rows); "
             "past rain = gauge sums over 1, 3, 12 h; rain forecast = forecast depth from issue to target time "
             "(the virtual station's noisy forecast: storms moved by N(0, 0.5 h), amounts x lognormal(0.4), "
-            "10 % missed). Ratio to the GBT without rain, 95 % day-block interval; gain = 1 − ratio.",
+            "10 % missed). Ratio to the GBT without rain, 95 % day-block interval; gain = 1 − ratio. "
+            "'with forecast / past rain only': the two GBTs with rain, paired. The last two columns: `auto` "
+            "with every rain input, which chooses per lead on its window whether its GBT reads the forecast "
+            "(LQR: the LQR alone was chosen, which reads it).",
             "",
             "| lead | CRPS no rain (m³/h) | past rain / no rain | past rain + forecast / no rain | "
             "with forecast / past rain only | auto's GBT reads the forecast | auto / no rain |",

@@ -23,7 +23,8 @@ share ``τ`` of the observations falls below each quantile. :meth:`recalibrate` 
 the shifts on a more recent window without refitting, so the service can keep them
 current. Kind ``auto`` also picks, per lead on that window, the GBT, the LQR or their
 mean by CRPS (after the shift), its candidates fitted on at most ``choice_rows`` rows
-(every k-th), then fits only the chosen members on every selected row.
+(every k-th), then fits only the chosen members on every selected row; with ``rain_fc``
+among the features it also chooses whether the GBT reads the rain forecast.
 
 **Exogenous rain**: features ``rain_<X>h`` and ``rain_fc`` (see
 :mod:`~wetwell.forecast.features`) read the series of an ``exog`` frame passed to
@@ -129,7 +130,8 @@ class Forecaster:
     quantiles : nominal proportions, ascending, in (0, 1).
     n_lags : recent values used as lags ``L``.
     features : feature names (see :mod:`wetwell.forecast.features`); default per kind.
-    params : model hyper-parameters (GBT only).
+    params : model hyper-parameters (GBT only; ``n_bags`` > 1 averages that many seeded
+        boosters per quantile).
     n_jobs : GBT leads fitted side by side, one LightGBM thread each (threads: LightGBM
         releases the GIL); default :func:`default_jobs`. Results do not depend on it.
     max_rows : cap on training rows per lead (a seeded random subsample), or None.

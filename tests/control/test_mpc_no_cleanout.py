@@ -12,8 +12,8 @@ import pandas as pd
 import pytest
 
 from tests.control.cleanout_helpers import station
+from tests.control.mpc_cleanout_cases import CommandLog
 from wetwell.config import Station
-from wetwell.control.base import Controller, Observation, PumpCommand
 from wetwell.control.mpc import ModelPredictiveController, supervised_margin_m
 from wetwell.control.safety import SafetyLimits
 from wetwell.station.intake import generate_intake
@@ -25,20 +25,6 @@ REFERENCE = Path(__file__).parent / "data" / "mpc_no_cleanout.json"
 START = pd.Timestamp("2024-01-15 06:00", tz="UTC")  # a Monday: the day rate starts at 07:00 Lisbon
 STEPS = 90
 H = 20
-
-
-class _Log:
-    def __init__(self, inner: Controller) -> None:
-        self.inner, self.commands = inner, []
-
-    def reset(self, station: Station) -> None:
-        self.inner.reset(station)
-        self.commands = []
-
-    def act(self, obs: Observation) -> PumpCommand:
-        cmd = self.inner.act(obs)
-        self.commands.append([float(x) for x in cmd.values])
-        return cmd
 
 
 def _case(name: str) -> tuple[Station, bool]:
@@ -69,7 +55,7 @@ def _decisions(name: str) -> list[list[float]]:
         start_cost_kwh=2.0,
         cleanout=cleanout,
     )
-    log = _Log(mpc)
+    log = CommandLog(mpc)
     run_closed_loop(
         VirtualStation(st),
         log,

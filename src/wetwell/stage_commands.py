@@ -179,8 +179,6 @@ def register(app: typer.Typer) -> None:
 
                     # the training episodes' share of steps outside the emulator's envelope
                     watch = env = EnvelopeWatch(env)  # type: ignore[assignment]
-                if init_policy is not None and not (init_policy / "policy.json").is_file():
-                    init_policy = init_policy / "policy"  # a run folder
                 result = train(
                     env, eval_env, cfg, run_dir, progress=progress, resume=resume, init_policy=init_policy
                 )

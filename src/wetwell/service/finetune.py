@@ -39,7 +39,7 @@ import numpy as np
 import pandas as pd
 
 from wetwell.config import Station
-from wetwell.control.ppo.policy import load_policy
+from wetwell.control.ppo.policy import load_policy, policy_folder
 from wetwell.control.ppo.protocol import EvalStats
 from wetwell.emulator.env import make_batched_env, make_eval_env
 from wetwell.emulator.model import load_emulator
@@ -192,7 +192,7 @@ def finetune(
 
     say = progress or (lambda _msg: None)
     out_dir = Path(out)
-    pol_path = Path(policy) / "policy" if (Path(policy) / "policy").is_dir() else Path(policy)
+    pol_path = policy_folder(policy)
     running = load_policy(pol_path, station=station)
     variant, horizon = variant_of(running.meta.obs_names)
     if variant == "probabilistic":

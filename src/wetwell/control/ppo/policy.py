@@ -308,6 +308,12 @@ class PolicyController:
         return PumpCommand(power_frac=np.asarray(a, dtype=np.float64) * obs.online)
 
 
+def policy_folder(path: str | Path) -> Path:
+    """A policy folder given as itself or as the training run folder that holds it (``policy/``)."""
+    p = Path(path)
+    return p / "policy" if (p / "policy").is_dir() else p
+
+
 def load_policy_controller(path: str | Path, station: Station) -> PolicyController:
     """A saved policy (its folder, or the run folder holding ``policy/``) as a :class:`Controller`.
 
@@ -322,10 +328,7 @@ def load_policy_controller(path: str | Path, station: Station) -> PolicyControll
     """
     from wetwell.observation import ObsLayout
 
-    p = Path(path)
-    if (p / "policy").is_dir():
-        p = p / "policy"
-    policy = load_policy(p, station=station)
+    policy = load_policy(policy_folder(path), station=station)
     layout = ObsLayout.for_names(station, policy.meta.obs_names)
     encode: Callable[[Observation], Array] = layout.encode
     cols = layout.slices.get("price")

@@ -58,7 +58,7 @@ from wetwell.control.ppo.network import (
     normalize_obs,
     policy_forward,
 )
-from wetwell.control.ppo.policy import PolicyMeta, load_policy, save_policy
+from wetwell.control.ppo.policy import PolicyMeta, load_policy, policy_folder, save_policy
 from wetwell.control.ppo.protocol import BatchedEnv, EvalEnv, EvalStats
 from wetwell.errors import ConfigError
 from wetwell.reward import REWARD_JSON, RewardWeights, save_reward
@@ -547,7 +547,7 @@ def _warm_start(
     columns start at zero — at iteration 0 the policy acts exactly as the saved one — and their
     normalisation is estimated from the rollouts as in a fresh run (a count per column).
     """
-    policy = load_policy(path, station=env.station)
+    policy = load_policy(policy_folder(path), station=env.station)
     if tuple(policy.meta.hidden) != tuple(cfg.hidden) or policy.meta.activation != cfg.activation:
         raise ConfigError(
             f"{path}: policy network {list(policy.meta.hidden)} {policy.meta.activation} differs from the "

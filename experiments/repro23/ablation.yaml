@@ -2,8 +2,8 @@
 #   python experiments/repro23/prepare.py --out out/repro23            # a year, as --full (GBT on every row)
 #   nice -n 10 wetwell sweep --config experiments/repro23/ablation.yaml --out out/repro23-sweep --num-cpus 2
 #   python experiments/repro23/evaluate_runs.py --sweep out/repro23-sweep   # emulator + physics, table, curves
-# 15,000 iterations per job (Appendix B), evaluated every 1,000 (a deterministic pass over the
-# 13 test episodes costs ~25 s; training ~14.5 min per job on one idle core).
+# 15,000 iterations per job (Appendix B), evaluated every 2,500 (a deterministic pass over the
+# 13 test episodes costs ~25 s; each job's wall time is in the sweep's status).
 # The must-show first: seeds 0-2 of the five settings and seed 0 of the other two agents (17 jobs,
 # ~2 h on two idle cores), then the rest. A re-run finds finished jobs by identity and resumes an
 # unfinished one from its checkpoint. 26 jobs.
@@ -14,7 +14,7 @@ base:
   data: ../../out/repro23/data
   emulator: ../../out/repro23/emulator
   iterations: 15000
-  eval_every: 1000
+  eval_every: 2500
   checkpoint_every: 500
 jobs:
   # seed 0: the probabilistic agent under Appendix B, each departure alone, all three (= DEMO_TRAINING),

@@ -159,7 +159,8 @@ def test_auto_chooses_the_rain_forecast_per_lead_and_serves_it(
     wet: tuple[pd.Series, pd.DataFrame], tmp_path: Path
 ) -> None:
     """With rain_fc among the features, each lead's choice is the best of every candidate on the
-    window, with and without it; the kept GBT serves the same forecasts batch, one-row and reloaded."""
+    window, with and without it (the GBT without it: of the start the window prefers among those
+    that read it); the kept GBT serves the same forecasts batch, one-row and reloaded."""
     from wetwell.forecast.models import Blend
 
     s, rain = wet
@@ -175,16 +176,26 @@ def test_auto_chooses_the_rain_forecast_per_lead_and_serves_it(
         calibration_frac=0.3,
     ).fit(s, exog=rain)
     col = feats.index("rain_fc")
-    starts = {"linear", "flat", "linear-no_rain_fc", "flat-no_rain_fc"}
+    muted_leads = 0
     for e, reg in zip(f.calibration["per_lead"], f.regressors, strict=True):
         choices = e["crps_by_choice_m3h"]
-        assert set(choices) == {"linear/0"} | {f"{a}/{w}" for a in starts for w in ("0.5", "1")}
+        reading = {c: v for c, v in choices.items() if "no_rain" not in c}
+        assert set(reading) == {"linear/0"} | {f"{a}/{w}" for a in ("linear", "flat") for w in ("0.5", "1")}
+        first = min(reading, key=lambda c: reading[c])
+        muted = set(choices) - set(reading)
+        if first == "linear/0":  # the LQR alone beat every GBT: no twin is fitted
+            assert not muted and e["crps_rain_fc_m3h"]["without"] is None
+        else:  # one twin, of the start preferred among those reading the forecast
+            start = first.split("/")[0]
+            assert muted == {f"{start}-no_rain_fc/{w}" for w in ("0.5", "1")}
+            muted_leads += 1
         best = min(choices, key=lambda c: choices[c])
         assert isinstance(reg, Blend) and not reg.trees
         if e["weight_gbt"] > 0:
             assert best == f"{e['gbt_start']}{'' if e['rain_fc'] else '-no_rain_fc'}/{e['weight_gbt']:g}"
             assert reg.gbt.muted == (() if e["rain_fc"] else (col,))
-        assert e["crps_rain_fc_m3h"]["with"] == min(v for c, v in choices.items() if "no_rain" not in c)
+        assert e["crps_rain_fc_m3h"]["with"] == min(reading.values())
+    assert muted_leads > 0  # the case is built so that the twin is fitted and scored
     w, r, fc = s.to_numpy(), rain["rain_mm_h"].to_numpy(), rain["rain_fc_mm_h"].to_numpy()
     rows = np.zeros(len(w), dtype=bool)
     rows[np.arange(300, len(w) - 10, 131)] = True

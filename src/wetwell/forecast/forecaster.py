@@ -24,7 +24,8 @@ the shifts on a more recent window without refitting, so the service can keep th
 current. Kind ``auto`` also picks, per lead on that window, the GBT, the LQR or their
 mean by CRPS (after the shift), its candidates fitted on at most ``choice_rows`` rows
 (every k-th), then fits only the chosen members on every selected row; with ``rain_fc``
-among the features it also chooses whether the GBT reads the rain forecast.
+among the features it also chooses whether the GBT reads the rain forecast (a GBT that
+does not read it is fitted for the start each lead prefers, and scored beside the rest).
 
 **Exogenous rain**: features ``rain_<X>h`` and ``rain_fc`` (see
 :mod:`~wetwell.forecast.features`) read the series of an ``exog`` frame passed to
@@ -37,7 +38,7 @@ import json
 import os
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -103,6 +104,12 @@ def default_jobs() -> int:
 
 def _fitted(reg: QuantileRegressor, x: FloatArray, y: FloatArray) -> QuantileRegressor:
     reg.fit(x, y)
+    return reg
+
+
+def _fitted_new(reg: QuantileRegressor, x: FloatArray, y: FloatArray) -> QuantileRegressor:
+    assert isinstance(reg, Blend)
+    reg.fit_new(x, y)
     return reg
 
 
@@ -354,6 +361,7 @@ class Forecaster:
         # by the stride (finer trees on fewer rows) was tried and scored worse out of sample
         # (benchmarks/results/forecast_choice.md).
         cpu = time.process_time()  # CPU of every thread, per stage of the fit, in fit_report
+        rng_state = rng.bit_generator.state  # the rows a later candidate is fitted on are the same
         self.regressors, used, excluded = self._fit_leads(w, t0, fit_idx, xg, rng, None)
         cpu_s = {"fit": time.process_time() - cpu}
         self.offsets_m3h = np.zeros((len(self.leads), len(self.quantiles)))
@@ -369,8 +377,13 @@ class Forecaster:
         }
         self.calibration = {"skipped": skipped} if skipped else {}
         if self.calibration_frac > 0 and not skipped:
+            known = None
+            if self.kind == "auto" and self._rain_fc_col is not None:
+                cpu = time.process_time()
+                known = self._fit_muted(w, t0, fit_idx, cal_idx, xg, rng_state)
+                cpu_s["rain_fc_candidates"] = time.process_time() - cpu
             cpu = time.process_time()
-            self._calibrate(w, t0, cal_idx, xg, choose=self.kind == "auto")
+            self._calibrate(w, t0, cal_idx, xg, choose=self.kind == "auto", known=known)
             cpu_s["calibrate"] = time.process_time() - cpu
             if "skipped" not in self.calibration:
                 self.calibration["window"] = [str(series.index[cal_idx[0]]), str(series.index[cal_idx[-1]])]
@@ -415,7 +428,10 @@ class Forecaster:
             seed=self.seed + lead,
             rain_fc_col=self._rain_fc_col,
         )
-        fresh.choose("linear" if reg.gbt.linear_base else "flat", reg.weight_gbt, rain_fc=not reg.gbt.muted)
+        start, rain_fc = "linear" if reg.gbt.linear_base else "flat", not reg.gbt.muted
+        if not rain_fc:
+            fresh.add_muted(start)
+        fresh.choose(start, reg.weight_gbt, rain_fc=rain_fc)
         return fresh
 
     @property
@@ -425,6 +441,62 @@ class Forecaster:
             return None
         return self.features.index(ft.RAIN_FORECAST)
 
+    def _window_rows(
+        self, w: FloatArray, t0: int, cal_idx: npt.NDArray[np.int64], xg: dict[str, FloatArray] | None, k: int
+    ) -> tuple[FloatArray, FloatArray]:
+        """The complete rows (design, target) of lead ``k`` on the calibration window."""
+        x = self.design(w, t0, cal_idx, k, xg)
+        y = ft.targets(w, cal_idx, k)
+        ok = np.isfinite(x).all(axis=1) & np.isfinite(y)
+        return x[ok], y[ok]
+
+    def _window_scores(
+        self, reg: Blend, x: FloatArray, y: FloatArray, known: dict[tuple[str, bool], FloatArray]
+    ) -> dict[tuple[str, bool, float], float]:
+        """Window CRPS of every candidate of ``reg`` after its own conformal shift."""
+        taus = np.asarray(self.quantiles)
+        scores = {}
+        for key, q in reg.candidates(x, known).items():
+            off = conformal.conformal_shifts(y, q, taus)
+            scores[key] = crps_quantiles(y, rearrange(q + off), self.quantiles)
+        return scores
+
+    def _fit_muted(
+        self,
+        w: FloatArray,
+        t0: int,
+        fit_idx: npt.NDArray[np.int64],
+        cal_idx: npt.NDArray[np.int64],
+        xg: dict[str, FloatArray] | None,
+        rng_state: Mapping[str, Any],
+    ) -> list[dict[tuple[str, bool], FloatArray]]:
+        """``auto`` with the rain forecast: a GBT that does not read it, for the start each lead prefers.
+
+        The candidates that read it are scored on the window; where a GBT (alone or blended)
+        beats the LQR alone, its start gets a muted twin, fitted on the same rows (the same
+        draw when ``max_rows`` caps them). Returns the GBT quantiles already predicted on the
+        window per lead, for :meth:`_calibrate` to score without predicting them again.
+        """
+        known: list[dict[tuple[str, bool], FloatArray]] = []
+        for k, reg in zip(self.leads, self.regressors, strict=True):
+            assert isinstance(reg, Blend)
+            x, y = self._window_rows(w, t0, cal_idx, xg, k)
+            known.append({})
+            if len(y) < 20 * len(self.quantiles):
+                continue  # _calibrate skips the calibration and says why
+            scores = self._window_scores(reg, x, y, known[-1])
+            start, _, best = min(scores, key=lambda v: scores[v])
+            if best > 0:
+                reg.add_muted(start)
+        if not any(
+            (s, False) in reg.trees for reg in self.regressors if isinstance(reg, Blend) for s in Blend.STARTS
+        ):
+            return known
+        rng = np.random.default_rng()
+        rng.bit_generator.state = dict(rng_state)
+        self._fit_leads(w, t0, fit_idx, xg, rng, self.regressors, new_only=True)
+        return known
+
     def _fit_leads(
         self,
         w: FloatArray,
@@ -433,11 +505,13 @@ class Forecaster:
         xg: dict[str, FloatArray] | None,
         rng: np.random.Generator,
         regs: list[QuantileRegressor] | None,
+        new_only: bool = False,
     ) -> tuple[list[QuantileRegressor], list[int], list[int]]:
         """One regressor per lead fitted on rows ``idx`` (fresh ones, or ``regs`` refitted).
 
         Returns the regressors in lead order, the rows used and the rows excluded (a
         missing feature or target) per lead. GBT leads run side by side (``n_jobs``).
+        ``new_only``: fit only the candidates added to ``regs``' blends (:meth:`Blend.fit_new`).
         """
         used, excluded = [], []
         jobs = self.n_jobs if self.kind in ("gbt", "auto") else 1
@@ -463,7 +537,7 @@ class Forecaster:
                     if regs is None
                     else regs[a]
                 )
-                pending.append(pool.submit(_fitted, reg, x[sel], y[sel]))
+                pending.append(pool.submit(_fitted_new if new_only else _fitted, reg, x[sel], y[sel]))
                 used.append(int(sel.size))
                 excluded.append(int((~ok).sum()))
                 while len(pending) > jobs:  # bound the design matrices held at once
@@ -478,8 +552,11 @@ class Forecaster:
         cal_idx: npt.NDArray[np.int64],
         xg: dict[str, FloatArray] | None,
         choose: bool,
+        known: list[dict[tuple[str, bool], FloatArray]] | None = None,
     ) -> None:
         """Per-lead conformal shifts (and, with ``choose``, the blend weight) from rows ``cal_idx``.
+
+        ``known``: per lead, GBT quantiles already predicted on the window (:meth:`_fit_muted`).
 
         A window too short to calibrate every lead (fewer than 20 complete rows per quantile)
         leaves the model uncalibrated, and ``calibration["skipped"]`` says why: a short history
@@ -491,10 +568,7 @@ class Forecaster:
         per_lead = []
         rows = []
         for k in self.leads:
-            x = self.design(w, t0, cal_idx, k, xg)
-            y = ft.targets(w, cal_idx, k)
-            ok = np.isfinite(x).all(axis=1) & np.isfinite(y)
-            rows.append((x[ok], y[ok]))
+            rows.append(self._window_rows(w, t0, cal_idx, xg, k))
         short = [(k, len(y)) for k, (_, y) in zip(self.leads, rows, strict=True) if len(y) < 20 * taus.size]
         if short:
             k, n = short[0]
@@ -508,10 +582,7 @@ class Forecaster:
             n = len(y)
             entry: dict[str, Any] = {"lead": k, "rows": n}
             if choose and isinstance(reg, Blend):
-                scores = {}
-                for key, q in reg.candidates(x).items():
-                    off = conformal.conformal_shifts(y, q, taus)
-                    scores[key] = crps_quantiles(y, rearrange(q + off), self.quantiles)
+                scores = self._window_scores(reg, x, y, {} if known is None else known[a])
                 start, rain, best = min(scores, key=lambda v: scores[v])
                 reg.choose(start, best, rain_fc=rain)
                 entry["weight_gbt"] = best
@@ -525,8 +596,9 @@ class Forecaster:
                 if self._rain_fc_col is not None:
                     # does the kept GBT read the rain forecast (None: the LQR alone, which does)
                     entry["rain_fc"] = rain if best > 0 else None
+                    # "without": the muted twin of the preferred start (None: the LQR alone won)
                     with_fc = min(v for c, v in scores.items() if c[1])
-                    without = min(v for c, v in scores.items() if not c[1])
+                    without = min((v for c, v in scores.items() if not c[1]), default=None)
                     entry["crps_rain_fc_m3h"] = {"with": with_fc, "without": without}
             q = reg.predict(x)
             offsets[a] = conformal.conformal_shifts(y, q, taus)

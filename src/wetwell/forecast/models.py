@@ -340,11 +340,13 @@ class Blend:
     least-squares base and one from LightGBM's own start (``flat``, no base): on hourly
     intake with a strong daily cycle the linear base cost 4-10 % CRPS at leads of 2-24 h,
     on 2-min data it helps at short leads (``docs/forecast.md``). With ``rain_fc_col`` (the
-    design column of the rain forecast) each start also has a GBT that does not read it
-    (:attr:`GradientBoosted.muted`): a forecast of the next minutes can add more noise than
-    the gauge's last hours leave to explain. :meth:`Forecaster.fit` picks the GBT and ``w``
-    per lead on its calibration window (the candidates fitted on every k-th row of a long
-    history, ``choice_rows``) and :meth:`choose` drops what is not used, so a lead that
+    design column of the rain forecast) the start the window prefers also gets a GBT that
+    does not read it (:meth:`add_muted`, :attr:`GradientBoosted.muted`): a forecast of the
+    next minutes can add more noise than the gauge's last hours leave to explain. Only the
+    preferred start gets one: a muted GBT per start doubled the candidates' cost, and the
+    start is a choice about the daily cycle, not about rain. :meth:`Forecaster.fit` picks
+    the GBT and ``w`` per lead on its calibration window (the candidates fitted on every
+    k-th row of a long history, ``choice_rows``) and :meth:`choose` drops what is not used, so a lead that
     chose the LQR costs no tree evaluation; the kept GBT, whichever it is, is :attr:`gbt` (a
     flat one has a base of zeros, a muted one a zero slope, so it saves, loads and serves
     like any). The LQR reads every column. The mean of two sorted quantile vectors is
@@ -369,21 +371,38 @@ class Blend:
         # The GBT candidates before the choice, by (start, reads the rain forecast); a loaded
         # blend has chosen and has none.
         self.trees: dict[tuple[str, bool], GradientBoosted] = {}
+        self.params, self.n_jobs, self.seed = params, n_jobs, seed
+        self.rain_fc_col = None if rain_fc_col is None else int(rain_fc_col)
         if gbt is None:
-            no_rain = () if rain_fc_col is None else (int(rain_fc_col),)
             for start in self.STARTS:
-                for rain in (True, False) if no_rain else (True,):
-                    self.trees[(start, rain)] = GradientBoosted(
-                        quantiles,
-                        params,
-                        n_jobs=n_jobs,
-                        seed=seed,
-                        linear_base=start == "linear",
-                        muted=() if rain else no_rain,
-                    )
+                self.trees[(start, True)] = self._tree(start, muted=())
         self.gbt = gbt if gbt is not None else self.trees[("linear", True)]
         self.weight_gbt = float(weight_gbt)
-        self.seed = seed
+
+    def _tree(self, start: str, muted: tuple[int, ...]) -> GradientBoosted:
+        return GradientBoosted(
+            self.quantiles,
+            self.params,
+            n_jobs=self.n_jobs,
+            seed=self.seed,
+            linear_base=start == "linear",
+            muted=muted,
+        )
+
+    def add_muted(self, start: str) -> GradientBoosted:
+        """A candidate GBT of ``start`` that does not read the rain forecast (unfitted; :meth:`fit_new`)."""
+        if self.rain_fc_col is None or not self.trees:
+            raise ModelError(
+                "auto: a GBT without the rain forecast needs rain_fc among the features, before the choice"
+            )
+        tree = self.trees[(start, False)] = self._tree(start, muted=(self.rain_fc_col,))
+        return tree
+
+    def fit_new(self, x: FloatArray, y: FloatArray) -> None:
+        """Fit the candidates added since :meth:`fit` (:meth:`add_muted`); the fitted ones stay."""
+        for tree in self.trees.values():
+            if not tree.boosters:
+                tree.fit(x, y)
 
     def fit(self, x: FloatArray, y: FloatArray) -> None:
         """Fit every member still in the blend (all candidates before :meth:`choose`)."""
@@ -398,16 +417,22 @@ class Blend:
                 sel = np.sort(np.random.default_rng(self.seed).choice(sel, size=LQR_MAX_ROWS, replace=False))
             self.lqr.fit(x[sel], y[sel])
 
-    def candidates(self, x: FloatArray) -> dict[tuple[str, bool, float], FloatArray]:
+    def candidates(
+        self, x: FloatArray, known: dict[tuple[str, bool], FloatArray] | None = None
+    ) -> dict[tuple[str, bool, float], FloatArray]:
         """Quantiles ``(n, n_quantiles)`` of every (GBT start, reads rain_fc, weight) choice on rows ``x``.
 
         Keys ``("linear" | "flat", rain_fc, w)``; the LQR alone (w = 0) appears once, as
-        ``("linear", True, 0)``.
+        ``("linear", True, 0)``. ``known``: GBT quantiles already predicted on these rows, by
+        (start, reads rain_fc), not predicted again (filled with the ones predicted here).
         """
         lq = self.lqr.predict(x)
         out: dict[tuple[str, bool, float], FloatArray] = {}
-        for (start, rain), tree in self.trees.items():
-            g = tree.predict(x)
+        known = {} if known is None else known
+        for key, tree in self.trees.items():
+            if key not in known:
+                known[key] = tree.predict(x)
+            g, (start, rain) = known[key], key
             for w in BLEND_WEIGHTS:
                 if w > 0.0 or (start, rain) == ("linear", True):
                     out[(start, rain, w)] = self.mix(g, lq, w)

@@ -10,11 +10,22 @@ from their recorded levels — on the learned emulator and on the virtual statio
 run once on both for the reference. A job's figures are cached in its folder
 (``physics_eval.json``). The table gives, per setting, the median and [q25, q75] across seeds;
 the figure the deterministic evaluations during training (``curves.csv``), one line per seed.
+
+The sweep's folder lives outside git and does not outlast the machine, while the ablation
+takes longer than one session: every evaluated job is also archived in git
+(``--archive``, default ``experiments/repro23/results/jobs/<job id>.json``: its figures, its
+evaluation curve, its ``job.json`` and ``result.json``, and a fingerprint of the data and
+emulator it trained on). The table and the figure are made from the archive, so jobs of
+earlier sessions stay in them; a job whose data fingerprint differs from the current data's
+is left out and named. ``--restore`` writes the archived jobs' ``job.json`` and
+``result.json`` back into the sweep folder, so a re-run of the sweep skips them (the job id
+holds absolute paths: it matches when the data folder is at the same place).
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import time
 from pathlib import Path
@@ -40,6 +51,79 @@ KEEP = ("alarm_records", "alarm_events", "energy_mwh", "level_mean_m", "level_st
 COLS = (*KEEP, "episodes_with_alarm")
 CACHE = "physics_eval.json"
 SIDES = ("emulator", "physics")
+
+
+ARCHIVE = Path(__file__).parent / "results" / "jobs"
+
+
+def data_fingerprint(data: Path, emulator: Path) -> str:
+    """SHA-256 (16 hex) of the values the agents train on: episodes, episode forecasts, emulator model."""
+    h = hashlib.sha256()
+    for name in ("episodes.parquet", "forecasts.parquet"):
+        frame = pd.read_parquet(data / name)
+        h.update(name.encode())
+        h.update(pd.util.hash_pandas_object(frame, index=True).to_numpy().tobytes())
+    for name in ("model.json", "outflow.lgb.txt"):
+        path = emulator / name
+        if path.is_file():
+            h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def archive_job(folder: Path, doc: dict[str, Any], fingerprint: str, archive: Path) -> Path:
+    """``archive/<job id>.json``: the job's figures, evaluation curve, job and result documents."""
+    cv = pd.read_csv(folder / "run" / "curves.csv").dropna(subset=["eval_alarms"])
+    curve = {
+        c: cv[c].tolist()
+        for c in ("iteration", "eval_reward", "eval_alarms", "eval_energy_kwh")
+        if c in cv.columns
+    }
+    record = {
+        **doc,
+        "data_fingerprint": fingerprint,
+        "curve": curve,
+        "job_json": json.loads((folder / "job.json").read_text()),
+        "result_json": json.loads((folder / "result.json").read_text()),
+    }
+    archive.mkdir(parents=True, exist_ok=True)
+    path = archive / f"{doc['job_id']}.json"
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(record, indent=1) + "\n")
+    tmp.replace(path)
+    return path
+
+
+def read_archive(archive: Path, fingerprint: str) -> tuple[list[dict[str, Any]], list[str]]:
+    """The archived jobs trained on data of ``fingerprint``, one per (setting, seed); the others named."""
+    docs: dict[tuple[str, int], dict[str, Any]] = {}
+    left_out = []
+    for path in sorted(archive.glob("*.json")) if archive.is_dir() else []:
+        d = json.loads(path.read_text())
+        if d.get("data_fingerprint") != fingerprint:
+            left_out.append(
+                f"{path.name} ({d.get('setting')}, seed {d.get('seed')}): other data {d.get('data_fingerprint')}"
+            )
+            continue
+        key = (d["setting"], int(d["seed"]))
+        if key in docs:
+            left_out.append(f"{path.name}: a second job of {key} (kept {docs[key]['job_id']})")
+            continue
+        docs[key] = d
+    return list(docs.values()), left_out
+
+
+def restore(archive: Path, sweep: Path, fingerprint: str) -> int:
+    """Write archived jobs' job.json and result.json into ``sweep/jobs/<id>/`` where missing."""
+    n = 0
+    for d in read_archive(archive, fingerprint)[0]:
+        folder = sweep / "jobs" / d["job_id"]
+        if (folder / "result.json").is_file():
+            continue
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "job.json").write_text(json.dumps(d["job_json"], indent=1) + "\n")
+        (folder / "result.json").write_text(json.dumps(d["result_json"], indent=1) + "\n")
+        n += 1
+    return n
 
 
 def run_both(
@@ -142,15 +226,15 @@ def table(docs: list[dict[str, Any]], rules: dict[str, Any], order: list[str]) -
         "| setting | seeds | emulator: alarm records | emulator: episodes with an alarm | emulator: MWh "
         "| emulator: level [m] | emulator: starts/day | physics: alarm records | physics: episodes with an alarm "
         "| physics: MWh | physics vs rules | physics: starts/day "
-        "| training tail (raw, emulator): alarm records q50 / MWh q50 |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| raw final (emulator): alarm records / MWh | training tail (raw, emulator): alarm records q50 / MWh q50 |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     r_e, r_p = rules["emulator"], rules["physics"]
     rows.append(
         f"| rules | – | {r_e['alarm_records']} | {r_e['episodes_with_alarm']} of {r_e['episodes']} | "
         f"{r_e['energy_mwh']:.1f} | {r_e['level_mean_m']:.2f} | {r_e['starts_per_day']:.1f} | "
         f"{r_p['alarm_records']} | {r_p['episodes_with_alarm']} of {r_p['episodes']} | {r_p['energy_mwh']:.1f} | – | "
-        f"{r_p['starts_per_day']:.1f} | – |"
+        f"{r_p['starts_per_day']:.1f} | – | – |"
     )
     by = {s: [d for d in docs if d["setting"] == s] for s in order}
     for s, ds in by.items():
@@ -161,12 +245,15 @@ def table(docs: list[dict[str, Any]], rules: dict[str, Any], order: list[str]) -
         vs = [100.0 * (x / r_p["energy_mwh"] - 1.0) for x in p["energy_mwh"]]
         tail_a = [d["tail"]["alarms_q50"] for d in ds]
         tail_e = [d["tail"]["energy_kwh_q50"] / 1000.0 for d in ds]
+        raw_a = [d["raw_final_emulator"]["alarms"] for d in ds]
+        raw_e = [d["raw_final_emulator"]["energy_kwh"] / 1000.0 for d in ds]
         rows.append(
             f"| {s} | {len(ds)} | {cell(e['alarm_records'], '.0f')} | {cell(e['episodes_with_alarm'], '.1f')} | "
             f"{cell(e['energy_mwh'], '.1f')} | {cell(e['level_mean_m'], '.2f')} | {cell(e['starts_per_day'], '.1f')} | "
             f"{cell(p['alarm_records'], '.0f')} | {cell(p['episodes_with_alarm'], '.1f')} | "
             f"{cell(p['energy_mwh'], '.1f')} | {cell(vs, '+.1f')} % | "
-            f"{cell(p['starts_per_day'], '.1f')} | {cell(tail_a, '.0f')} / {cell(tail_e, '.1f')} |"
+            f"{cell(p['starts_per_day'], '.1f')} | {cell(raw_a, '.0f')} / {cell(raw_e, '.1f')} | "
+            f"{cell(tail_a, '.0f')} / {cell(tail_e, '.1f')} |"
         )
     return "\n".join(rows) + "\n"
 
@@ -199,7 +286,7 @@ PANELS = (
 )
 
 
-def curves_figure(sweep: Path, docs: list[dict[str, Any]], rules: dict[str, Any], path: Path) -> Path:
+def curves_figure(docs: list[dict[str, Any]], rules: dict[str, Any], path: Path) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -211,9 +298,7 @@ def curves_figure(sweep: Path, docs: list[dict[str, Any]], rules: dict[str, Any]
         for c, s in enumerate(settings):
             first = True
             for d in (d for d in docs if d["setting"] == s):
-                cv = pd.read_csv(sweep / "jobs" / d["job_id"] / "run" / "curves.csv").dropna(
-                    subset=["eval_alarms"]
-                )
+                cv = pd.DataFrame(d["curve"])
                 kw = {"color": colors[c], "lw": 1.0, "alpha": 0.85, "label": s if first else None}
                 axes[0, j].plot(cv["iteration"], cv["eval_alarms"], **kw)
                 axes[1, j].plot(cv["iteration"], cv["eval_energy_kwh"] / 1000.0, **kw)
@@ -228,6 +313,7 @@ def curves_figure(sweep: Path, docs: list[dict[str, Any]], rules: dict[str, Any]
     axes[0, 0].set_ylabel("alarm records (test, emulator, raw)")
     axes[1, 0].set_ylabel("energy [MWh] (test, emulator, raw)")
     axes[0, 0].set_yscale("symlog", linthresh=10)
+    axes[0, 0].set_ylim(bottom=0)  # counts: no negative half
     fig.suptitle(
         "deterministic evaluations during training; dotted: today's rules; one line per seed", fontsize=9
     )
@@ -244,11 +330,30 @@ def main() -> None:
     ap.add_argument("--data", type=Path, default=None, help="default: the jobs' own data folder")
     ap.add_argument("--table", type=Path, default=None)
     ap.add_argument("--figure", type=Path, default=None)
+    ap.add_argument("--emulator", type=Path, default=None, help="default: the jobs' own emulator folder")
+    ap.add_argument("--archive", type=Path, default=ARCHIVE, help="where evaluated jobs are kept in git")
+    ap.add_argument(
+        "--restore", action="store_true", help="put the archived jobs back into --sweep, then stop"
+    )
     args = ap.parse_args()
-    folders = sorted(p for p in (args.sweep / "jobs").iterdir() if (p / "result.json").is_file())
-    first = json.loads((folders[0] / "job.json").read_text())["config"]
+    jobs_dir = args.sweep / "jobs"
+    folders = (
+        sorted(p for p in jobs_dir.iterdir() if (p / "result.json").is_file()) if jobs_dir.is_dir() else []
+    )
+    if args.data is None or args.emulator is None:
+        if not folders:
+            raise SystemExit(
+                f"{jobs_dir}: no finished job to read the data folder from; give --data and --emulator"
+            )
+        first = json.loads((folders[0] / "job.json").read_text())["config"]
     data = args.data or Path(first["data"])
-    emulator = load_emulator(first["emulator"])
+    emulator_dir = args.emulator or Path(first["emulator"])
+    fingerprint = data_fingerprint(data, emulator_dir)
+    print(f"data {data}, emulator {emulator_dir}: fingerprint {fingerprint}", flush=True)
+    if args.restore:
+        print(f"restored {restore(args.archive, args.sweep, fingerprint)} archived jobs into {jobs_dir}")
+        return
+    emulator = load_emulator(emulator_dir)
     station = emulator.station
     limits, _ = deployed_limits(station)
     episodes = {v: load_test_episodes(data, station, [v]) for v in ("none", "probabilistic", "perfect")}
@@ -258,17 +363,21 @@ def main() -> None:
     else:
         rules = run_both(station, emulator, episodes["none"], RuleController, None)
         rules_path.write_text(json.dumps(rules, indent=1) + "\n")
-    docs = []
     for f in folders:
-        d = evaluate_job(f, station, emulator, episodes, limits)
-        if d is not None:
-            docs.append(d)
+        if (f / "run" / "curves.csv").is_file() and not (args.archive / f"{f.name}.json").is_file():
+            d = evaluate_job(f, station, emulator, episodes, limits)
+            if d is None:
+                continue
+            archive_job(f, d, fingerprint, args.archive)
             print(
                 f"{d['setting']} seed {d['seed']}: emulator {d['emulator']['alarm_records']} alarm records, "
                 f"{d['emulator']['energy_mwh']:.1f} MWh; physics {d['physics']['alarm_records']}, "
                 f"{d['physics']['energy_mwh']:.1f} MWh",
                 flush=True,
             )
+    docs, left_out = read_archive(args.archive, fingerprint)
+    for line in left_out:
+        print(f"left out: {line}", flush=True)
     order = list(dict.fromkeys(s for _, ss in PANELS for s in ss))
     order += sorted({d["setting"] for d in docs} - set(order))
     md = table(docs, rules, order)
@@ -280,7 +389,7 @@ def main() -> None:
             json.dumps({"rules": rules, "jobs": docs}, indent=1) + "\n"
         )
     if args.figure is not None:
-        curves_figure(args.sweep, docs, rules, args.figure)
+        curves_figure(docs, rules, args.figure)
 
 
 if __name__ == "__main__":

@@ -233,3 +233,49 @@ def test_a_gbt_saved_before_the_rain_choice_reads_every_column(tmp_path: Path) -
     np.testing.assert_allclose(
         g.predict_one(w[-g.history_steps :], t[-1]), f.predict_one(w[-f.history_steps :], t[-1])
     )
+
+
+def test_the_twin_without_the_rain_forecast_learns_from_the_rows_of_its_start(
+    wet: tuple[pd.Series, pd.DataFrame], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With ``max_rows`` drawing a subsample per lead, the twin that does not read the rain forecast
+    is fitted on the very rows (targets and every other column) its rain-reading start was fitted on:
+    the choice between them compares the inputs, not two draws of rows."""
+    from wetwell.forecast.models import GradientBoosted
+
+    fits: list[tuple[tuple[int, ...], np.ndarray, np.ndarray]] = []
+    real_fit = GradientBoosted.fit
+
+    def recording_fit(self: GradientBoosted, x: np.ndarray, y: np.ndarray) -> None:
+        fits.append((self.muted, x.copy(), y.copy()))
+        real_fit(self, x, y)
+
+    monkeypatch.setattr(GradientBoosted, "fit", recording_fit)
+    s, rain = wet
+    feats = (*ft.all_features(3), "rain_1h", "rain_12h", "rain_fc")
+    col = feats.index("rain_fc")
+    f = Forecaster(
+        "auto",
+        horizon=4,
+        quantiles=(0.1, 0.5, 0.9),
+        n_lags=3,
+        features=feats,
+        n_jobs=1,
+        params={"n_estimators": 30},
+        calibration_frac=0.3,
+        max_rows=400,
+    ).fit(s, exog=rain)
+    # the fits in order: two candidates per lead reading the rain forecast, then the twins, then
+    # the chosen members on every row
+    h = 4
+    n_twins = sum(any("no_rain" in c for c in e["crps_by_choice_m3h"]) for e in f.calibration["per_lead"])
+    assert n_twins > 0, "the case should fit at least one twin"
+    reading = [(x, y) for muted, x, y in fits[: 2 * h]]
+    assert not any(muted for muted, _, _ in fits[: 2 * h])
+    twins = [(x, y) for muted, x, y in fits[2 * h : 2 * h + n_twins]]
+    assert all(muted == (col,) for muted, _, _ in fits[2 * h : 2 * h + n_twins])
+    for x, y in twins:  # the column is zeroed inside the twin's fit (GradientBoosted.muted)
+        assert len(y) == 400
+        assert any(np.array_equal(yr, y) and np.array_equal(xr, x) for xr, yr in reading), (
+            "a twin was fitted on rows no rain-reading candidate saw"
+        )

@@ -356,3 +356,27 @@ def test_the_guard_keeps_an_under_pumping_policy_out_of_the_alarm_band(station: 
     assert level.min() > station.levels.band_low_m  # and flat out never empties the well
     # Handing the rising tank to the rules' shadow state instead runs into the alarm band.
     assert (_under_pumping_run(station, "fallback") > alarm).sum() > 0
+
+
+def test_the_guard_acts_before_a_step_can_carry_the_level_past_the_alarm(station: Station) -> None:
+    """A storm's intake against a policy that pumps far too little raises the level more in one
+    step than the guard's margin below the alarm level; the guard looks a step ahead at the last
+    step's rise, so the plant's own level log never ends a step above the alarm level."""
+    from wetwell.station.plant import VirtualStation
+    from wetwell.station.simulate import run_closed_loop
+
+    n_steps = 60
+    sup = SafetySupervisor(Fixed(frac(0.0, 0.2, 0.0, 0.2, 0.0)), RuleController(), SafetyLimits())
+    traj = run_closed_loop(
+        VirtualStation(station),
+        sup,
+        np.full(n_steps, 14_000.0),
+        np.ones((n_steps, station.n_pumps), dtype=bool),
+        6.6,
+    )
+    level = np.concatenate([[6.6], traj["level_m"].to_numpy()])
+    margin = station.levels.alarm_m - SafetyLimits().guard_m(station)
+    # the case is one a guard on the level alone cannot hold: the policy's steps rise by more
+    assert np.diff(level).max() > margin
+    assert level.max() > SafetyLimits().guard_m(station) - SafetyLimits().guard_release_m  # it was reached
+    assert (level > station.levels.alarm_m).sum() == 0

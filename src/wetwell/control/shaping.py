@@ -159,11 +159,15 @@ def step_down_frac(
 class LevelGuards:
     """The supervisor's two level guards for ``n`` slots, with their hysteresis.
 
-    High guard: on at or above ``limits.guard_m(station)``, off below it less
-    ``guard_release_m``. Low guard: on when the level, or the level one step ahead at the last
-    step's rate of fall (a tank at full power falls further in a step than any fixed margin),
+    High guard: on when the level, or the level one step ahead at the last step's rate of
+    rise, is at or above ``limits.guard_m(station)``; off below it less ``guard_release_m``.
+    Low guard: on when the level, or the level one step ahead at the last step's rate of fall,
     is at or below ``limits.low_guard_m(station)``; off above it plus ``guard_release_m``.
-    A non-finite level keeps a slot's guards (and its last level) as they were.
+    Both look a step ahead because a tank can move further in one step than any fixed margin:
+    a storm's intake against a policy that pumps too little raised the level 0.28 m in a
+    2-min step of the default station, past a guard 0.2 m below the alarm level that saw
+    only the level (``docs/service.md``). A non-finite level keeps a slot's guards (and its
+    last level) as they were.
     """
 
     def __init__(self, station: Station, limits: SafetyLimits, n: int = 1) -> None:
@@ -183,17 +187,19 @@ class LevelGuards:
         """Step the guards on this step's level [m] (n,)."""
         lvl = np.broadcast_to(np.asarray(level_m, dtype=float), self.high.shape)
         fin = np.isfinite(lvl)
+        change_m = lvl - self.prev_level_m
+        known = np.isfinite(change_m)
+        rise_ahead_m = np.where(known, lvl + np.maximum(change_m, 0.0), lvl)
+        fall_ahead_m = np.where(known, lvl + np.minimum(change_m, 0.0), lvl)
         self.high = np.where(
-            fin & (lvl >= self.guard_m),
+            fin & (rise_ahead_m >= self.guard_m),
             True,
             np.where(fin & (lvl < self.guard_m - self.release_m), False, self.high),
         )
-        fall_m = lvl - self.prev_level_m
-        ahead_m = np.where(np.isfinite(fall_m), lvl + np.minimum(fall_m, 0.0), lvl)
         self.low = np.where(
-            fin & (ahead_m <= self.low_m),
+            fin & (fall_ahead_m <= self.low_m),
             True,
-            np.where(fin & (ahead_m > self.low_m + self.release_m), False, self.low),
+            np.where(fin & (fall_ahead_m > self.low_m + self.release_m), False, self.low),
         )
         self.prev_level_m = np.where(fin, lvl, self.prev_level_m)
 

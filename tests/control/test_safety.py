@@ -360,23 +360,29 @@ def test_the_guard_keeps_an_under_pumping_policy_out_of_the_alarm_band(station: 
 
 def test_the_guard_acts_before_a_step_can_carry_the_level_past_the_alarm(station: Station) -> None:
     """A storm's intake against a policy that pumps far too little raises the level more in one
-    step than the guard's margin below the alarm level; the guard looks a step ahead at the last
-    step's rise, so the plant's own level log never ends a step above the alarm level."""
+    step than the guard's margin below the alarm level: a guard on the level alone lets it end
+    steps above the alarm level; with ``guard_look_ahead`` (the level one step ahead at the
+    last step's rise) the plant's own level log never does."""
     from wetwell.station.plant import VirtualStation
     from wetwell.station.simulate import run_closed_loop
 
-    n_steps = 60
-    sup = SafetySupervisor(Fixed(frac(0.0, 0.2, 0.0, 0.2, 0.0)), RuleController(), SafetyLimits())
-    traj = run_closed_loop(
-        VirtualStation(station),
-        sup,
-        np.full(n_steps, 14_000.0),
-        np.ones((n_steps, station.n_pumps), dtype=bool),
-        6.6,
-    )
-    level = np.concatenate([[6.6], traj["level_m"].to_numpy()])
-    margin = station.levels.alarm_m - SafetyLimits().guard_m(station)
+    def run(limits: SafetyLimits) -> np.ndarray:
+        n_steps = 60
+        sup = SafetySupervisor(Fixed(frac(0.0, 0.2, 0.0, 0.2, 0.0)), RuleController(), limits)
+        traj = run_closed_loop(
+            VirtualStation(station),
+            sup,
+            np.full(n_steps, 14_000.0),
+            np.ones((n_steps, station.n_pumps), dtype=bool),
+            6.6,
+        )
+        return np.concatenate([[6.6], traj["level_m"].to_numpy()])
+
+    ahead = SafetyLimits(guard_look_ahead=True)
+    level = run(ahead)
+    margin = station.levels.alarm_m - ahead.guard_m(station)
     # the case is one a guard on the level alone cannot hold: the policy's steps rise by more
     assert np.diff(level).max() > margin
-    assert level.max() > SafetyLimits().guard_m(station) - SafetyLimits().guard_release_m  # it was reached
+    assert level.max() > ahead.guard_m(station) - ahead.guard_release_m  # it was reached
     assert (level > station.levels.alarm_m).sum() == 0
+    assert (run(SafetyLimits()) > station.levels.alarm_m).sum() > 0  # the default reads the level alone

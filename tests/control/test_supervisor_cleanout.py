@@ -181,13 +181,9 @@ def _decisions(name: str) -> dict[str, list]:
 
 @pytest.mark.parametrize("name", ["default.yaml", "default_motors.yaml"])
 def test_a_station_without_cleanout_is_unchanged(name: str) -> None:
-    """The decisions of a fixed run equal those the supervisor made before it ran clean-outs.
-
-    The reference was written by this module's ``_decisions`` at commit e55180b (the all-on
-    guard that hands back as it releases, before clean-outs), and written again when the high
-    guard began to look a step ahead at the last step's rise: that change alone moved the
-    decisions of 165 of the 540 steps on ``default`` (guard steps 29 → 148) and 291 on
-    ``default_motors`` (134 → 218), where the old guard let this jittery policy reach 7.29 m."""
+    """The decisions of a fixed run equal those the supervisor made before it ran clean-outs
+    (the reference was written by this module's ``_decisions`` at commit e55180b: the supervisor
+    with its all-on guard that hands back as it releases, before it ran clean-outs)."""
     ref = json.loads(REFERENCE.read_text())[name]
     now = _decisions(name)
     assert now["fallback"] == ref["fallback"] and any(ref["fallback"])  # the guards are exercised

@@ -57,6 +57,11 @@ class SafetyLimits(BaseModel):
         ge=0,
         description="at or below levels.band_low_m + this [m] the fallback takes over and the pumps step down",
     )
+    guard_look_ahead: bool = Field(
+        default=False,
+        description="the high-level guard also acts when the level one step ahead at the last step's "
+        "rise reaches guard_level_m (off: on the level alone); see docs/service.md for what it costs",
+    )
     guard_action: Literal["all_on", "fallback"] = Field(
         default="all_on",
         description="what the high-level guard sends: every online pump at full speed (all_on) or "
@@ -159,21 +164,23 @@ def step_down_frac(
 class LevelGuards:
     """The supervisor's two level guards for ``n`` slots, with their hysteresis.
 
-    High guard: on when the level, or the level one step ahead at the last step's rate of
-    rise, is at or above ``limits.guard_m(station)``; off below it less ``guard_release_m``.
-    Low guard: on when the level, or the level one step ahead at the last step's rate of fall,
-    is at or below ``limits.low_guard_m(station)``; off above it plus ``guard_release_m``.
-    Both look a step ahead because a tank can move further in one step than any fixed margin:
-    a storm's intake against a policy that pumps too little raised the level 0.28 m in a
-    2-min step of the default station, past a guard 0.2 m below the alarm level that saw
-    only the level (``docs/service.md``). A non-finite level keeps a slot's guards (and its
-    last level) as they were.
+    High guard: on at or above ``limits.guard_m(station)`` — or, with ``guard_look_ahead``,
+    when the level one step ahead at the last step's rate of rise is — off below it less
+    ``guard_release_m``. Low guard: on when the level, or the level one step ahead at the last
+    step's rate of fall, is at or below ``limits.low_guard_m(station)``; off above it plus
+    ``guard_release_m``. A tank can move further in one step than any fixed margin: a storm's
+    intake against a policy that pumps too little raised the default station's level 0.28 m
+    in a 2-min step, past a guard 0.2 m below the alarm level that reads the level alone; the
+    look-ahead on the rise stops that, but also takes over from a controller that fills fast
+    and would stop in time (MPC, ``docs/service.md``), so it is opt-in. A non-finite level
+    keeps a slot's guards (and its last level) as they were.
     """
 
     def __init__(self, station: Station, limits: SafetyLimits, n: int = 1) -> None:
         self.guard_m = limits.guard_m(station)
         self.low_m = limits.low_guard_m(station)
         self.release_m = limits.guard_release_m
+        self.look_ahead = limits.guard_look_ahead
         self.high = np.zeros(n, dtype=bool)
         self.low = np.zeros(n, dtype=bool)
         self.prev_level_m = np.full(n, math.nan)
@@ -189,7 +196,7 @@ class LevelGuards:
         fin = np.isfinite(lvl)
         change_m = lvl - self.prev_level_m
         known = np.isfinite(change_m)
-        rise_ahead_m = np.where(known, lvl + np.maximum(change_m, 0.0), lvl)
+        rise_ahead_m = np.where(known & self.look_ahead, lvl + np.maximum(change_m, 0.0), lvl)
         fall_ahead_m = np.where(known, lvl + np.minimum(change_m, 0.0), lvl)
         self.high = np.where(
             fin & (rise_ahead_m >= self.guard_m),

@@ -26,6 +26,15 @@ def wet() -> tuple[pd.Series, pd.DataFrame]:
     )
 
 
+RAIN_FEATS = (*ft.all_features(3), "rain_1h", "rain_12h", "rain_fc")
+
+
+def small_forecaster(kind: str, **kw: object) -> Forecaster:
+    """A 4-lead forecaster of three quantiles on every rain input, small trees (tests' size)."""
+    args: dict = {"horizon": 4, "quantiles": (0.1, 0.5, 0.9), "n_lags": 3, "features": RAIN_FEATS}
+    return Forecaster(kind, **{**args, "params": {"n_estimators": 30}, **kw})
+
+
 def test_rain_sums_match_a_loop_and_look_only_backward() -> None:
     rng = np.random.default_rng(0)
     n, step_s = 300, 900.0
@@ -95,17 +104,7 @@ def test_predict_one_with_rain_equals_the_batch_path(
     wet: tuple[pd.Series, pd.DataFrame], tmp_path: Path
 ) -> None:
     s, rain = wet
-    feats = (*ft.all_features(3), "rain_1h", "rain_12h", "rain_fc")
-    f = Forecaster(
-        "gbt",
-        horizon=4,
-        quantiles=(0.1, 0.5, 0.9),
-        n_lags=3,
-        features=feats,
-        n_jobs=1,
-        params={"n_estimators": 30},
-        calibration_frac=0.2,
-    ).fit(s, exog=rain)
+    f = small_forecaster("gbt", n_jobs=1, calibration_frac=0.2).fit(s, exog=rain)
     f.save(tmp_path / "m")
     f = load_forecaster(tmp_path / "m")
     w, r, fc = s.to_numpy(), rain["rain_mm_h"].to_numpy(), rain["rain_fc_mm_h"].to_numpy()
@@ -164,17 +163,8 @@ def test_auto_chooses_the_rain_forecast_per_lead_and_serves_it(
     from wetwell.forecast.models import Blend
 
     s, rain = wet
-    feats = (*ft.all_features(3), "rain_1h", "rain_12h", "rain_fc")
-    f = Forecaster(
-        "auto",
-        horizon=4,
-        quantiles=(0.1, 0.5, 0.9),
-        n_lags=3,
-        features=feats,
-        n_jobs=2,
-        params={"n_estimators": 30},
-        calibration_frac=0.3,
-    ).fit(s, exog=rain)
+    feats = RAIN_FEATS
+    f = small_forecaster("auto", n_jobs=2, calibration_frac=0.3).fit(s, exog=rain)
     col = feats.index("rain_fc")
     muted_leads = 0
     for e, reg in zip(f.calibration["per_lead"], f.regressors, strict=True):
@@ -252,19 +242,8 @@ def test_the_twin_without_the_rain_forecast_learns_from_the_rows_of_its_start(
 
     monkeypatch.setattr(GradientBoosted, "fit", recording_fit)
     s, rain = wet
-    feats = (*ft.all_features(3), "rain_1h", "rain_12h", "rain_fc")
-    col = feats.index("rain_fc")
-    f = Forecaster(
-        "auto",
-        horizon=4,
-        quantiles=(0.1, 0.5, 0.9),
-        n_lags=3,
-        features=feats,
-        n_jobs=1,
-        params={"n_estimators": 30},
-        calibration_frac=0.3,
-        max_rows=400,
-    ).fit(s, exog=rain)
+    col = RAIN_FEATS.index("rain_fc")
+    f = small_forecaster("auto", n_jobs=1, calibration_frac=0.3, max_rows=400).fit(s, exog=rain)
     # the fits in order: two candidates per lead reading the rain forecast, then the twins, then
     # the chosen members on every row
     h = 4

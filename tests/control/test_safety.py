@@ -327,23 +327,33 @@ def test_level_guard_runs_every_online_pump_at_full_speed(station: Station) -> N
     assert d.fallback and int((d.command.freq_hz > 0).sum()) == 1
 
 
-def _under_pumping_run(station: Station, guard_action: str) -> np.ndarray:
-    """A policy that pumps less than a steady intake, supervised, on the virtual station's physics."""
+def _supervised_levels(
+    station: Station,
+    policy_frac: np.ndarray,
+    limits: SafetyLimits,
+    inflow_m3h: float,
+    n_steps: int,
+    start_m: float,
+) -> np.ndarray:
+    """A fixed policy under the supervisor on the virtual station's physics: the level at the end of each step."""
     from wetwell.station.plant import VirtualStation
     from wetwell.station.simulate import run_closed_loop
 
-    n_steps = 40
-    sup = SafetySupervisor(
-        Fixed(frac(0.0, 0.25, 0.27, 0.25, 0.0)), RuleController(), SafetyLimits(guard_action=guard_action)
-    )
     traj = run_closed_loop(
         VirtualStation(station),
-        sup,
-        np.full(n_steps, 8000.0),
+        SafetySupervisor(Fixed(policy_frac), RuleController(), limits),
+        np.full(n_steps, inflow_m3h),
         np.ones((n_steps, station.n_pumps), dtype=bool),
-        6.7,
+        start_m,
     )
     return traj["level_m"].to_numpy()
+
+
+def _under_pumping_run(station: Station, guard_action: str) -> np.ndarray:
+    """A policy that pumps less than a steady intake, supervised, on the virtual station's physics."""
+    return _supervised_levels(
+        station, frac(0.0, 0.25, 0.27, 0.25, 0.0), SafetyLimits(guard_action=guard_action), 8000.0, 40, 6.7
+    )
 
 
 def test_the_guard_keeps_an_under_pumping_policy_out_of_the_alarm_band(station: Station) -> None:
@@ -363,20 +373,11 @@ def test_the_guard_acts_before_a_step_can_carry_the_level_past_the_alarm(station
     step than the guard's margin below the alarm level: a guard on the level alone lets it end
     steps above the alarm level; with ``guard_look_ahead`` (the level one step ahead at the
     last step's rise) the plant's own level log never does."""
-    from wetwell.station.plant import VirtualStation
-    from wetwell.station.simulate import run_closed_loop
 
     def run(limits: SafetyLimits) -> np.ndarray:
-        n_steps = 60
-        sup = SafetySupervisor(Fixed(frac(0.0, 0.2, 0.0, 0.2, 0.0)), RuleController(), limits)
-        traj = run_closed_loop(
-            VirtualStation(station),
-            sup,
-            np.full(n_steps, 14_000.0),
-            np.ones((n_steps, station.n_pumps), dtype=bool),
-            6.6,
+        return np.concatenate(
+            [[6.6], _supervised_levels(station, frac(0.0, 0.2, 0.0, 0.2, 0.0), limits, 14_000.0, 60, 6.6)]
         )
-        return np.concatenate([[6.6], traj["level_m"].to_numpy()])
 
     ahead = SafetyLimits(guard_look_ahead=True)
     level = run(ahead)

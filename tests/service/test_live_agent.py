@@ -159,20 +159,43 @@ def _server(art: Artifacts, pki: Path, level_m: float) -> PlantServer:
 async def _lockstep(server: PlantServer, service: ControlService) -> None:
     """Run ``service`` with the served station one step ahead of it, step for step.
 
-    The station advances (and publishes) right after each service step, instead of on its
-    own clock: on a loaded 2-core machine a stall of one wall second is 20 station steps at
+    The station advances (and publishes) as the last act of each service step, instead of on
+    its own clock: on a loaded 2-core machine a stall of one wall second is 20 station steps at
     ×2400, which would test the machine's load rather than the policy. The OPC UA reads,
-    writes, validation and timestamps are the real ones.
+    writes, validation and timestamps are the real ones, so two rules keep them true:
+
+    - the publish is part of the step, so the next read sees the new state. A test task
+      polling ``steps_done`` can lose the race to that read, which then sees the state of a
+      step before, aged by the policy's compute time × 2400: over 0.15 s of MPC replanning is
+      a "stale" level (360 s);
+    - two publishes are at least one step of wall time (``step_s / speedup``) apart. The
+      readings' source times are wall times × speedup, and a service catching up after a slow
+      step would otherwise read steps a few ms apart: 120 s of level change in a few seconds,
+      an implausible rate.
+
+    Either way the validator holds the last valid level and the supervisor acts on it: a CI
+    run of the MPC test held 7.05 m with every pump on (before these rules).
     """
-    task = asyncio.create_task(service.run())
-    seen = 0
-    while not task.done():
-        if service.steps_done > seen:
-            seen = service.steps_done
-            server.advance()
-            await server._publish()  # the server's own publishing of the new state
-        await asyncio.sleep(0.001)
-    await task
+    one_step = service._step
+    loop = asyncio.get_running_loop()
+    period_s = server.station.step_s / SPEEDUP
+    last_publish = loop.time()
+
+    async def step_then_station(step: int) -> None:
+        nonlocal last_publish
+        await one_step(step)
+        wait_s = last_publish + period_s - loop.time()
+        if wait_s > 0:
+            await asyncio.sleep(wait_s)
+        server.advance()
+        await server._publish()  # the server's own publishing of the new state
+        last_publish = loop.time()
+
+    service._step = step_then_station  # type: ignore[method-assign]
+    try:
+        await service.run()
+    finally:
+        service._step = one_step  # type: ignore[method-assign]
 
 
 def test_the_policy_artifact_states_its_forecast_rows(artifacts: Artifacts) -> None:
@@ -302,6 +325,7 @@ def test_mpc_runs_the_station_through_the_service(
     got = rows(db)
     assert len(got) == steps
     share = sum(not r["fallback"] for r in got) / steps
+    print("SHARE", share, Counter(r["reason"] for r in got if r["fallback"]))
     assert share >= 0.95, Counter(r["reason"] for r in got if r["fallback"])
     state = json.loads(got[5]["state_json"])
     assert np.shape(state["forecast_m3h"]) == (3, HORIZON)  # q25/q50/q75 of the forecaster's 7

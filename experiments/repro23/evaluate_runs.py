@@ -1,7 +1,7 @@
 """Issue 23, step 2: every policy of the ablation sweep on the emulator and on the physics; table and curves.
 
     python experiments/repro23/evaluate_runs.py --sweep out/repro23-sweep \
-        --table experiments/repro23/results/ablation.md --figure docs/ppo_ablation.png
+        --table experiments/repro23/results/ablation.md --figure docs/ppo_ablation.png --docs docs/ppo.md
 
 Each finished job's final policy runs as ``wetwell evaluate`` runs an agent — under the
 ``SafetySupervisor`` with the built-in tag map's limits, on the 13 test episodes, full length,
@@ -10,6 +10,9 @@ from their recorded levels — on the learned emulator and on the virtual statio
 run once on both for the reference. A job's figures are cached in its folder
 (``physics_eval.json``). The table gives, per setting, the median and [q25, q75] across seeds;
 the figure the deterministic evaluations during training (``curves.csv``), one line per seed.
+``--docs`` writes the short table and the per-seed lines into ``docs/ppo.md`` between its
+``<!-- ablation-table -->`` and ``<!-- ablation-seeds -->`` markers (the prose around them is
+written by hand from these).
 
 The sweep's folder lives outside git and does not outlast the machine, while the ablation
 takes longer than one session: every evaluated job is also archived in git
@@ -258,6 +261,64 @@ def table(docs: list[dict[str, Any]], rules: dict[str, Any], order: list[str]) -
     return "\n".join(rows) + "\n"
 
 
+def short_table(docs: list[dict[str, Any]], rules: dict[str, Any], order: list[str]) -> str:
+    """The table of ``docs/ppo.md``: raw policies on the emulator, supervised ones on the physics."""
+    rows = [
+        "| setting | seeds | raw (emulator): alarm records | raw: MWh | raw: level [m] "
+        "| deployed (physics): alarm records | deployed: MWh | deployed: energy vs rules | deployed: starts/day |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    r_e, r_p = rules["emulator"], rules["physics"]
+    rows.append(
+        f"| rules | – | {r_e['alarm_records']:,} | {r_e['energy_mwh']:.1f} | {r_e['level_mean_m']:.2f} | "
+        f"{r_p['alarm_records']:,} | {r_p['energy_mwh']:.1f} | – | {r_p['starts_per_day']:.1f} |"
+    )
+    for s in order:
+        ds = sorted((d for d in docs if d["setting"] == s), key=lambda d: d["seed"])
+        if not ds:
+            continue
+        raw = [d["raw_final_emulator"] for d in ds]
+        p = {k: [d["physics"][k] for d in ds] for k in COLS}
+        vs = [100.0 * (x / r_p["energy_mwh"] - 1.0) for x in p["energy_mwh"]]
+        rows.append(
+            f"| {s} | {','.join(str(d['seed']) for d in ds)} | {cell([r['alarms'] for r in raw], ',.0f')} | "
+            f"{cell([r['energy_kwh'] / 1000.0 for r in raw], '.1f')} | {cell([r['level_mean_m'] for r in raw], '.2f')} | "
+            f"{cell(p['alarm_records'], ',.0f')} | {cell(p['energy_mwh'], '.1f')} | {cell(vs, '+.1f')} % | "
+            f"{cell(p['starts_per_day'], '.1f')} |"
+        )
+    return "\n".join(rows) + "\n"
+
+
+def seed_lines(docs: list[dict[str, Any]], rules: dict[str, Any], order: list[str]) -> str:
+    """One line per setting with each seed's raw alarm records and deployed energy against the rules."""
+    r_p = rules["physics"]["energy_mwh"]
+    lines = []
+    for s in order:
+        ds = sorted((d for d in docs if d["setting"] == s), key=lambda d: d["seed"])
+        if not ds:
+            continue
+        seeds = ", ".join(str(d["seed"]) for d in ds)
+        raw = ", ".join(f"{d['raw_final_emulator']['alarms']:,.0f}" for d in ds)
+        vs = ", ".join(
+            f"{100.0 * (d['physics']['energy_mwh'] / r_p - 1.0):+.1f} %".replace("-", "−") for d in ds
+        )
+        lines.append(
+            f"- *{s}* (seed{'s' if len(ds) > 1 else ''} {seeds}): raw alarm records {raw}; "
+            f"deployed energy against the rules {vs}."
+        )
+    return "\n".join(lines) + "\n"
+
+
+def fill_between(path: Path, marker: str, text: str) -> None:
+    """Replace what stands between ``<!-- marker -->`` and ``<!-- /marker -->`` in ``path``."""
+    doc = path.read_text()
+    start, end = f"<!-- {marker} -->\n", f"<!-- /{marker} -->"
+    i, j = doc.find(start), doc.find(end)
+    if i < 0 or j < i:
+        raise SystemExit(f"{path}: no {start.strip()} … {end} pair to fill; add the two markers")
+    path.write_text(doc[: i + len(start)] + text + doc[j:])
+
+
 PANELS = (
     (
         "the three agents, Appendix B",
@@ -331,6 +392,9 @@ def main() -> None:
     ap.add_argument("--table", type=Path, default=None)
     ap.add_argument("--figure", type=Path, default=None)
     ap.add_argument("--emulator", type=Path, default=None, help="default: the jobs' own emulator folder")
+    ap.add_argument(
+        "--docs", type=Path, default=None, help="fill the marked table and seed lines of this page"
+    )
     ap.add_argument("--archive", type=Path, default=ARCHIVE, help="where evaluated jobs are kept in git")
     ap.add_argument(
         "--restore", action="store_true", help="put the archived jobs back into --sweep, then stop"
@@ -390,6 +454,16 @@ def main() -> None:
         )
     if args.figure is not None:
         curves_figure(docs, rules, args.figure)
+    if args.docs is not None:
+        # the three agents under Appendix B first in the table; the probabilistic settings first in the lines
+        agents = ["none, Appendix B", "probabilistic, Appendix B", "perfect, Appendix B"]
+        fill_between(
+            args.docs, "ablation-table", short_table(docs, rules, list(dict.fromkeys(agents + order)))
+        )
+        probabilistic = [s for s in order if s.startswith("probabilistic")]
+        fill_between(
+            args.docs, "ablation-seeds", seed_lines(docs, rules, list(dict.fromkeys(probabilistic + order)))
+        )
 
 
 if __name__ == "__main__":

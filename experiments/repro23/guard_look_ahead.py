@@ -1,11 +1,12 @@
-"""Issue 23: sweep jobs deployed on the physics with the level-alone high guard and with
-``guard_look_ahead`` (the level one step ahead at the last step's rise), side by side.
+"""Issue 23: sweep jobs deployed on the physics under each ``guard_look_ahead`` of the high guard,
+side by side: ``off`` (the level alone), ``rise`` (the level one step ahead at the last step's
+rise) and ``command`` (the level the command about to be sent would leave after one step).
 
     python experiments/repro23/guard_look_ahead.py --sweep out/repro23-sweep --data out/repro23/data \\
         --emulator out/repro23/emulator --out experiments/repro23/results/guard_look_ahead.json JOB_ID ...
 
 Each job's final policy runs as ``evaluate_runs.py`` runs it (``wetwell evaluate``'s supervisor, the
-built-in tag map's limits, the 13 test episodes, full length), once per guard.
+built-in tag map's limits, the 13 test episodes, full length), once per mode.
 """
 
 from __future__ import annotations
@@ -42,8 +43,8 @@ def main() -> None:
         variant = json.loads((folder / "job.json").read_text())["config"]["forecasts"]
         policy = load_policy(folder / "run" / "policy", station)
         layout = ObsLayout.for_names(station, policy.meta.obs_names)
-        for ahead in (False, True):
-            limits = base.model_copy(update={"guard_look_ahead": ahead})
+        for mode in ("off", "rise", "command"):
+            limits = base.model_copy(update={"guard_look_ahead": mode})
             runs = [
                 run_episode(
                     VirtualStation(station),
@@ -54,8 +55,8 @@ def main() -> None:
                 for ep in episodes
             ]
             f = figures(station, runs)
-            out[f"{job} look_ahead={ahead}"] = {k: f[k] for k in KEEP}
-            print(job, ahead, out[f"{job} look_ahead={ahead}"], flush=True)
+            out[f"{job} guard_look_ahead={mode}"] = {k: f[k] for k in KEEP}
+            print(job, mode, out[f"{job} guard_look_ahead={mode}"], flush=True)
     args.out.write_text(json.dumps(out, indent=1) + "\n")
 
 

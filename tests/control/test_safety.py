@@ -368,18 +368,22 @@ def test_the_guard_keeps_an_under_pumping_policy_out_of_the_alarm_band(station: 
     assert (_under_pumping_run(station, "fallback") > alarm).sum() > 0
 
 
-def test_the_guard_acts_before_a_step_can_carry_the_level_past_the_alarm(station: Station) -> None:
+@pytest.mark.parametrize("look_ahead", ["rise", "command"])
+def test_the_guard_acts_before_a_step_can_carry_the_level_past_the_alarm(
+    station: Station, look_ahead: str
+) -> None:
     """A storm's intake against a policy that pumps far too little raises the level more in one
     step than the guard's margin below the alarm level: a guard on the level alone lets it end
-    steps above the alarm level; with ``guard_look_ahead`` (the level one step ahead at the
-    last step's rise) the plant's own level log never does."""
+    steps above the alarm level; with ``guard_look_ahead`` (``rise``: the level one step ahead at
+    the last step's rise; ``command``: the level the policy's command would leave) the plant's
+    own level log never does."""
 
     def run(limits: SafetyLimits) -> np.ndarray:
         return np.concatenate(
             [[6.6], _supervised_levels(station, frac(0.0, 0.2, 0.0, 0.2, 0.0), limits, 14_000.0, 60, 6.6)]
         )
 
-    ahead = SafetyLimits(guard_look_ahead=True)
+    ahead = SafetyLimits(guard_look_ahead=look_ahead)
     level = run(ahead)
     margin = station.levels.alarm_m - ahead.guard_m(station)
     # the case is one a guard on the level alone cannot hold: the policy's steps rise by more
@@ -387,3 +391,65 @@ def test_the_guard_acts_before_a_step_can_carry_the_level_past_the_alarm(station
     assert level.max() > ahead.guard_m(station) - ahead.guard_release_m  # it was reached
     assert (level > station.levels.alarm_m).sum() == 0
     assert (run(SafetyLimits()) > station.levels.alarm_m).sum() > 0  # the default reads the level alone
+
+
+class FillThenEmpty:
+    """Pumps little until the level reaches ``top_m``, then every pump flat out down to 6 m: a
+    controller that lets a storm fill the tank fast and stops it in time (as MPC does)."""
+
+    def __init__(self, n_pumps: int, top_m: float) -> None:
+        self.n, self.top_m, self.emptying = n_pumps, top_m, False
+
+    def reset(self, station: Station) -> None:
+        self.emptying = False
+
+    def act(self, obs: Observation) -> PumpCommand:
+        if obs.level_m >= self.top_m:
+            self.emptying = True
+        elif obs.level_m < 6.0:
+            self.emptying = False
+        low = np.zeros(self.n)
+        low[1::2] = 0.2
+        return PumpCommand(power_frac=np.ones(self.n) if self.emptying else low)
+
+
+def test_the_look_ahead_on_the_command_leaves_a_controller_that_answers_the_rise_in_charge(
+    station: Station,
+) -> None:
+    """The same storm against a controller that fills the tank fast and turns every pump on at
+    6.8 m: the look-ahead on the last rise takes it over while it is already pumping the tank
+    down; the look-ahead on its command does not, and neither lets a step end above the alarm."""
+    from wetwell.station.plant import VirtualStation
+    from wetwell.station.simulate import run_closed_loop
+
+    def run(look_ahead: str) -> tuple[np.ndarray, int]:
+        sup = SafetySupervisor(
+            FillThenEmpty(station.n_pumps, 6.8), RuleController(), SafetyLimits(guard_look_ahead=look_ahead)
+        )
+        taken: list[bool] = []
+
+        class Recorded:
+            def reset(self, s: Station) -> None:
+                sup.reset(s)
+
+            def act(self, obs: Observation) -> PumpCommand:
+                d = sup.decide(obs)
+                taken.append(d.fallback)
+                return d.command
+
+        n = 60
+        traj = run_closed_loop(
+            VirtualStation(station),
+            Recorded(),
+            np.full(n, 14_000.0),
+            np.ones((n, station.n_pumps), dtype=bool),
+            6.0,
+        )
+        return traj["level_m"].to_numpy(), sum(taken)
+
+    rise_levels, rise_taken = run("rise")
+    command_levels, command_taken = run("command")
+    assert command_levels.max() > 6.8  # the controller's own turn to pump down was reached
+    assert (rise_levels > station.levels.alarm_m).sum() == 0
+    assert (command_levels > station.levels.alarm_m).sum() == 0
+    assert command_taken * 3 <= rise_taken, (command_taken, rise_taken)

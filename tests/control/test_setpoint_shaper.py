@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from wetwell.config import Station, load_station
@@ -80,7 +80,11 @@ def sequences(
     limits = SafetyLimits(
         max_delta_frac=draw(st.sampled_from([0.1, 0.15, 0.3, 0.5, 1.0])),
         guard_action=draw(st.sampled_from(["all_on", "fallback"])),
+        guard_look_ahead=draw(st.sampled_from(["off", "rise", "command"])),
     )
+    # the intake: up to what lifts an empty tank ~1.5 m in one step (storms beyond the pumps)
+    top_m3h = 1.5 * s.tank.plan_area_m2 * 3600.0 / s.step_s if s.tank.plan_area_m2 else 20_000.0
+    intake = draw(st.lists(st.floats(0, top_m3h), min_size=n_steps * n_slots, max_size=n_steps * n_slots))
     return (
         name,
         n_slots,
@@ -88,6 +92,7 @@ def sequences(
         online.reshape(shape),
         measured.reshape(shape),
         levels,
+        np.reshape(intake, (n_steps, n_slots)),
         limits,
     )
 
@@ -95,7 +100,7 @@ def sequences(
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(sequences())
 def test_the_shaper_sends_what_the_supervisor_sends(case):
-    name, n_slots, actions, online, measured, levels, limits = case
+    name, n_slots, actions, online, measured, levels, intake, limits = case
     s = _BY_NAME[name]
     rated = np.array([p.rated_power_kw for p in s.pumps])
     sups = [SafetySupervisor(Replay(actions[:, i]), RuleController(), limits) for i in range(n_slots)]
@@ -109,7 +114,7 @@ def test_the_shaper_sends_what_the_supervisor_sends(case):
             Observation(
                 step=t,
                 level_m=float(levels[t, i]),
-                inflow_m3h=5000.0,
+                inflow_m3h=float(intake[t, i]),
                 online=online[t, i],
                 power_kw=measured[t, i] * rated,
                 freq_hz=np.zeros(s.n_pumps),
@@ -125,10 +130,12 @@ def test_the_shaper_sends_what_the_supervisor_sends(case):
                 for i, o in enumerate(obs)
             ]
         )
-        shaped = shaper.shape(actions[t], ref, online[t], levels[t])
+        shaped = shaper.shape(actions[t], ref, online[t], levels[t], intake[t])
         for i, sup in enumerate(sups):
             d = sup.decide(obs[i])
             high = any(r.startswith(f"{REASON_GUARD}:") for r in d.reasons)
+            if any(r.endswith("a step ahead") for r in d.reasons):
+                event("the high guard engaged on the command's level a step ahead")
             low = any(r.startswith(f"{REASON_LOW_GUARD}:") for r in d.reasons)
             assert (bool(shaper.guards.high[i]), bool(shaper.guards.low[i])) == (high, low)
             assert bool(shaper.held[i]) == d.fallback

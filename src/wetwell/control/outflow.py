@@ -50,14 +50,16 @@ MARGIN = 5e-3
 _BISECTIONS = 30
 
 
-class OutflowCap:
-    """``station.outflow_max_m3h`` kept on pump speeds (see the module docstring)."""
+class CommandFlow:
+    """What a command makes the pumps deliver, from the station file's pumps, drives and tank.
 
-    def __init__(self, station: Station, margin: float = MARGIN) -> None:
-        if station.outflow_max_m3h is None:
-            raise ValueError(f"station {station.name!r} has no outflow_max_m3h")
-        self.cap_m3h = float(station.outflow_max_m3h)
-        self.target_m3h = self.cap_m3h * (1.0 - margin)
+    The one reckoning of "this command at this level gives this outflow" below the physics
+    itself (:mod:`wetwell.station.hydraulics`, :mod:`wetwell.station.drives`): for the outflow
+    limit (:class:`OutflowCap`) and the supervisor's look-ahead on the command it is about to
+    send (``safety.guard_look_ahead: command``, :class:`~wetwell.control.shaping.LevelGuards`).
+    """
+
+    def __init__(self, station: Station) -> None:
         self.pumps = PumpSet.from_station(station)
         self.drives = DriveSet.from_station(station)
         self.tank = TankGeometry.from_station(station)
@@ -65,23 +67,6 @@ class OutflowCap:
         self.bottom_m = float(station.levels.bottom_m)
         self.step_s = float(station.step_s)
         self.rated_kw = np.array([p.rated_power_kw for p in station.pumps], dtype=float)
-
-    @classmethod
-    def of(cls, station: Station) -> OutflowCap | None:
-        """The station's cap, or None without ``outflow_max_m3h``."""
-        return cls(station) if station.outflow_max_m3h is not None else None
-
-    # ------------------------------------------------------------------ reckoning
-    def applies(self, level_m: float) -> bool:
-        """The cap holds below the alarm level (overflow protection beats the plant's limit)."""
-        return bool(np.isfinite(level_m) and level_m < self.alarm_m)
-
-    def reckon_level_m(self, level_m: float, inflow_m3h: float) -> float:
-        """The highest level [m] one step at the cap can reach from ``level_m`` with ``inflow_m3h``."""
-        rise_m3 = max(float(inflow_m3h) - self.cap_m3h, 0.0) * self.step_s / 3600.0
-        if not np.isfinite(rise_m3):
-            return float(level_m)
-        return float(self.tank.level(self.tank.volume(level_m) + rise_m3))
 
     def outflow_m3h(self, speed: npt.ArrayLike, level_m: float) -> float:
         """Outflow [m³/h] of the pumps at ``speed`` (ratios, 0 stopped) from a tank at ``level_m``."""
@@ -114,6 +99,49 @@ class OutflowCap:
         # a running pump keeps at least the stop threshold (a VFD at it runs at its minimum speed)
         floor = np.where(self.drives.is_vfd, max(self.drives.power_stop_frac, 1e-3), 1.0)
         return np.where(s > 0, np.clip(np.maximum(frac, floor), 0.0, 1.0), 0.0)
+
+    def level_after_m(self, level_m: float, inflow_m3h: float, outflow_m3h: float) -> float:
+        """The level [m] one step of ``inflow_m3h`` in and ``outflow_m3h`` out leaves from ``level_m``
+        (the tank's geometry; no bypass, so above the alarm level an upper bound)."""
+        change_m3 = (float(inflow_m3h) - float(outflow_m3h)) * self.step_s / 3600.0
+        return float(self.tank.level(max(self.tank.volume(level_m) + change_m3, 0.0)))
+
+    def command_level_m(
+        self, values: npt.ArrayLike, is_power: bool, online: npt.ArrayLike, level_m: float, inflow_m3h: float
+    ) -> float:
+        """The level [m] a step of the command ``values`` leaves with ``inflow_m3h`` coming in: its
+        outflow reckoned at the level it starts from (less static lift as the level rises only adds
+        outflow, so the reckoning errs high)."""
+        speed = self.speeds(values, is_power, online, level_m)
+        return self.level_after_m(level_m, inflow_m3h, self.outflow_m3h(speed, level_m))
+
+
+class OutflowCap(CommandFlow):
+    """``station.outflow_max_m3h`` kept on pump speeds (see the module docstring)."""
+
+    def __init__(self, station: Station, margin: float = MARGIN) -> None:
+        if station.outflow_max_m3h is None:
+            raise ValueError(f"station {station.name!r} has no outflow_max_m3h")
+        super().__init__(station)
+        self.cap_m3h = float(station.outflow_max_m3h)
+        self.target_m3h = self.cap_m3h * (1.0 - margin)
+
+    @classmethod
+    def of(cls, station: Station) -> OutflowCap | None:
+        """The station's cap, or None without ``outflow_max_m3h``."""
+        return cls(station) if station.outflow_max_m3h is not None else None
+
+    # ------------------------------------------------------------------ reckoning
+    def applies(self, level_m: float) -> bool:
+        """The cap holds below the alarm level (overflow protection beats the plant's limit)."""
+        return bool(np.isfinite(level_m) and level_m < self.alarm_m)
+
+    def reckon_level_m(self, level_m: float, inflow_m3h: float) -> float:
+        """The highest level [m] one step at the cap can reach from ``level_m`` with ``inflow_m3h``."""
+        rise_m3 = max(float(inflow_m3h) - self.cap_m3h, 0.0) * self.step_s / 3600.0
+        if not np.isfinite(rise_m3):
+            return float(level_m)
+        return float(self.tank.level(self.tank.volume(level_m) + rise_m3))
 
     # ------------------------------------------------------------------ the cut
     def cut(

@@ -277,6 +277,19 @@ class SafetySupervisor:
             command = self._step_down(
                 self._limit(proposed, obs, rate_limit=True, notes=limited), obs, limited
             )
+        if self._guards.mode == "command":  # the level the command about to be sent would leave
+            intake = float(self._guards.intake_ahead_m3h(obs.inflow_m3h)[0])
+            values = np.asarray(command.values, dtype=float)
+            online = self._online(obs, station.n_pumps)
+            ahead = self._guards.command_ahead(
+                0, values, command.power_frac is not None, online, obs.level_m, intake
+            )
+            if ahead is not None:
+                reasons.append(f"{REASON_GUARD}:{obs.level_m:.3f}m, {ahead:.3f}m a step ahead")
+                if lim.guard_action == "all_on":
+                    fb_cmd = self._all_on(obs, fb_limited)
+                    self._last_fallback = fb_cmd
+                command, limited, use_fallback = fb_cmd, fb_limited, True
         if self._motors is not None:
             limited = list(limited)
             command = self._motor_limits(command, obs, limited)  # the outflow cap within

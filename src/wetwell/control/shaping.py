@@ -21,6 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from wetwell.config import Station
 from wetwell.control.base import FloatArray
+from wetwell.control.outflow import CommandFlow
 from wetwell.errors import ConfigError
 
 __all__ = [
@@ -57,10 +58,12 @@ class SafetyLimits(BaseModel):
         ge=0,
         description="at or below levels.band_low_m + this [m] the fallback takes over and the pumps step down",
     )
-    guard_look_ahead: bool = Field(
-        default=False,
-        description="the high-level guard also acts when the level one step ahead at the last step's "
-        "rise reaches guard_level_m (off: on the level alone); see docs/service.md for what it costs",
+    guard_look_ahead: Literal["off", "rise", "command"] = Field(
+        default="off",
+        description="what else engages the high-level guard than the level at guard_level_m: "
+        "off (nothing), rise (the level one step ahead at the last step's rise) or command (the level "
+        "the command about to be sent would leave after one step, from the station file's pumps and "
+        "the measured intake); see docs/service.md for what each costs",
     )
     guard_action: Literal["all_on", "fallback"] = Field(
         default="all_on",
@@ -164,31 +167,40 @@ def step_down_frac(
 class LevelGuards:
     """The supervisor's two level guards for ``n`` slots, with their hysteresis.
 
-    High guard: on at or above ``limits.guard_m(station)`` — or, with ``guard_look_ahead``,
-    when the level one step ahead at the last step's rate of rise is — off below it less
-    ``guard_release_m``. Low guard: on when the level, or the level one step ahead at the last
-    step's rate of fall, is at or below ``limits.low_guard_m(station)``; off above it plus
+    High guard: on at or above ``limits.guard_m(station)``, off below it less
     ``guard_release_m``. A tank can move further in one step than any fixed margin: a storm's
     intake against a policy that pumps too little raised the default station's level 0.28 m
-    in a 2-min step, past a guard 0.2 m below the alarm level that reads the level alone; the
-    look-ahead on the rise stops that, but also takes over from a controller that fills fast
-    and would stop in time (MPC, ``docs/service.md``), so it is opt-in. A non-finite level
-    keeps a slot's guards (and its last level) as they were.
+    in a 2-min step, past a guard 0.2 m below the alarm level that reads the level alone
+    (``docs/service.md``). ``guard_look_ahead`` engages it earlier:
+
+    - ``rise``: when the level one step ahead at the last step's rise reaches the guard. It
+      also takes over from a controller that fills fast and would stop in time (MPC);
+    - ``command``: when the level the command about to be sent would leave after one step
+      reaches it (:meth:`command_ahead`: the station file's pumps at that command, the measured
+      intake plus its last rise). It acts on what the controller does about the rise, so a
+      controller that answers it is left in charge.
+
+    Low guard: on when the level, or the level one step ahead at the last step's rate of fall,
+    is at or below ``limits.low_guard_m(station)``; off above it plus ``guard_release_m``. A
+    non-finite level keeps a slot's guards (and its last level) as they were.
     """
 
     def __init__(self, station: Station, limits: SafetyLimits, n: int = 1) -> None:
         self.guard_m = limits.guard_m(station)
         self.low_m = limits.low_guard_m(station)
         self.release_m = limits.guard_release_m
-        self.look_ahead = limits.guard_look_ahead
+        self.mode = limits.guard_look_ahead
+        self.flow = CommandFlow(station) if self.mode == "command" else None
         self.high = np.zeros(n, dtype=bool)
         self.low = np.zeros(n, dtype=bool)
         self.prev_level_m = np.full(n, math.nan)
+        self.prev_inflow_m3h = np.full(n, math.nan)
 
     def reset(self, mask: np.ndarray | None = None) -> None:
         """Forget the guards and the last level of the slots in ``mask`` (default: all)."""
         m = np.ones(len(self.high), dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
         self.high[m], self.low[m], self.prev_level_m[m] = False, False, math.nan
+        self.prev_inflow_m3h[m] = math.nan
 
     def update(self, level_m: FloatArray | float) -> None:
         """Step the guards on this step's level [m] (n,)."""
@@ -196,7 +208,7 @@ class LevelGuards:
         fin = np.isfinite(lvl)
         change_m = lvl - self.prev_level_m
         known = np.isfinite(change_m)
-        rise_ahead_m = np.where(known & self.look_ahead, lvl + np.maximum(change_m, 0.0), lvl)
+        rise_ahead_m = np.where(known & (self.mode == "rise"), lvl + np.maximum(change_m, 0.0), lvl)
         fall_ahead_m = np.where(known, lvl + np.minimum(change_m, 0.0), lvl)
         self.high = np.where(
             fin & (rise_ahead_m >= self.guard_m),
@@ -210,13 +222,55 @@ class LevelGuards:
         )
         self.prev_level_m = np.where(fin, lvl, self.prev_level_m)
 
+    def intake_ahead_m3h(self, inflow_m3h: FloatArray | float) -> FloatArray:
+        """The intake [m³/h] (n,) each slot reckons with over the next step: the measured one plus
+        its last rise (a storm's rising limb goes on rising); remembers the measurements. Call it
+        once a step; a non-finite measurement gives NaN (no look-ahead on the command)."""
+        q = np.broadcast_to(np.asarray(inflow_m3h, dtype=float), self.high.shape)
+        rise = np.where(np.isfinite(self.prev_inflow_m3h), q - self.prev_inflow_m3h, 0.0)
+        self.prev_inflow_m3h = np.where(np.isfinite(q), q, self.prev_inflow_m3h)
+        return np.asarray(q + np.maximum(np.where(np.isfinite(rise), rise, 0.0), 0.0), dtype=float)
+
+    def command_ahead(
+        self,
+        i: int,
+        values: FloatArray,
+        is_power: bool,
+        online: np.ndarray,
+        level_m: float,
+        intake_m3h: float,
+    ) -> float | None:
+        """With ``guard_look_ahead: command``, engage slot ``i``'s high guard if the command
+        ``values`` [-] or [Hz] would leave the level at or above the guard after one step of
+        ``intake_m3h`` (from :meth:`intake_ahead_m3h`); returns that level [m] when it engages, else None. A guard
+        already on, a non-finite level or intake, or another mode: None."""
+        flow = self.flow
+        if flow is None or self.high[i] or not (math.isfinite(level_m) and math.isfinite(intake_m3h)):
+            return None
+        if flow.level_after_m(level_m, intake_m3h, 0.0) < self.guard_m:
+            return None  # not even with every pump stopped
+        ahead_m = flow.command_level_m(values, is_power, online, level_m, intake_m3h)
+        if ahead_m < self.guard_m:
+            return None
+        self.high[i] = True
+        return ahead_m
+
     def state(self) -> dict[str, Any]:
-        return {"high": self.high.copy(), "low": self.low.copy(), "prev_level_m": self.prev_level_m.copy()}
+        return {
+            "high": self.high.copy(),
+            "low": self.low.copy(),
+            "prev_level_m": self.prev_level_m.copy(),
+            "prev_inflow_m3h": self.prev_inflow_m3h.copy(),
+        }
 
     def restore(self, state: dict[str, Any]) -> None:
         self.high = np.array(state["high"], dtype=bool)
         self.low = np.array(state["low"], dtype=bool)
         self.prev_level_m = np.array(state["prev_level_m"], dtype=float)
+        prev_in = state.get("prev_inflow_m3h")
+        self.prev_inflow_m3h = (
+            np.full(len(self.high), math.nan) if prev_in is None else np.array(prev_in, dtype=float)
+        )
 
 
 class SetpointShaper:
@@ -250,13 +304,19 @@ class SetpointShaper:
         return np.asarray(self.guards.high | self.guards.low)
 
     def shape(
-        self, action: FloatArray, ref: FloatArray, online: np.ndarray, level_m: FloatArray
+        self,
+        action: FloatArray,
+        ref: FloatArray,
+        online: np.ndarray,
+        level_m: FloatArray,
+        inflow_m3h: FloatArray | None = None,
     ) -> FloatArray:
         """What the supervisor sends for ``action`` (n, n_pumps) [-] at ``level_m`` (n,) [m].
 
         ``ref`` (n, n_pumps) [-]: the last set-points sent (the measured power / rated where the
         last step was held by a guard, as the supervisor's reference falls back to the
-        measurement); ``online`` (n, n_pumps). Steps the guards.
+        measurement); ``online`` (n, n_pumps); ``inflow_m3h`` (n,): the measured intake, which
+        ``guard_look_ahead: command`` needs. Steps the guards.
         """
         g = self.guards
         g.update(level_m)
@@ -265,6 +325,17 @@ class SetpointShaper:
         held = self.held[:, None]
         v = snap_frac(np.where(held, v, own), online, self.is_vfd)
         v = step_down_frac(v, level_m, g.low, self.is_vfd, self.stop_frac, self.bottom_m)
+        if g.mode == "command":
+            if inflow_m3h is None:
+                raise ValueError("guard_look_ahead: command needs the intake (inflow_m3h) of every slot")
+            intake = g.intake_ahead_m3h(inflow_m3h)
+            lvl = np.broadcast_to(np.asarray(level_m, dtype=float), g.high.shape)
+            flow = g.flow
+            assert flow is not None
+            # only slots that could reach the guard with every pump stopped need the pump curves
+            dry_m = flow.tank.level(flow.tank.volume(lvl) + np.maximum(intake, 0.0) * flow.step_s / 3600.0)
+            for i in np.flatnonzero(~g.high & np.isfinite(lvl) & np.isfinite(intake) & (dry_m >= g.guard_m)):
+                g.command_ahead(int(i), v[i], True, online[i], float(lvl[i]), float(intake[i]))
         if self.limits.guard_action == "all_on":
             v = np.where(g.high[:, None], np.where(online, 1.0, 0.0), v)
         return np.asarray(v, dtype=float)

@@ -226,7 +226,7 @@ class EmulatorCore:
         online = b.online[self.pos]
         if self.shaper is not None:  # what the supervisor sends for the agent's command
             ref = np.where(np.isnan(self.sent), self.setpoint, self.sent)
-            a = self.shaper.shape(a, ref, online, self.level_m)
+            a = self.shaper.shape(a, ref, online, self.level_m, b.inflow_m3h[self.pos])
         if self.motors is not None:  # refuse starts that break a limit, hold stops before min run
             want = running_of(a, True, st.is_vfd, st.control.power_stop_frac)
             run, _ = self.motors.enforce(want, online)

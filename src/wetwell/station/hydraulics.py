@@ -326,10 +326,11 @@ def _speed_at_power_one(
         if a <= 0.0:
             out.append(math.inf)
             continue
-        if target <= 0.0 or 4.0 * h0 - a * a * head_m / (target * target) <= 0.0:
+        t2 = target * target  # 0 for a target so small that its square underflows
+        if target <= 0.0 or t2 == 0.0 or 4.0 * h0 - a * a * head_m / t2 <= 0.0:
             out.append(2.0 * target / a)  # below shut-off: no flow
             continue
-        c0 = 4.0 * h0 - a * a * head_m / (target * target)
+        c0 = 4.0 * h0 - a * a * head_m / t2
         c1, c2, c3, c4 = -4.0 * h0, h0 - 4.0 * big_k, 4.0 * big_k, -big_k
         hi = min(x_run, math.sqrt(h0 / big_k))
         if hi >= x_run and (((c4 * hi + c3) * hi + c2) * hi + c1) * hi + c0 > 0.0:

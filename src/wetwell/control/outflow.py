@@ -104,7 +104,8 @@ class CommandFlow:
         """The level [m] one step of ``inflow_m3h`` in and ``outflow_m3h`` out leaves from ``level_m``
         (the tank's geometry; no bypass, so above the alarm level an upper bound)."""
         change_m3 = (float(inflow_m3h) - float(outflow_m3h)) * self.step_s / 3600.0
-        return float(self.tank.level(max(self.tank.volume(level_m) + change_m3, 0.0)))
+        volume_m3 = float(self.tank.volume(level_m)) + change_m3
+        return float(self.tank.level(volume_m3 if volume_m3 > 0.0 else 0.0))
 
     def command_level_m(
         self, values: npt.ArrayLike, is_power: bool, online: npt.ArrayLike, level_m: float, inflow_m3h: float

@@ -291,11 +291,20 @@ def test_policy_in_charge_of_a_calm_day_and_after_a_restart(
     assert policy.meta.forecast is not None and policy.meta.forecast.quantiles == (0.25, 0.5, 0.75)
 
 
+@pytest.mark.parametrize("look_ahead", ["off", "command"])
 def test_mpc_runs_the_station_through_the_service(
-    artifacts: Artifacts, tagmap: TagMap, pki: Path, tmp_path: Path
+    artifacts: Artifacts, tagmap: TagMap, pki: Path, tmp_path: Path, look_ahead: str
 ) -> None:
-    """``--policy mpc --emulator DIR``: MPC plans on the fitted emulator with the forecaster's quartiles."""
+    """``--policy mpc --emulator DIR``: MPC plans on the fitted emulator with the forecaster's quartiles.
+
+    MPC fills the tank fast and pumps it down in time; the high guard's look-ahead on the command
+    about to be sent leaves it in charge as the level-alone guard does (the look-ahead on the last
+    rise took it over on 20 % of these steps, all of them ``level_guard``).
+    """
     art = artifacts
+    tagmap = tagmap.model_copy(
+        update={"safety": tagmap.safety.model_copy(update={"guard_look_ahead": look_ahead})}
+    )
     steps = 120
     db = tmp_path / "mpc.sqlite"
     server = _server(art, pki, art.station.levels.setpoint_m)

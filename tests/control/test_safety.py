@@ -393,6 +393,32 @@ def test_the_guard_acts_before_a_step_can_carry_the_level_past_the_alarm(
     assert (run(SafetyLimits()) > station.levels.alarm_m).sum() > 0  # the default reads the level alone
 
 
+@pytest.mark.parametrize("look_ahead", ["rise", "command"])
+def test_the_look_ahead_holds_a_storm_on_a_station_of_other_pumps_and_a_15_min_step(look_ahead: str) -> None:
+    """The tunnel (seven pumps of two sizes in service, 15-min steps, alarm at 5.5 m): 20,000 m³/h
+    against a policy whose set-points are too low to lift any water raises the level 0.67 m in a
+    step, three times the guard's margin; the level-alone guard lets steps end above the alarm
+    level, either look-ahead none."""
+    from pathlib import Path
+
+    tunnel = load_station(Path(__file__).resolve().parents[2] / "stations" / "tunnel.yaml")
+    v = np.zeros(tunnel.n_pumps)
+    v[::2] = 0.2
+
+    def run(limits: SafetyLimits) -> np.ndarray:
+        start = tunnel.levels.setpoint_m
+        return np.concatenate(
+            [[start], _supervised_levels(tunnel, PumpCommand(power_frac=v), limits, 20_000.0, 40, start)]
+        )
+
+    ahead = SafetyLimits(guard_look_ahead=look_ahead)
+    level = run(ahead)
+    assert np.diff(level).max() > 3 * (tunnel.levels.alarm_m - ahead.guard_m(tunnel))
+    assert level.max() > ahead.guard_m(tunnel) - ahead.guard_release_m  # it was reached
+    assert (level > tunnel.levels.alarm_m).sum() == 0
+    assert (run(SafetyLimits()) > tunnel.levels.alarm_m).sum() > 0
+
+
 class FillThenEmpty:
     """Pumps little until the level reaches ``top_m``, then every pump flat out down to 6 m: a
     controller that lets a storm fill the tank fast and stops it in time (as MPC does)."""

@@ -58,6 +58,21 @@ def frac(*v: float) -> PumpCommand:
     return PumpCommand(power_frac=np.array(v, dtype=float))
 
 
+class Recorded:
+    """A supervisor as a closed loop's controller, keeping every :class:`Decision` it made."""
+
+    def __init__(self, sup: SafetySupervisor) -> None:
+        self.sup, self.decisions = sup, []
+
+    def reset(self, station: Station) -> None:
+        self.sup.reset(station)
+
+    def act(self, obs: Observation) -> PumpCommand:
+        d = self.sup.decide(obs)
+        self.decisions.append(d)
+        return d.command
+
+
 def make(station: Station, primary: Fixed, **limits: float) -> SafetySupervisor:
     sup = SafetySupervisor(primary, RuleController(), SafetyLimits(**limits))
     sup.reset(station)
@@ -284,19 +299,9 @@ def test_motor_limits_hold_in_closed_loop_and_every_change_is_named() -> None:
     raw = run_closed_loop(VirtualStation(station), Chatter(1), intake, online, station.levels.setpoint_m)
     v_raw = violations(station, raw[cols].to_numpy() > 0, online)
     assert sum(v_raw.values()) > 50  # unsupervised it breaks them (the test can fail)
-    sup = SafetySupervisor(Chatter(1), RuleController(), SafetyLimits())
-    notes: list[str] = []
-
-    class Recording:
-        def reset(self, st: Station) -> None:
-            sup.reset(st)
-
-        def act(self, obs: Observation) -> PumpCommand:
-            d = sup.decide(obs)
-            notes.extend(x for x in d.limited if x.startswith("motor_limit:"))
-            return d.command
-
-    traj = run_closed_loop(VirtualStation(station), Recording(), intake, online, station.levels.setpoint_m)
+    recorded = Recorded(SafetySupervisor(Chatter(1), RuleController(), SafetyLimits()))
+    traj = run_closed_loop(VirtualStation(station), recorded, intake, online, station.levels.setpoint_m)
+    notes = [x for d in recorded.decisions for x in d.limited if x.startswith("motor_limit:")]
     v = violations(station, traj[cols].to_numpy() > 0, online)
     assert v == dict.fromkeys(v, 0), v
     assert any(":start_refused:min_rest_s" in x for x in notes)
@@ -449,29 +454,23 @@ def test_the_look_ahead_on_the_command_leaves_a_controller_that_answers_the_rise
     from wetwell.station.simulate import run_closed_loop
 
     def run(look_ahead: str) -> tuple[np.ndarray, int]:
-        sup = SafetySupervisor(
-            FillThenEmpty(station.n_pumps, 6.8), RuleController(), SafetyLimits(guard_look_ahead=look_ahead)
+        recorded = Recorded(
+            SafetySupervisor(
+                FillThenEmpty(station.n_pumps, 6.8),
+                RuleController(),
+                SafetyLimits(guard_look_ahead=look_ahead),
+            )
         )
-        taken: list[bool] = []
-
-        class Recorded:
-            def reset(self, s: Station) -> None:
-                sup.reset(s)
-
-            def act(self, obs: Observation) -> PumpCommand:
-                d = sup.decide(obs)
-                taken.append(d.fallback)
-                return d.command
 
         n = 60
         traj = run_closed_loop(
             VirtualStation(station),
-            Recorded(),
+            recorded,
             np.full(n, 14_000.0),
             np.ones((n, station.n_pumps), dtype=bool),
             6.0,
         )
-        return traj["level_m"].to_numpy(), sum(taken)
+        return traj["level_m"].to_numpy(), sum(d.fallback for d in recorded.decisions)
 
     rise_levels, rise_taken = run("rise")
     command_levels, command_taken = run("command")

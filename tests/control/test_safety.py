@@ -334,7 +334,7 @@ def test_level_guard_runs_every_online_pump_at_full_speed(station: Station) -> N
 
 def _supervised_levels(
     station: Station,
-    policy_frac: np.ndarray,
+    policy_frac: PumpCommand,
     limits: SafetyLimits,
     inflow_m3h: float,
     n_steps: int,

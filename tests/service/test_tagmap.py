@@ -53,6 +53,8 @@ def test_unit_conversion_against_hand_values(station: Station) -> None:
         (lambda d: d["setpoints"].update({"pump1_speed": {"node": "ns=2;s=A"}}), "unknown set-point"),
         (lambda d: d["setpoints"]["pump2_freq_hz"].update({"node": "ns=2;s=Station.Level"}), "also mapped"),
         (lambda d: d.update({"colour": "blue"}), "unknown key"),
+        (lambda d: d["safety"].update({"guard_look_ahead": True}), "write rise or command"),
+        (lambda d: d["safety"].update({"guard_look_ahead": "ahead"}), "'off', 'rise' or 'command'"),
     ],
 )
 def test_invalid_maps_are_refused(edit: Any, message: str) -> None:
@@ -60,6 +62,20 @@ def test_invalid_maps_are_refused(edit: Any, message: str) -> None:
     edit(data)
     with pytest.raises(ConfigError, match=message):
         tagmap_from_dict(data, "my.tags.yaml")
+
+
+@pytest.mark.parametrize("word", ["off", "rise", "command"])
+def test_the_look_ahead_is_read_as_written_in_yaml(tmp_path: Any, word: str) -> None:
+    """An unquoted ``off`` is YAML 1.1's false: it still means the level-alone guard."""
+    text = (
+        default_tagmap_path()
+        .read_text()
+        .replace("  recovery_steps: 2\n", f"  recovery_steps: 2\n  guard_look_ahead: {word}\n")
+    )
+    assert f"guard_look_ahead: {word}" in text
+    path = tmp_path / "station.tags.yaml"
+    path.write_text(text)
+    assert load_tagmap(path).safety.guard_look_ahead == word
 
 
 def test_map_must_cover_the_station(station: Station) -> None:

@@ -17,7 +17,7 @@ import math
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from wetwell.config import Station
 from wetwell.control.base import FloatArray
@@ -82,6 +82,16 @@ class SafetyLimits(BaseModel):
         ge=1,
         description="clean steps after a fault before the policy gets control back (the level guards hand back at once)",
     )
+
+    @field_validator("guard_look_ahead", mode="before")
+    @classmethod
+    def _look_ahead_words(cls, v: object) -> object:
+        # YAML 1.1 (PyYAML) reads an unquoted off / no / false as False: that is "off"
+        if v is False:
+            return "off"
+        if v is True:
+            raise ValueError("true names no look-ahead; write rise or command (or off)")
+        return v
 
     def guard_m(self, station: Station) -> float:
         """The level [m] at or above which the high-level guard engages."""

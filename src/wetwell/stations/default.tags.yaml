@@ -44,6 +44,8 @@ setpoints:
 safety:                       # wetwell.control.safety.SafetyLimits
   guard_level_m: 7.0          # the rule control takes over at 7.0 m, below the 7.2 m alarm
   guard_release_m: 0.3
+  guard_look_ahead: off       # or command: also act on the level the command about to be sent would
+                              # leave a step later (rise: at the last step's rise); docs/service.md
   max_delta_frac: 0.5         # policy power change per step [-]
   max_delta_hz: 10.0          # policy frequency change per step [Hz]
   max_act_s: 1.0              # a policy slower than this [s] is overruled

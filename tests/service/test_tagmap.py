@@ -67,12 +67,9 @@ def test_invalid_maps_are_refused(edit: Any, message: str) -> None:
 @pytest.mark.parametrize("word", ["off", "rise", "command"])
 def test_the_look_ahead_is_read_as_written_in_yaml(tmp_path: Any, word: str) -> None:
     """An unquoted ``off`` is YAML 1.1's false: it still means the level-alone guard."""
-    text = (
-        default_tagmap_path()
-        .read_text()
-        .replace("  recovery_steps: 2\n", f"  recovery_steps: 2\n  guard_look_ahead: {word}\n")
-    )
-    assert f"guard_look_ahead: {word}" in text
+    shipped = default_tagmap_path().read_text()
+    assert "guard_look_ahead: off " in shipped  # the shipped map names the option, unquoted
+    text = shipped.replace("guard_look_ahead: off ", f"guard_look_ahead: {word} ")
     path = tmp_path / "station.tags.yaml"
     path.write_text(text)
     assert load_tagmap(path).safety.guard_look_ahead == word

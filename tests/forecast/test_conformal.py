@@ -63,6 +63,33 @@ def test_tracking_calibrates_after_a_change_a_fixed_shift_does_not() -> None:
     assert np.abs(late).max() < 0.01
 
 
+def test_a_large_step_that_crosses_the_quantiles_stays_bounded_and_calibrated() -> None:
+    """Each shift is scored on its own quantile, not on the sorted slot of its τ.
+
+    A step of one unit on N(0, 1) quantiles makes tracked quantiles cross. Scored on the sorted
+    slot (the code before), the shifts of q0.25 and q0.75 ran to ±1,200 in 5,000 updates;
+    scored on their own quantile, each is a quantile tracker of its own and stays near the
+    N(0, 1) quantiles, and the one-issue path gives the same quantiles.
+    """
+    rng = np.random.default_rng(0)
+    n, lead, eta = 5000, 1, np.array([1.0])
+    y = rng.normal(0.0, 1.0, n)[:, None]
+    q = np.broadcast_to(norm.ppf(TAUS), (n, 1, TAUS.size)).copy()
+    idx = np.arange(n, dtype=np.int64)
+    issued, theta = conformal.track_offsets(q, y, idx, [lead], TAUS, np.zeros((1, TAUS.size)), eta)
+    assert np.abs(theta).max() < 3.0
+    assert np.abs(issued).max() < 6.0
+    share = (y[: n - lead, 0, None] < issued[: n - lead, 0, :]).mean(axis=0)
+    np.testing.assert_allclose(share, TAUS, atol=0.01)
+    step_ns = 60 * 10**9
+    tracker = conformal.OnlineTracker(TAUS, np.array([lead]), np.zeros((1, TAUS.size)), eta, step_ns)
+    # the series the one-issue path reads: the target of the forecast issued at row j is row j + lead
+    w = np.concatenate([np.full(lead, np.nan), y[:, 0]])
+    w[0] = 0.0  # a valid issue-time value at row 0 (every forecast is scored, as in the batch)
+    one = np.stack([tracker.issue(q[j], w[: j + 1], j * step_ns) for j in range(n)])
+    np.testing.assert_allclose(one, issued, atol=1e-9)
+
+
 @pytest.fixture(scope="module")
 def fitted() -> tuple[Forecaster, pd.Series]:
     s = intake(12, step_s=900.0, seed=5)

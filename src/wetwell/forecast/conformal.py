@@ -15,7 +15,11 @@ Two pieces, pure functions of residuals and hit indicators:
   window cannot promise when the season or the catchment changes.
 
 A forecast of lead ``k`` issued at grid row ``i`` is observed at row ``i + k``; a shift
-used at row ``i`` has seen exactly the observations of rows ``≤ i``. The batch path
+used at row ``i`` has seen exactly the observations of rows ``≤ i``. Each shift ``θ_τ`` is
+updated against its own quantile ``q̂_τ + θ_τ``, never against the slot ``τ`` of the sorted
+forecast that is served: once two tracked quantiles cross, the sorted slot of ``τ`` holds the
+other one, whose hits do not respond to ``θ_τ``, and the two shifts run apart without bound
+(a step of one unit on N(0, 1) quantiles drove them to ±1,200 in 5,000 updates). The batch path
 (:func:`track_offsets`) and the one-issue-time path (:class:`OnlineTracker`, which the
 service's ``predict_one`` drives) apply the same rule in the same order, so they give the
 same quantiles (tested).
@@ -99,6 +103,7 @@ def track_offsets(
     idx = np.asarray(issue_idx, dtype=np.int64)
     theta = np.array(theta0, dtype=float, copy=True)
     out = np.full_like(q_raw, np.nan)
+    own = np.full_like(q_raw, np.nan)  # each quantile with its own shift, unsorted: what θ_τ is scored on
     for a in range(n_leads):
         eta = float(eta_m3h[a])
         th = theta[a]
@@ -107,11 +112,12 @@ def track_offsets(
         ptr = 0
         for j in range(n):
             while ptr < seen_by[j]:
-                if eta > 0 and np.isfinite(y[ptr, a]) and np.isfinite(out[ptr, a, 0]):
-                    _update(th, out[ptr, a], float(y[ptr, a]), t, eta)
+                if eta > 0 and np.isfinite(y[ptr, a]) and np.isfinite(own[ptr, a, 0]):
+                    _update(th, own[ptr, a], float(y[ptr, a]), t, eta)
                 ptr += 1
             if np.isfinite(q_raw[j, a, 0]):
-                out[j, a] = np.sort(q_raw[j, a] + th)
+                own[j, a] = q_raw[j, a] + th
+                out[j, a] = np.sort(own[j, a])
         theta[a] = th
     return out, theta
 
@@ -133,7 +139,8 @@ class OnlineTracker:
     theta: FloatArray  # (n_leads, n_quantiles) [m³/h]
     eta_m3h: FloatArray  # (n_leads,) [m³/h]
     step_ns: int
-    # pending forecasts: issue times (P,), issued quantiles (P, n_leads, n_quantiles), scored (P, n_leads)
+    # pending forecasts: issue times (P,), each quantile with its own shift when issued (unsorted:
+    # what its shift is scored on) (P, n_leads, n_quantiles), scored (P, n_leads)
     issue_ns: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     issued: FloatArray = field(default_factory=lambda: np.zeros((0, 0, 0)))
     done: npt.NDArray[np.bool_] = field(default_factory=lambda: np.zeros((0, 0), dtype=bool))
@@ -170,10 +177,11 @@ class OnlineTracker:
             self.done |= due
             keep = ~self.done.all(axis=1)
             self.issue_ns, self.issued, self.done = self.issue_ns[keep], self.issued[keep], self.done[keep]
-        out = rearrange(np.asarray(q_raw, dtype=float) + self.theta)
+        own = np.asarray(q_raw, dtype=float) + self.theta
+        out = rearrange(own)
         if np.isfinite(h[-1]):  # a forecast from a filled issue-time value is not scored (as in the batch)
             self.issue_ns = np.append(self.issue_ns, np.int64(issue_ns))
-            self.issued = np.concatenate([self.issued, out[None]], axis=0)
+            self.issued = np.concatenate([self.issued, own[None]], axis=0)
             self.done = np.concatenate([self.done, np.zeros((1, n_leads), dtype=bool)], axis=0)
         return out
 

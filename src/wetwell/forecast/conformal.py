@@ -38,9 +38,9 @@ FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
 # Tracking step as a share of the median's MAE (`wetwell forecast fit --adapt-rate`), from the
-# issue-21 study (docs/forecast.md, benchmarks/results/forecast_study.md): 0.02 held every lead
-# within 2 points on 60 days of 2-min data; 0.05 and 0.1 oscillated at long leads (their
-# feedback comes H steps late, so a storm drives many steps in one direction before it is seen).
+# issue-21 study (docs/forecast.md): on 60 days of 2-min data and 3 years of hourly data, 0.02
+# held every lead within 0.6 points at the lowest CRPS of the three rates tried; 0.05 calibrates
+# as well at 1-2 % more CRPS, 0.1 costs 4-9 % (a lead-k forecast is scored k steps late).
 DEFAULT_ADAPT_RATE = 0.02
 
 

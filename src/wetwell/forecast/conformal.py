@@ -38,9 +38,10 @@ FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
 # Tracking step as a share of the median's MAE (`wetwell forecast fit --adapt-rate`), from the
-# issue-21 study (docs/forecast.md): on 60 days of 2-min data and 3 years of hourly data, 0.02
-# held every lead within 0.6 points at the lowest CRPS of the three rates tried; 0.05 calibrates
-# as well at 1-2 % more CRPS, 0.1 costs 4-9 % (a lead-k forecast is scored k steps late).
+# issue-21 study (docs/forecast.md): on 2-min data (60 days, a year) and 3 years of hourly data,
+# 0.02 held every lead within 0.6 points at the lowest CRPS of the three rates tried; 0.05
+# calibrates as well at 0.6-2.2 % more CRPS at the worst lead, 0.1 at 3-7 % (a lead-k forecast
+# is scored k steps late).
 DEFAULT_ADAPT_RATE = 0.02
 
 
